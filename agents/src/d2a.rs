@@ -1,0 +1,396 @@
+//! The desire-driven agent (paper section 4): value system plus desire-driven planner.
+//!
+//! Each turn: settle the previous outcome into the values (rating, reasonableness check, reflection and
+//! retry), decay, describe every value in words, propose N activities, imagine the desire state after each
+//! (in parallel), select one.
+
+use crate::error::AgentError;
+use crate::memory::Memory;
+use crate::prompts::render;
+use crate::values::{DesireState, ValueSystem};
+use crate::Decision;
+use bus_schema::{DesireReport, Outcome, Turn};
+use futures::future::try_join_all;
+use llm::{ChatMessage, LlmClient, Purpose, Schema};
+use minijinja::context;
+use scenario::{DescriptionMode, Participant, Scenario};
+use serde::{Deserialize, Serialize};
+use serde_json::json;
+use std::collections::HashMap;
+use std::sync::Arc;
+
+/// Letters of the multiple-choice rating, one per value 0..=10.
+const LETTERS: [&str; 11] = ["a", "b", "c", "d", "e", "f", "g", "h", "i", "j", "k"];
+
+/// A desire-driven agent's mind.
+pub struct D2aMind {
+    name: String,
+    profile: String,
+    scenario: Arc<Scenario>,
+    values: ValueSystem,
+    llm: LlmClient,
+    memory: Memory,
+    seed: u64,
+    roster: Vec<String>,
+    descriptions: Vec<String>,
+    description_cache: HashMap<(String, i32), String>,
+    last_action: Option<String>,
+}
+
+#[derive(Serialize)]
+struct Feeling<'a> {
+    dimension: &'a str,
+    text: &'a str,
+}
+
+#[derive(Deserialize)]
+struct Proposal {
+    activities: Vec<String>,
+}
+
+#[derive(Deserialize)]
+struct Selection {
+    choice: usize,
+}
+
+#[derive(Deserialize)]
+struct Rating {
+    #[allow(dead_code)]
+    reason: String,
+    answer: String,
+}
+
+#[derive(Deserialize)]
+struct YesNo {
+    answer: String,
+}
+
+impl D2aMind {
+    /// A fresh agent with traits and initial values from the scenario or the seed.
+    pub fn new(scenario: Arc<Scenario>, me: &Participant, llm: LlmClient, seed: u64) -> Self {
+        let values = ValueSystem::new(&scenario, me, seed);
+        Self {
+            name: me.name.to_string(),
+            profile: me.profile.clone(),
+            roster: scenario.participants.iter().map(|p| p.name.to_string()).collect(),
+            scenario,
+            values,
+            llm,
+            memory: Memory::default(),
+            seed,
+            descriptions: Vec::new(),
+            description_cache: HashMap::new(),
+            last_action: None,
+        }
+    }
+
+    /// The value system (for inspection and tests).
+    pub fn values(&self) -> &ValueSystem {
+        &self.values
+    }
+
+    /// Current desires with the descriptions last used.
+    pub fn report(&self) -> DesireReport {
+        self.values.report(&self.descriptions)
+    }
+
+    /// Answers one turn.
+    pub async fn answer(&mut self, turn: &Turn) -> Result<Decision, AgentError> {
+        self.roster = turn.roster.iter().map(|n| n.to_string()).collect();
+        let settled = if turn.step > 1 {
+            if let Some(outcome) = &turn.last_outcome {
+                self.settle(outcome).await?;
+            }
+            Some(self.values.report(&[]))
+        } else {
+            None
+        };
+        observe(&mut self.memory, turn);
+        if turn.closing {
+            return Ok(Decision { text: String::new(), settled, acted_on: None });
+        }
+        self.values.decay(self.seed, &self.name, turn.step);
+        self.descriptions = self.describe().await?;
+        let acted_on = self.report();
+        let text = self.plan(turn).await?;
+        self.memory.remember(format!("[{}] {} chose to: {}", turn.start, self.name, text));
+        self.last_action = Some(text.clone());
+        Ok(Decision { text, settled, acted_on: Some(acted_on) })
+    }
+
+    fn system(&self) -> Result<ChatMessage, AgentError> {
+        let goal = &self.scenario.d2a.goal;
+        Ok(ChatMessage::system(render(
+            "d2a_system",
+            context! { name => self.name, environment => self.scenario.environment, profile => self.profile,
+            goal => goal, facilities => self.scenario.facilities, roster => self.roster },
+        )?))
+    }
+
+    fn ask(&self, user: String) -> Result<Vec<ChatMessage>, AgentError> {
+        Ok(vec![self.system()?, ChatMessage::user(user)])
+    }
+
+    // ---- Qualitative value description ----
+
+    async fn describe(&mut self) -> Result<Vec<String>, AgentError> {
+        let mode = self.scenario.d2a.description;
+        let this = &*self;
+        let missing: Vec<&DesireState> = this
+            .values
+            .desires
+            .iter()
+            .filter(|d| {
+                mode == DescriptionMode::Llm
+                    && !this.description_cache.contains_key(&(d.dimension.name.clone(), d.value))
+            })
+            .collect();
+        let fresh = try_join_all(missing.iter().map(|d| async move {
+            let prompt = render(
+                "describe",
+                context! { anchor => d.dimension.description, name => this.name, dimension => d.dimension.name, value => d.value },
+            )?;
+            let text = this.llm.text(Purpose::Describe, this.ask(prompt)?, 48).await?;
+            Ok::<_, AgentError>(((d.dimension.name.clone(), d.value), first_sentence(&text)))
+        }))
+        .await?;
+        self.description_cache.extend(fresh);
+        Ok(self
+            .values
+            .desires
+            .iter()
+            .map(|d| match mode {
+                DescriptionMode::Llm => self.description_cache[&(d.dimension.name.clone(), d.value)].clone(),
+                DescriptionMode::Table => {
+                    format!("{} on a scale where {}", d.value, lowercase_first(&d.dimension.description))
+                }
+                DescriptionMode::Numbers => format!("{} out of 10", d.value),
+            })
+            .collect())
+    }
+
+    fn feelings(&self) -> Vec<Feeling<'_>> {
+        self.values
+            .desires
+            .iter()
+            .zip(&self.descriptions)
+            .map(|(d, text)| Feeling { dimension: &d.dimension.name, text })
+            .collect()
+    }
+
+    // ---- Desire-driven planner ----
+
+    async fn plan(&self, turn: &Turn) -> Result<String, AgentError> {
+        let width = self.scenario.d2a.width as usize;
+        let memory = self.memory.recall(&self.name);
+        let feelings = self.feelings();
+        let base = context! { name => self.name, start => turn.start, end => turn.end, minutes => turn.step_minutes,
+        memory => memory, desires => feelings, width => width };
+
+        let schema = Schema::new(
+            "proposal",
+            json!({"type": "object", "properties": {"activities": {"type": "array", "minItems": width, "maxItems": width,
+                   "items": {"type": "string", "minLength": 5, "maxLength": 240}}},
+                   "required": ["activities"], "additionalProperties": false}),
+        );
+        let proposal: Proposal = self
+            .llm
+            .json_checked(
+                Purpose::Proposal,
+                self.ask(render("propose", &base)?)?,
+                &schema,
+                80 * width as u32 + 40,
+                |p: &Proposal| {
+                    if p.activities.len() != width {
+                        return Err(format!("expected {width} activities, got {}", p.activities.len()));
+                    }
+                    if p.activities.iter().any(|a| a.trim().is_empty()) {
+                        return Err("an activity is empty".into());
+                    }
+                    Ok(())
+                },
+            )
+            .await?;
+        let candidates: Vec<String> = proposal.activities.into_iter().map(|a| a.trim().to_owned()).collect();
+        if width == 1 {
+            return Ok(candidates.into_iter().next().expect("checked: exactly one"));
+        }
+
+        let dims: Vec<&str> = self.values.desires.iter().map(|d| d.dimension.name.as_str()).collect();
+        let imagine_schema = Schema::new(
+            "imagine",
+            json!({"type": "object", "additionalProperties": false, "required": dims,
+                   "properties": dims.iter().map(|d| (d.to_string(), json!({"type": "string", "maxLength": 160}))).collect::<serde_json::Map<_, _>>()}),
+        );
+        let keys = format!("{{{}}}", dims.iter().map(|d| format!("\"{d}\": \"...\"")).collect::<Vec<_>>().join(", "));
+        let imagined: Vec<HashMap<String, String>> = try_join_all(candidates.iter().map(|activity| {
+            let prompt =
+                render("imagine", context! { ..base.clone(), ..context! { activity => activity, keys => keys } });
+            let schema = &imagine_schema;
+            let dims = &dims;
+            async move {
+                let messages = self.ask(prompt?)?;
+                let states = self.llm.json(Purpose::Imagine, messages, schema, 40 * dims.len() as u32 + 40).await?;
+                Ok::<_, AgentError>(states)
+            }
+        }))
+        .await?;
+
+        let candidates_ctx: Vec<_> = candidates
+            .iter()
+            .zip(&imagined)
+            .map(|(activity, states)| {
+                let states: Vec<_> = dims
+                    .iter()
+                    .map(|d| json!({"dimension": d, "text": states.get(*d).map(String::as_str).unwrap_or("")}))
+                    .collect();
+                json!({"activity": activity, "states": states})
+            })
+            .collect();
+        let select_schema = Schema::new(
+            "select",
+            json!({"type": "object", "properties": {"choice": {"type": "integer", "minimum": 1, "maximum": width}},
+                   "required": ["choice"], "additionalProperties": false}),
+        );
+        let prompt = render("select", context! { ..base, ..context! { candidates => candidates_ctx } })?;
+        let selection: Selection = self
+            .llm
+            .json_checked(Purpose::Select, self.ask(prompt)?, &select_schema, 16, |s: &Selection| {
+                (1..=width).contains(&s.choice).then_some(()).ok_or_else(|| format!("choice must be 1 to {width}"))
+            })
+            .await?;
+        Ok(candidates[selection.choice - 1].clone())
+    }
+
+    // ---- Value update ----
+
+    async fn settle(&mut self, outcome: &Outcome) -> Result<(), AgentError> {
+        let retries = self.scenario.d2a.value_update_retries;
+        let updated = try_join_all(self.values.desires.iter().map(|d| self.update_one(d, outcome, retries))).await?;
+        for (d, value) in self.values.desires.iter_mut().zip(updated) {
+            d.value = value;
+        }
+        Ok(())
+    }
+
+    /// Rates one dimension after the outcome; a change judged unreasonable is reflected on and re-rated.
+    async fn update_one(&self, d: &DesireState, outcome: &Outcome, retries: u32) -> Result<i32, AgentError> {
+        let previous = d.value;
+        let mut reflections: Vec<String> = Vec::new();
+        let mut rating = previous;
+        for round in 0..=retries {
+            rating = self.rate(d, outcome, &reflections).await?;
+            if rating == previous || self.reasonable(d, outcome, previous, rating).await? {
+                return Ok(rating);
+            }
+            if round < retries {
+                reflections.push(self.reflect(d, outcome, previous, rating).await?);
+            }
+        }
+        Ok(rating)
+    }
+
+    fn event_context(&self, d: &DesireState, outcome: &Outcome) -> minijinja::Value {
+        context! { anchor => d.dimension.description, name => self.name, dimension => d.dimension.name,
+        action => outcome.action, outcome => outcome.text }
+    }
+
+    async fn rate(&self, d: &DesireState, outcome: &Outcome, reflections: &[String]) -> Result<i32, AgentError> {
+        let options: Vec<_> = LETTERS.iter().enumerate().map(|(v, l)| json!({"letter": l, "value": v})).collect();
+        let prompt = render(
+            "rate",
+            context! { ..self.event_context(d, outcome), ..context! { previous => d.value, reflections => reflections, options => options } },
+        )?;
+        let schema = Schema::new(
+            "value_update",
+            json!({"type": "object", "properties": {"reason": {"type": "string", "maxLength": 200},
+                   "answer": {"type": "string", "enum": LETTERS}}, "required": ["reason", "answer"], "additionalProperties": false}),
+        );
+        let rating: Rating = self
+            .llm
+            .json_checked(Purpose::ValueUpdate, self.ask(prompt)?, &schema, 90, |r: &Rating| {
+                letter_value(&r.answer).map(|_| ()).ok_or_else(|| format!("{:?} is not one of a to k", r.answer))
+            })
+            .await?;
+        Ok(letter_value(&rating.answer).expect("checked above"))
+    }
+
+    async fn reasonable(
+        &self,
+        d: &DesireState,
+        outcome: &Outcome,
+        previous: i32,
+        current: i32,
+    ) -> Result<bool, AgentError> {
+        let prompt = render(
+            "check",
+            context! { ..self.event_context(d, outcome), ..context! { previous => previous, current => current } },
+        )?;
+        let schema = Schema::new(
+            "check",
+            json!({"type": "object", "properties": {"answer": {"type": "string", "enum": ["a", "b"]}},
+                   "required": ["answer"], "additionalProperties": false}),
+        );
+        let answer: YesNo = self
+            .llm
+            .json_checked(Purpose::Check, self.ask(prompt)?, &schema, 16, |a: &YesNo| {
+                matches!(a.answer.trim().to_lowercase().trim_matches(|c| c == '(' || c == ')'), "a" | "b")
+                    .then_some(())
+                    .ok_or_else(|| format!("{:?} is neither a nor b", a.answer))
+            })
+            .await?;
+        Ok(answer.answer.to_lowercase().contains('a'))
+    }
+
+    async fn reflect(
+        &self,
+        d: &DesireState,
+        outcome: &Outcome,
+        previous: i32,
+        current: i32,
+    ) -> Result<String, AgentError> {
+        let prompt = render(
+            "reflect",
+            context! { ..self.event_context(d, outcome), ..context! { previous => previous, current => current } },
+        )?;
+        Ok(self.llm.text(Purpose::Reflect, self.ask(prompt)?, 80).await?)
+    }
+}
+
+/// The value a rating letter stands for; accepts `c`, `(c)` and `C`.
+pub fn letter_value(answer: &str) -> Option<i32> {
+    let letter = answer.trim().trim_matches(|c| c == '(' || c == ')').to_lowercase();
+    LETTERS.iter().position(|l| *l == letter).map(|v| v as i32)
+}
+
+/// Remembers what the turn tells: the outcome of my last action and what I perceived of the others.
+pub fn observe(memory: &mut Memory, turn: &Turn) {
+    if let Some(o) = &turn.last_outcome {
+        memory.remember(format!("[step {}] {}", o.step, o.text));
+    }
+    for p in &turn.perceptions {
+        memory.remember(p.clone());
+    }
+}
+
+fn first_sentence(text: &str) -> String {
+    let line = text.lines().map(str::trim).find(|l| !l.is_empty()).unwrap_or("");
+    line.chars().take(200).collect()
+}
+
+fn lowercase_first(s: &str) -> String {
+    let mut c = s.chars();
+    c.next().map(|f| f.to_lowercase().chain(c).collect()).unwrap_or_default()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn letters_map_to_values() {
+        assert_eq!(letter_value("a"), Some(0));
+        assert_eq!(letter_value("(K)"), Some(10));
+        assert_eq!(letter_value("z"), None);
+    }
+}

@@ -1,0 +1,23 @@
+//! Errors of a participant process.
+
+/// Why a participant stopped.
+#[derive(Debug, thiserror::Error)]
+pub enum AgentError {
+    /// The bus could not be used.
+    #[error(transparent)]
+    Bus(#[from] bus_schema::BusError),
+    /// The language model gave no usable answer.
+    #[error(transparent)]
+    Llm(#[from] llm::LlmError),
+    /// A prompt template failed to render (a bug in a template file).
+    #[error("prompt template {name}: {message}")]
+    Template {
+        /// The template.
+        name: &'static str,
+        /// What minijinja said.
+        message: String,
+    },
+    /// The configuration does not fit the scenario.
+    #[error("{0}")]
+    Config(String),
+}

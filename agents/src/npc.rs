@@ -1,0 +1,76 @@
+//! Background agents (the paper's Bob and Charlie): goal, profile, backstory and recent observations in,
+//! one in-character action out.
+
+use crate::d2a::observe;
+use crate::error::AgentError;
+use crate::memory::Memory;
+use crate::prompts::render;
+use crate::Decision;
+use bus_schema::Turn;
+use llm::{ChatMessage, LlmClient, Purpose, Schema};
+use minijinja::context;
+use scenario::{Participant, Scenario};
+use serde::Deserialize;
+use serde_json::json;
+use std::sync::Arc;
+
+/// An NPC's mind.
+pub struct NpcMind {
+    me: Participant,
+    scenario: Arc<Scenario>,
+    llm: LlmClient,
+    memory: Memory,
+}
+
+#[derive(Deserialize)]
+struct NpcAction {
+    action: String,
+}
+
+impl NpcMind {
+    /// An NPC playing `me`.
+    pub fn new(scenario: Arc<Scenario>, me: Participant, llm: LlmClient) -> Self {
+        Self { me, scenario, llm, memory: Memory::default() }
+    }
+
+    /// Answers one turn in character.
+    pub async fn answer(&mut self, turn: &Turn) -> Result<Decision, AgentError> {
+        observe(&mut self.memory, turn);
+        if turn.closing {
+            return Ok(Decision { text: String::new(), settled: None, acted_on: None });
+        }
+        let name = self.me.name.as_str();
+        let roster: Vec<&str> = turn.roster.iter().map(|n| n.as_str()).collect();
+        let system = render(
+            "npc_system",
+            context! { name => name, environment => self.scenario.environment, profile => self.me.profile,
+            goal => self.me.goal, backstory => self.me.backstory, facilities => self.scenario.facilities,
+            roster => roster },
+        )?;
+        let prompt = render(
+            "npc_act",
+            context! { name => name, start => turn.start, end => turn.end, minutes => turn.step_minutes,
+            memory => self.memory.recall(name) },
+        )?;
+        let schema = Schema::new(
+            "npc_act",
+            json!({"type": "object", "properties": {"action": {"type": "string", "minLength": 5, "maxLength": 240}},
+                   "required": ["action"], "additionalProperties": false}),
+        );
+        let answer: NpcAction = self
+            .llm
+            .json_checked(
+                Purpose::NpcAct,
+                vec![ChatMessage::system(system), ChatMessage::user(prompt)],
+                &schema,
+                90,
+                |a: &NpcAction| {
+                    (!a.action.trim().is_empty()).then_some(()).ok_or_else(|| "the action is empty".to_owned())
+                },
+            )
+            .await?;
+        let text = answer.action.trim().to_owned();
+        self.memory.remember(format!("[{}] {} chose to: {}", turn.start, name, text));
+        Ok(Decision { text, settled: None, acted_on: None })
+    }
+}

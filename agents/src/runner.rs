@@ -1,0 +1,118 @@
+//! The bus loop of a participant: receive turns, answer each once, repeat the answer when the GM repeats a
+//! turn, publish telemetry, leave when the GM announces the end of the run or shutdown is requested.
+
+use crate::d2a::D2aMind;
+use crate::error::AgentError;
+use crate::npc::NpcMind;
+use crate::Mind;
+use bus_schema::process::new_instance_id;
+use bus_schema::{
+    decode_sample, open_client, publish, Action, ActionId, AgentState, BusError, ParticipantName, Role, RunId, RunKeys,
+    StepEvents, Turn,
+};
+use llm::LlmClient;
+use scenario::{AgentKind, Participant, Scenario};
+use std::future::Future;
+use std::sync::Arc;
+
+/// Everything a participant process needs to know.
+#[derive(Debug, Clone)]
+pub struct AgentConfig {
+    /// The run to take part in.
+    pub run: RunId,
+    /// The scenario (shared with the GM).
+    pub scenario: Arc<Scenario>,
+    /// Who this process plays.
+    pub me: Participant,
+    /// The run seed.
+    pub seed: u64,
+    /// Router endpoints.
+    pub connect: Vec<String>,
+}
+
+fn zerr(e: impl std::fmt::Display) -> AgentError {
+    AgentError::Bus(BusError::Zenoh(e.to_string()))
+}
+
+/// Takes part in the run until the GM finishes it or `shutdown` resolves.
+pub async fn run(config: AgentConfig, llm: LlmClient, shutdown: impl Future<Output = ()>) -> Result<(), AgentError> {
+    let name: ParticipantName = config.me.name.clone();
+    let keys = RunKeys::new(config.run.clone());
+    let instance = new_instance_id();
+    let mut mind = match config.me.kind {
+        AgentKind::D2a => {
+            Mind::D2a(Box::new(D2aMind::new(config.scenario.clone(), &config.me, llm.clone(), config.seed)))
+        }
+        AgentKind::Npc => Mind::Npc(Box::new(NpcMind::new(config.scenario.clone(), config.me.clone(), llm.clone()))),
+    };
+
+    let session = open_client(&config.connect).await?;
+    let turns = session.declare_subscriber(keys.turn(&name)).await.map_err(zerr)?;
+    let events = session.declare_subscriber(keys.event()).await.map_err(zerr)?;
+    // Declared last: the GM sends turns once it sees this token, and by then we are subscribed.
+    let _token =
+        session.liveliness().declare_token(keys.alive(Role::Agent, name.as_str(), &instance)).await.map_err(zerr)?;
+    tracing::info!(run = %config.run, agent = %name, %instance, "joined the run");
+
+    let state = |step: u32, phase: &str, mind: &Mind| AgentState {
+        agent: name.clone(),
+        step,
+        phase: phase.to_owned(),
+        desires: mind.desires(),
+        usage: llm.usage(),
+    };
+    publish(&session, &keys.state(&name), &state(0, "idle", &mind)).await?;
+
+    let mut answered: Option<Action> = None;
+    tokio::pin!(shutdown);
+    let outcome = loop {
+        tokio::select! {
+            _ = &mut shutdown => break Ok(()),
+            sample = turns.recv_async() => {
+                let sample = sample.map_err(zerr)?;
+                let turn: Turn = match decode_sample(&sample) {
+                    Ok(t) => t,
+                    Err(e) => { tracing::warn!(key = %sample.key_expr(), error = %e, "ignoring an unreadable turn"); continue; }
+                };
+                if let Some(prev) = &answered {
+                    if turn.step == prev.id.step {
+                        publish(&session, &keys.act(&name), prev).await?; // the GM missed it: repeat, don't rethink
+                        continue;
+                    }
+                    if turn.step < prev.id.step {
+                        tracing::debug!(step = turn.step, "ignoring a stale turn");
+                        continue;
+                    }
+                }
+                publish(&session, &keys.state(&name), &state(turn.step, "thinking", &mind)).await?;
+                let before = llm.usage();
+                let decision = tokio::select! {
+                    d = mind.answer(&turn) => d?,
+                    _ = &mut shutdown => break Ok(()),
+                };
+                let action = Action {
+                    id: ActionId { run: config.run.clone(), agent: name.clone(), step: turn.step },
+                    instance: instance.clone(),
+                    text: decision.text,
+                    settled: decision.settled,
+                    acted_on: decision.acted_on,
+                    usage: llm::usage_delta(&before, &llm.usage()),
+                };
+                tracing::info!(step = turn.step, action = %action.text, "acting");
+                publish(&session, &keys.act(&name), &action).await?;
+                publish(&session, &keys.state(&name), &state(turn.step, "idle", &mind)).await?;
+                answered = Some(action);
+            }
+            sample = events.recv_async() => {
+                let sample = sample.map_err(zerr)?;
+                match decode_sample::<StepEvents>(&sample) {
+                    Ok(ev) if ev.finished => { tracing::info!("the run is finished"); break Ok(()); }
+                    Ok(_) => {}
+                    Err(e) => tracing::warn!(error = %e, "ignoring an unreadable event"),
+                }
+            }
+        }
+    };
+    let _ = session.close().await;
+    outcome
+}

@@ -1,0 +1,111 @@
+//! Zenoh sessions and typed publishing, so every process opens the bus and sends messages the same way.
+//!
+//! Topology (see DESIGN.md): one router per run; every participant is a client of it. Clients wait for the
+//! router forever and retry fast, so start order never matters and a restarted router is rejoined.
+
+use crate::codec::{decode, encode, DecodeError, WireMessage};
+use zenoh::qos::CongestionControl;
+use zenoh::sample::Sample;
+use zenoh::Session;
+
+/// Why the bus could not be used.
+#[derive(Debug, thiserror::Error)]
+pub enum BusError {
+    /// The endpoint string is not a zenoh locator (e.g. `tcp/127.0.0.1:7447`).
+    #[error("endpoint {endpoint:?} is not usable: {message}")]
+    Endpoint {
+        /// The offending endpoint.
+        endpoint: String,
+        /// zenoh's complaint.
+        message: String,
+    },
+    /// zenoh refused an operation.
+    #[error("zenoh: {0}")]
+    Zenoh(String),
+}
+
+fn zerr(e: impl std::fmt::Display) -> BusError {
+    BusError::Zenoh(e.to_string())
+}
+
+fn base_config(mode: &str) -> Result<zenoh::Config, BusError> {
+    let mut config = zenoh::Config::default();
+    let set = |config: &mut zenoh::Config, key: &str, value: &str| {
+        config.insert_json5(key, value).map_err(|e| BusError::Zenoh(format!("config {key}: {e}")))
+    };
+    set(&mut config, "mode", &format!("{mode:?}"))?;
+    // Hermetic: only explicit endpoints, never whatever else is on the LAN.
+    set(&mut config, "scouting/multicast/enabled", "false")?;
+    set(&mut config, "scouting/gossip/enabled", "false")?;
+    Ok(config)
+}
+
+fn endpoints_json(endpoints: &[String]) -> Result<String, BusError> {
+    for e in endpoints {
+        if !e.contains('/') {
+            return Err(BusError::Endpoint { endpoint: e.clone(), message: "expected PROTOCOL/ADDRESS".into() });
+        }
+    }
+    Ok(serde_json::to_string(endpoints).expect("strings serialise"))
+}
+
+/// Opens a client session to the router(s) at `endpoints`, waiting for them as long as it takes.
+pub async fn open_client(endpoints: &[String]) -> Result<Session, BusError> {
+    let mut config = base_config("client")?;
+    let list = endpoints_json(endpoints)?;
+    config
+        .insert_json5("connect/endpoints", &list)
+        .map_err(|e| BusError::Endpoint { endpoint: list.clone(), message: e.to_string() })?;
+    for (key, value) in [
+        ("connect/timeout_ms", "-1"),
+        ("connect/exit_on_failure", "false"),
+        ("connect/retry", r#"{ period_init_ms: 100, period_max_ms: 1000, period_increase_factor: 2 }"#),
+    ] {
+        config.insert_json5(key, value).map_err(|e| BusError::Zenoh(format!("config {key}: {e}")))?;
+    }
+    zenoh::open(config).await.map_err(zerr)
+}
+
+/// Opens a router listening at `listen`, optionally linked to other routers at `connect`.
+pub async fn open_router(listen: &[String], connect: &[String]) -> Result<Session, BusError> {
+    let mut config = base_config("router")?;
+    let list = endpoints_json(listen)?;
+    config
+        .insert_json5("listen/endpoints", &list)
+        .map_err(|e| BusError::Endpoint { endpoint: list.clone(), message: e.to_string() })?;
+    if !connect.is_empty() {
+        let list = endpoints_json(connect)?;
+        config
+            .insert_json5("connect/endpoints", &list)
+            .map_err(|e| BusError::Endpoint { endpoint: list.clone(), message: e.to_string() })?;
+        for (key, value) in [("connect/timeout_ms", "-1"), ("connect/exit_on_failure", "false")] {
+            config.insert_json5(key, value).map_err(|e| BusError::Zenoh(format!("config {key}: {e}")))?;
+        }
+    }
+    zenoh::open(config).await.map_err(|e| BusError::Endpoint { endpoint: listen.join(","), message: e.to_string() })
+}
+
+/// Publishes a message reliably (congestion control Block) with its typed encoding.
+///
+/// `Ok` means zenoh queued it, not that anyone received it: the turn protocol re-sends what matters.
+pub async fn publish<T: WireMessage>(session: &Session, key: &str, message: &T) -> Result<(), BusError> {
+    session
+        .put(key, encode(message))
+        .encoding(T::encoding())
+        .congestion_control(CongestionControl::Block)
+        .await
+        .map_err(zerr)
+}
+
+/// Decodes a sample as `T`, refusing a sample whose encoding names another type or version.
+pub fn decode_sample<T: WireMessage>(sample: &Sample) -> Result<T, DecodeError> {
+    let encoding = sample.encoding().to_string();
+    if encoding != T::encoding() {
+        let ours = format!("application/x-bincode;d2a.{}.v", T::NAME);
+        if let Some(found) = encoding.strip_prefix(&ours).and_then(|v| v.parse::<u16>().ok()) {
+            return Err(DecodeError::WrongVersion { found, expected: crate::codec::SCHEMA_VERSION });
+        }
+        return Err(DecodeError::UnknownEncoding(encoding));
+    }
+    decode(&sample.payload().to_bytes())
+}

@@ -1,0 +1,17 @@
+//! Everything that crosses the D2A zenoh bus: validated ids, key expressions, message types and the one codec.
+//!
+//! Processes never format a key or call bincode themselves: they go through [`keys::RunKeys`] and
+//! [`codec`], so a message that arrives is always size-checked, version-checked and fully consumed.
+
+pub mod bus;
+pub mod codec;
+pub mod ids;
+pub mod keys;
+pub mod messages;
+pub mod process;
+
+pub use bus::{decode_sample, open_client, open_router, publish, BusError};
+pub use codec::{decode, decode_to_json, encode, DecodeError, WireMessage, MAX_MESSAGE_BYTES, SCHEMA_VERSION};
+pub use ids::{ActionId, IdError, InstanceId, ParticipantName, Role, RunId};
+pub use keys::RunKeys;
+pub use messages::*;

@@ -1,0 +1,14 @@
+//! Message types, one module per direction of travel. Every field is documented because the wire is the
+//! contract between processes that may be built from different commits.
+
+mod broadcast;
+mod common;
+mod replies;
+mod to_agent;
+mod to_gm;
+
+pub use broadcast::{AgentState, EventEntry, StepEvents};
+pub use common::{DesireReading, DesireReport, Outcome, PurposeUsage};
+pub use replies::{HistoryEntry, HistoryReply, JoinReply, JoinRequest, MemberStatus, NpcProfile, StatusReply};
+pub use to_agent::Turn;
+pub use to_gm::Action;

@@ -1,0 +1,23 @@
+//! Agent -> GM (`d2a/<run>/act/<agent>`).
+
+use super::common::{DesireReport, PurposeUsage};
+use crate::ids::{ActionId, InstanceId};
+use serde::{Deserialize, Serialize};
+
+/// A participant's answer to its turn. The GM keys it by `id`, so a re-sent action is a no-op.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Action {
+    /// Run, participant and step this answers.
+    pub id: ActionId,
+    /// Which process incarnation sent it (diagnostics after restarts).
+    pub instance: InstanceId,
+    /// What the participant does for the step; empty for the closing turn.
+    pub text: String,
+    /// Desire state after settling the previous step's outcome: the record of step `id.step - 1`.
+    /// None for participants without desires, and on step 1.
+    pub settled: Option<DesireReport>,
+    /// Desire state the participant acted on in this step (after decay). None without desires.
+    pub acted_on: Option<DesireReport>,
+    /// Language-model use spent producing this answer, per purpose.
+    pub usage: Vec<PurposeUsage>,
+}

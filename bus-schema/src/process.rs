@@ -1,0 +1,45 @@
+//! How every process of the bus starts and stops: one log format, and one shutdown signal (Ctrl-C or
+//! SIGTERM) that is passed into the library's `run` so it can leave the bus cleanly.
+
+use tracing_subscriber::EnvFilter;
+
+/// Logs to stderr, filtered by `RUST_LOG` (default: info for this project, warnings for zenoh).
+pub fn init_tracing() {
+    let filter =
+        EnvFilter::try_from_default_env().unwrap_or_else(|_| EnvFilter::new("info,zenoh=warn,zenoh_transport=warn"));
+    let _ = tracing_subscriber::fmt().with_env_filter(filter).with_writer(std::io::stderr).try_init();
+}
+
+/// Resolves on the first Ctrl-C or SIGTERM.
+pub async fn shutdown_signal() {
+    #[cfg(unix)]
+    {
+        use tokio::signal::unix::{signal, SignalKind};
+        match signal(SignalKind::terminate()) {
+            Ok(mut term) => {
+                tokio::select! {
+                    _ = tokio::signal::ctrl_c() => {}
+                    _ = term.recv() => {}
+                }
+            }
+            Err(_) => {
+                let _ = tokio::signal::ctrl_c().await;
+            }
+        }
+    }
+    #[cfg(not(unix))]
+    {
+        let _ = tokio::signal::ctrl_c().await;
+    }
+}
+
+/// A fresh process-incarnation id (16 random hex digits), so a restarted process is told apart.
+pub fn new_instance_id() -> crate::InstanceId {
+    let mut bytes = [0u8; 8];
+    if getrandom::fill(&mut bytes).is_err() {
+        // No OS randomness: fall back on time and pid, still distinct across restarts.
+        let nanos = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_nanos());
+        bytes = ((nanos as u64) ^ (u64::from(std::process::id()) << 40)).to_le_bytes();
+    }
+    crate::InstanceId::new(format!("{:016x}", u64::from_le_bytes(bytes))).expect("hex digits are a valid id")
+}

@@ -1,0 +1,68 @@
+//! `d2a-gm`: the Game Master as its own process on the bus.
+
+use anyhow::Context;
+use bus_schema::RunId;
+use clap::Parser;
+use std::path::PathBuf;
+use std::process::ExitCode;
+use std::sync::Arc;
+use std::time::Duration;
+
+/// Runs the Game Master of one party.
+#[derive(Debug, Parser)]
+#[command(version)]
+struct Cli {
+    /// Router endpoint(s) to connect to.
+    #[arg(long, default_value = "tcp/127.0.0.1:7447")]
+    connect: Vec<String>,
+    /// Run id; the trace goes to OUT/RUN/trace.jsonl.
+    #[arg(long)]
+    run: RunId,
+    /// Scenario file.
+    #[arg(long)]
+    scenario: PathBuf,
+    /// Steps to simulate.
+    #[arg(long, default_value_t = 3)]
+    steps: u32,
+    /// Run seed (passed to the model for reproducible sampling).
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Directory of run outputs.
+    #[arg(long, default_value = "runs")]
+    out: PathBuf,
+    /// Milliseconds between re-sends of a turn whose action is not in yet.
+    #[arg(long, default_value_t = 2000)]
+    resend_ms: u64,
+    #[command(flatten)]
+    llm: llm::LlmArgs,
+}
+
+#[tokio::main(flavor = "multi_thread")]
+async fn main() -> ExitCode {
+    bus_schema::process::init_tracing();
+    match run(Cli::parse()).await {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            tracing::error!("{e:#}");
+            eprintln!("d2a-gm: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
+}
+
+async fn run(cli: Cli) -> anyhow::Result<()> {
+    anyhow::ensure!(cli.steps >= 1, "--steps must be at least 1");
+    let scenario = scenario::load(&cli.scenario)?;
+    let llm = cli.llm.build(cli.seed).context("setting up the language model")?;
+    let config = gamemaster::GmConfig {
+        run_dir: cli.out.join(cli.run.as_str()),
+        run: cli.run,
+        scenario: Arc::new(scenario),
+        steps: cli.steps,
+        connect: cli.connect,
+        resend_every: Duration::from_millis(cli.resend_ms.max(50)),
+    };
+    let summary = gamemaster::run(config, llm, bus_schema::process::shutdown_signal()).await?;
+    println!("{}", summary.trace.display());
+    Ok(())
+}

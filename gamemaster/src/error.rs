@@ -1,0 +1,40 @@
+//! Errors of the Game Master.
+
+use std::path::PathBuf;
+
+/// Why the GM stopped.
+#[derive(Debug, thiserror::Error)]
+pub enum GmError {
+    /// The bus could not be used.
+    #[error(transparent)]
+    Bus(#[from] bus_schema::BusError),
+    /// The language model gave no usable answer.
+    #[error(transparent)]
+    Llm(#[from] llm::LlmError),
+    /// Writing the run's files failed (a full disk, a read-only directory): the run stops rather than lose data.
+    #[error("cannot write {path}: {source}")]
+    Io {
+        /// The file.
+        path: PathBuf,
+        /// What the OS said.
+        source: std::io::Error,
+    },
+    /// Shutdown was requested before the run finished.
+    #[error("interrupted before the run finished")]
+    Interrupted,
+    /// A prompt template failed to render (a bug in a template file).
+    #[error("prompt template {name}: {message}")]
+    Template {
+        /// The template.
+        name: &'static str,
+        /// What minijinja said.
+        message: String,
+    },
+}
+
+impl GmError {
+    /// Wraps a zenoh failure.
+    pub(crate) fn zenoh(e: impl std::fmt::Display) -> Self {
+        Self::Bus(bus_schema::BusError::Zenoh(e.to_string()))
+    }
+}

@@ -1,0 +1,146 @@
+//! The run's trace: one JSON object per participant per step (`trace.jsonl`), appended and synced at
+//! every step boundary so a crash loses at most the step in progress.
+
+use crate::error::GmError;
+use bus_schema::{DesireReport, PurposeUsage};
+use serde::Serialize;
+use std::collections::BTreeMap;
+use std::fs::{File, OpenOptions};
+use std::io::Write;
+use std::path::{Path, PathBuf};
+
+/// Language-model use of one record, summed over purposes and per purpose.
+#[derive(Debug, Clone, Default, Serialize)]
+pub struct UsageSummary {
+    /// Calls made.
+    pub calls: u64,
+    /// Prompt tokens (or characters).
+    pub prompt_tokens: u64,
+    /// Completion tokens (or characters).
+    pub completion_tokens: u64,
+    /// Milliseconds waiting for the model.
+    pub millis: u64,
+    /// The same, per purpose.
+    pub by_purpose: BTreeMap<String, PurposeUsage>,
+}
+
+impl UsageSummary {
+    /// Sums per-purpose usage.
+    pub fn from_usage(usage: &[PurposeUsage]) -> Self {
+        let mut s = Self::default();
+        for u in usage {
+            s.calls += u.calls;
+            s.prompt_tokens += u.prompt_tokens;
+            s.completion_tokens += u.completion_tokens;
+            s.millis += u.millis;
+            s.by_purpose.insert(u.purpose.clone(), u.clone());
+        }
+        s
+    }
+}
+
+/// One line of `trace.jsonl`.
+#[derive(Debug, Clone, Serialize)]
+pub struct TraceRecord {
+    /// The run id.
+    pub run: String,
+    /// The step, 1-based.
+    pub step: u32,
+    /// The participant.
+    pub agent: String,
+    /// `d2a` or `npc`.
+    pub kind: String,
+    /// Simulated start, e.g. `09:00 AM`.
+    pub start: String,
+    /// Simulated end.
+    pub end: String,
+    /// What the participant did.
+    pub action: String,
+    /// The GM's resolution.
+    pub outcome: String,
+    /// The action could not be carried out.
+    pub failed: bool,
+    /// The participant missed the step.
+    pub absent: bool,
+    /// What the participant perceived of the others at the start of the step.
+    pub perceived: Vec<String>,
+    /// Desire values after the step's outcome was settled (desire-driven agents).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub desires: Option<BTreeMap<String, i32>>,
+    /// Expected desire values.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub expected: Option<BTreeMap<String, f64>>,
+    /// The paper's dissatisfaction of `desires`: sum of shortfalls, each in its bad direction.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub dissatisfaction: Option<f64>,
+    /// Shortfall per dimension.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub dissatisfaction_by_dimension: Option<BTreeMap<String, f64>>,
+    /// Desire values the action was chosen on (after the step's decay).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub desires_before: Option<BTreeMap<String, i32>>,
+    /// The descriptions the action was chosen on.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub descriptions: Option<BTreeMap<String, String>>,
+    /// Language-model use of this participant for this step.
+    pub llm: UsageSummary,
+}
+
+impl TraceRecord {
+    /// Fills the desire fields from the state after settling (`settled`) and the one acted on.
+    pub fn set_desires(&mut self, settled: Option<&DesireReport>, acted_on: Option<&DesireReport>) {
+        if let Some(r) = settled {
+            self.desires = Some(r.readings.iter().map(|d| (d.dimension.clone(), d.value)).collect());
+            self.expected = Some(r.readings.iter().map(|d| (d.dimension.clone(), d.expected)).collect());
+            self.dissatisfaction = Some(r.dissatisfaction);
+            self.dissatisfaction_by_dimension = Some(
+                r.readings
+                    .iter()
+                    .map(|d| {
+                        let v = f64::from(d.value);
+                        let gap = if d.lower_is_better { v - d.expected } else { d.expected - v };
+                        (d.dimension.clone(), gap.max(0.0))
+                    })
+                    .collect(),
+            );
+        }
+        if let Some(r) = acted_on {
+            self.desires_before = Some(r.readings.iter().map(|d| (d.dimension.clone(), d.value)).collect());
+            self.descriptions = Some(r.readings.iter().map(|d| (d.dimension.clone(), d.description.clone())).collect());
+        }
+    }
+}
+
+/// Appends records to `trace.jsonl`.
+pub struct TraceWriter {
+    path: PathBuf,
+    file: File,
+}
+
+impl TraceWriter {
+    /// Creates (or appends to) `dir/trace.jsonl`.
+    pub fn open(dir: &Path) -> Result<Self, GmError> {
+        let path = dir.join("trace.jsonl");
+        let io = |source| GmError::Io { path: path.clone(), source };
+        std::fs::create_dir_all(dir).map_err(io)?;
+        let file = OpenOptions::new().create(true).append(true).open(&path).map_err(io)?;
+        Ok(Self { path, file })
+    }
+
+    /// Where the trace is.
+    pub fn path(&self) -> &Path {
+        &self.path
+    }
+
+    /// Writes the records of one step and syncs them to disk.
+    pub fn append(&mut self, records: &[TraceRecord]) -> Result<(), GmError> {
+        let mut buf = Vec::new();
+        for r in records {
+            serde_json::to_writer(&mut buf, r).expect("trace records always serialise");
+            buf.push(b'\n');
+        }
+        let io = |source| GmError::Io { path: self.path.clone(), source };
+        self.file.write_all(&buf).map_err(io)?;
+        self.file.sync_data().map_err(io)
+    }
+}

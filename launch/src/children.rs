@@ -1,0 +1,64 @@
+//! Starting the GM and participant binaries as child processes, each logging to its own file.
+
+use anyhow::{bail, Context};
+use std::path::{Path, PathBuf};
+use std::process::Stdio;
+use tokio::process::{Child, Command};
+
+/// Where the sibling binaries are: `$D2A_BIN_DIR`, else the directory of the running `d2a`.
+pub fn bin_dir() -> anyhow::Result<PathBuf> {
+    if let Some(dir) = std::env::var_os("D2A_BIN_DIR") {
+        return Ok(PathBuf::from(dir));
+    }
+    let exe = std::env::current_exe().context("locating the d2a binary")?;
+    Ok(exe.parent().context("the d2a binary has no directory")?.to_owned())
+}
+
+/// A started child process.
+pub struct Participant {
+    /// `gm` or the participant's name.
+    pub label: String,
+    /// The process.
+    pub child: Child,
+    /// Its log file.
+    pub log: PathBuf,
+}
+
+/// Starts `binary` with `args`, stdout and stderr appended to `log`.
+pub fn spawn(label: &str, binary: &str, args: &[String], log: &Path) -> anyhow::Result<Participant> {
+    let path = bin_dir()?.join(binary);
+    if !path.exists() {
+        bail!("{} not found; build the workspace first (cargo build) or set D2A_BIN_DIR", path.display());
+    }
+    let file = std::fs::OpenOptions::new()
+        .create(true)
+        .append(true)
+        .open(log)
+        .with_context(|| format!("opening {}", log.display()))?;
+    let child = Command::new(&path)
+        .args(args)
+        .stdin(Stdio::null())
+        .stdout(file.try_clone()?)
+        .stderr(file)
+        .kill_on_drop(true)
+        .spawn()
+        .with_context(|| format!("starting {}", path.display()))?;
+    Ok(Participant { label: label.to_owned(), child, log: log.to_owned() })
+}
+
+/// The last lines of a log, to show with a failure.
+pub fn tail(log: &Path, lines: usize) -> String {
+    let text = std::fs::read_to_string(log).unwrap_or_default();
+    let all: Vec<&str> = text.lines().collect();
+    all[all.len().saturating_sub(lines)..].join("\n")
+}
+
+/// Asks a child to stop (SIGTERM), so it can leave the bus cleanly.
+pub fn terminate(child: &Child) {
+    if let Some(pid) = child.id() {
+        // SAFETY: kill(2) on a pid we spawned, with a valid signal number, touches no memory of ours.
+        unsafe {
+            libc::kill(pid as libc::pid_t, libc::SIGTERM);
+        }
+    }
+}

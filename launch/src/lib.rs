@@ -1,0 +1,37 @@
+//! The `d2a` command's library: running a party as separate processes, tapping the bus, validating
+//! scenario files and opening a router. It links neither the GM nor the agents: it starts their binaries.
+
+pub mod children;
+pub mod progress;
+pub mod run;
+pub mod tap;
+
+/// The ordinary router endpoint.
+pub const DEFAULT_ENDPOINT: &str = "tcp/127.0.0.1:7447";
+
+/// Validates a scenario file and summarises it, or says which key is wrong.
+pub fn validate(path: &std::path::Path) -> Result<String, scenario::ScenarioError> {
+    let s = scenario::load(path)?;
+    Ok(format!(
+        "{}: ok ({} participants, {} desire dimensions, {} facilities, {}-minute steps from {})",
+        path.display(),
+        s.participants.len(),
+        s.dimensions.len(),
+        s.facilities.len(),
+        s.step_minutes,
+        s.start
+    ))
+}
+
+/// Runs a router until `shutdown`, for parties whose participants are started by hand or on other hosts.
+pub async fn router(
+    listen: Vec<String>,
+    connect: Vec<String>,
+    shutdown: impl std::future::Future<Output = ()>,
+) -> anyhow::Result<()> {
+    let session = bus_schema::open_router(&listen, &connect).await?;
+    eprintln!("router listening at {}", listen.join(", "));
+    shutdown.await;
+    let _ = session.close().await;
+    Ok(())
+}

@@ -1,0 +1,148 @@
+//! `d2a`: run a party of separate processes, tap a run, validate a scenario, open a router.
+
+use bus_schema::RunId;
+use clap::{Parser, Subcommand};
+use launch::DEFAULT_ENDPOINT;
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+#[derive(Debug, Parser)]
+#[command(version, about = "Desire-driven agents on a zenoh bus")]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+enum Command {
+    /// Run a scenario: a router, the GM and one process per participant.
+    Run(RunArgs),
+    /// Print every message of a live run as JSON lines.
+    Tap {
+        /// Router endpoint.
+        #[arg(long, default_value = DEFAULT_ENDPOINT)]
+        connect: String,
+        /// Only this run.
+        #[arg(long)]
+        run: Option<RunId>,
+        /// Key expression below the run (`event`, `state/*`, `act/Alice`), or a full one (`d2a/**`).
+        keyexpr: Option<String>,
+        /// Exit once the GM announces the end of the run.
+        #[arg(long)]
+        until_finished: bool,
+    },
+    /// Check a scenario file; errors name the offending key.
+    Validate {
+        /// The scenario file.
+        file: PathBuf,
+    },
+    /// Run a zenoh router, for participants started by hand or on other hosts.
+    Router {
+        /// Where to listen.
+        #[arg(long, default_value = DEFAULT_ENDPOINT)]
+        listen: Vec<String>,
+        /// Other routers to link to.
+        #[arg(long)]
+        connect: Vec<String>,
+    },
+}
+
+#[derive(Debug, clap::Args)]
+struct RunArgs {
+    /// The scenario file, e.g. scenarios/outdoor-party.toml.
+    scenario: PathBuf,
+    /// Steps to simulate.
+    #[arg(long, default_value_t = 3)]
+    steps: u32,
+    /// Run seed (random when not given; printed and kept in meta.json).
+    #[arg(long)]
+    seed: Option<u64>,
+    /// Run id (made up when not given).
+    #[arg(long)]
+    run_id: Option<RunId>,
+    /// Directory of run outputs.
+    #[arg(long, default_value = "runs")]
+    out: PathBuf,
+    /// Where the run's router listens.
+    #[arg(long, default_value = DEFAULT_ENDPOINT)]
+    listen: String,
+    /// Join this router instead of opening one.
+    #[arg(long)]
+    connect: Option<String>,
+    /// Model backend: embedded (no server), openai (any OpenAI-compatible server), ollama.
+    #[arg(long, default_value = "embedded")]
+    llm: String,
+    /// Server URL (openai: ending in /v1; ollama: the server root).
+    #[arg(long)]
+    base_url: Option<String>,
+    /// Model name as the server knows it.
+    #[arg(long)]
+    model: Option<String>,
+    /// Sampling temperature (0 = greedy).
+    #[arg(long)]
+    temperature: Option<f32>,
+    /// Seconds to wait for one model answer.
+    #[arg(long)]
+    llm_timeout_secs: Option<u64>,
+    /// Completion cache directory (default: OUT/cache, shared by runs).
+    #[arg(long)]
+    cache_dir: Option<PathBuf>,
+    /// Answer only from the completion cache; a miss is an error.
+    #[arg(long)]
+    replay: bool,
+}
+
+impl RunArgs {
+    fn llm_args(&self) -> Vec<String> {
+        let mut args = vec!["--llm".to_owned(), self.llm.clone()];
+        let mut opt = |flag: &str, value: Option<String>| {
+            if let Some(v) = value {
+                args.push(flag.to_owned());
+                args.push(v);
+            }
+        };
+        opt("--base-url", self.base_url.clone());
+        opt("--model", self.model.clone());
+        opt("--temperature", self.temperature.map(|t| t.to_string()));
+        opt("--llm-timeout-secs", self.llm_timeout_secs.map(|t| t.to_string()));
+        let cache = self.cache_dir.clone().unwrap_or_else(|| self.out.join("cache"));
+        opt("--cache-dir", Some(cache.display().to_string()));
+        if self.replay {
+            args.push("--replay".into());
+        }
+        args
+    }
+}
+
+#[tokio::main(flavor = "multi_thread")]
+async fn main() -> ExitCode {
+    bus_schema::process::init_tracing();
+    let shutdown = bus_schema::process::shutdown_signal();
+    let result = match Cli::parse().command {
+        Command::Run(args) => {
+            let options = launch::run::RunOptions {
+                llm_args: args.llm_args(),
+                scenario: args.scenario,
+                steps: args.steps,
+                seed: args.seed,
+                run_id: args.run_id,
+                out: args.out,
+                listen: args.listen,
+                connect: args.connect,
+            };
+            launch::run::run_party(options, shutdown).await.map(|trace| println!("{}", trace.display()))
+        }
+        Command::Tap { connect, run, keyexpr, until_finished } => {
+            launch::tap::tap(launch::tap::TapOptions { connect, run, keyexpr, until_finished }, shutdown).await
+        }
+        Command::Validate { file } => launch::validate(&file).map(|summary| println!("{summary}")).map_err(Into::into),
+        Command::Router { listen, connect } => launch::router(listen, connect, shutdown).await,
+    };
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("d2a: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
+}

@@ -1,0 +1,65 @@
+//! A persistent completion cache keyed by content, so reruns are free and restarted processes re-derive
+//! the same decisions. One file per entry, written atomically, so several processes can share a directory.
+
+use crate::backend::RawCompletion;
+use crate::request::ChatRequest;
+use sha2::{Digest, Sha256};
+use std::path::{Path, PathBuf};
+
+/// A directory of cached completions.
+#[derive(Debug, Clone)]
+pub struct CompletionCache {
+    dir: PathBuf,
+}
+
+impl CompletionCache {
+    /// A cache rooted at `dir` (created on first write).
+    pub fn new(dir: impl Into<PathBuf>) -> Self {
+        Self { dir: dir.into() }
+    }
+
+    /// The key of a request to a backend: backend id, messages, schema, sampling parameters and seed.
+    pub fn key(backend_id: &str, request: &ChatRequest) -> String {
+        let material = serde_json::json!({
+            "backend": backend_id,
+            "messages": request.messages,
+            "schema": request.schema,
+            "max_tokens": request.max_tokens,
+            "temperature": request.temperature,
+            "seed": request.seed,
+        });
+        hex::encode(Sha256::digest(material.to_string().as_bytes()))
+    }
+
+    fn path(&self, key: &str) -> PathBuf {
+        self.dir.join(&key[..2]).join(format!("{key}.json"))
+    }
+
+    /// The cached completion, if any. An unreadable entry counts as a miss (and is logged), never trusted.
+    pub fn get(&self, key: &str) -> Option<RawCompletion> {
+        let path = self.path(key);
+        let bytes = std::fs::read(&path).ok()?;
+        match serde_json::from_slice(&bytes) {
+            Ok(c) => Some(c),
+            Err(e) => {
+                tracing::warn!(path = %path.display(), error = %e, "ignoring a corrupt cache entry");
+                None
+            }
+        }
+    }
+
+    /// Stores a completion; failure to write is logged, not fatal (the answer is still used).
+    pub fn put(&self, key: &str, completion: &RawCompletion) {
+        if let Err(e) = write_atomically(&self.path(key), &serde_json::to_vec(completion).unwrap_or_default()) {
+            tracing::warn!(dir = %self.dir.display(), error = %e, "could not write to the completion cache");
+        }
+    }
+}
+
+fn write_atomically(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
+    let dir = path.parent().expect("cache paths have a parent");
+    std::fs::create_dir_all(dir)?;
+    let tmp = dir.join(format!(".{}.{}.tmp", std::process::id(), rand::random::<u64>()));
+    std::fs::write(&tmp, bytes)?;
+    std::fs::rename(&tmp, path)
+}

@@ -1,0 +1,224 @@
+//! The client every caller uses: retries, timeouts, concurrency limit, parsing, re-ask, accounting, cache.
+
+use crate::backend::{Backend, BackendError, RawCompletion};
+use crate::cache::CompletionCache;
+use crate::error::LlmError;
+use crate::parse::extract_json;
+use crate::request::{ChatMessage, ChatRequest, Purpose, Schema};
+use crate::usage::Accounting;
+use backon::{ExponentialBuilder, Retryable};
+use bus_schema::PurposeUsage;
+use serde::de::DeserializeOwned;
+use std::sync::atomic::{AtomicU32, Ordering};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+use tokio::sync::Semaphore;
+
+/// How a client behaves; built from the command line by [`crate::LlmArgs`].
+#[derive(Debug, Clone)]
+pub struct ClientOptions {
+    /// Longest wait for one attempt.
+    pub timeout: Duration,
+    /// Retries after the first attempt, for transient failures only.
+    pub max_retries: usize,
+    /// Calls in flight at once to this backend.
+    pub concurrency: usize,
+    /// Sampling temperature; 0 is greedy.
+    pub temperature: f32,
+    /// Sampling seed passed to the backend.
+    pub seed: Option<u64>,
+    /// Where completions are cached, if anywhere.
+    pub cache: Option<CompletionCache>,
+    /// Use only the cache; a miss is an error.
+    pub replay: bool,
+    /// Smallest backoff between retries (tests shorten it).
+    pub min_backoff: Duration,
+}
+
+impl Default for ClientOptions {
+    fn default() -> Self {
+        Self {
+            timeout: Duration::from_secs(180),
+            max_retries: 4,
+            concurrency: 4,
+            temperature: 0.0,
+            seed: None,
+            cache: None,
+            replay: false,
+            min_backoff: Duration::from_millis(250),
+        }
+    }
+}
+
+/// A language model with the robustness every caller needs. Cheap to clone; clones share limits and totals.
+#[derive(Clone)]
+pub struct LlmClient {
+    backend: Arc<dyn Backend>,
+    options: Arc<ClientOptions>,
+    limit: Arc<Semaphore>,
+    accounting: Arc<Accounting>,
+}
+
+impl LlmClient {
+    /// Wraps a backend.
+    pub fn new(backend: Arc<dyn Backend>, options: ClientOptions) -> Self {
+        let limit = Arc::new(Semaphore::new(options.concurrency.max(1)));
+        Self { backend, options: Arc::new(options), limit, accounting: Arc::default() }
+    }
+
+    /// The backend's id (for logs and run metadata).
+    pub fn backend_id(&self) -> String {
+        self.backend.id()
+    }
+
+    /// Usage totals since the client was made.
+    pub fn usage(&self) -> Vec<PurposeUsage> {
+        self.accounting.snapshot()
+    }
+
+    /// A prose answer.
+    pub async fn text(
+        &self,
+        purpose: Purpose,
+        messages: Vec<ChatMessage>,
+        max_tokens: u32,
+    ) -> Result<String, LlmError> {
+        let request = self.request(purpose, messages, None, max_tokens);
+        Ok(self.complete(&request).await?.text.trim().to_owned())
+    }
+
+    /// A structured answer following `schema`, parsed into `T`.
+    pub async fn json<T: DeserializeOwned>(
+        &self,
+        purpose: Purpose,
+        messages: Vec<ChatMessage>,
+        schema: &Schema,
+        max_tokens: u32,
+    ) -> Result<T, LlmError> {
+        self.json_checked(purpose, messages, schema, max_tokens, |_: &T| Ok(())).await
+    }
+
+    /// A structured answer that must also pass `check` (rules a schema cannot say, e.g. "not empty").
+    ///
+    /// Parsing is strict first (the whole answer is the JSON), then lenient (the first JSON object in the
+    /// text, for servers that ignore the schema). A failing answer is re-asked once with the reason.
+    pub async fn json_checked<T: DeserializeOwned>(
+        &self,
+        purpose: Purpose,
+        messages: Vec<ChatMessage>,
+        schema: &Schema,
+        max_tokens: u32,
+        check: impl Fn(&T) -> Result<(), String>,
+    ) -> Result<T, LlmError> {
+        let mut request = self.request(purpose, messages, Some(schema.clone()), max_tokens);
+        let mut last = (String::new(), String::new());
+        for attempt in 0..2 {
+            let answer = self.complete(&request).await?;
+            match parse_answer(&answer.text, &check) {
+                Ok(value) => return Ok(value),
+                Err(reason) => {
+                    tracing::warn!(purpose = purpose.as_str(), attempt, %reason, "answer not in the requested format");
+                    if attempt == 0 {
+                        request.messages.push(ChatMessage::assistant(answer.text.clone()));
+                        request.messages.push(ChatMessage::user(format!(
+                            "That answer could not be used: {reason}. Reply again with only a JSON object that \
+                             follows the schema {}.",
+                            schema.schema
+                        )));
+                    }
+                    last = (reason, answer.text);
+                }
+            }
+        }
+        Err(LlmError::Malformed { purpose: purpose.as_str(), reason: last.0, answer: last.1 })
+    }
+
+    fn request(
+        &self,
+        purpose: Purpose,
+        messages: Vec<ChatMessage>,
+        schema: Option<Schema>,
+        max_tokens: u32,
+    ) -> ChatRequest {
+        ChatRequest {
+            purpose,
+            messages,
+            schema,
+            max_tokens,
+            temperature: self.options.temperature,
+            seed: self.options.seed,
+        }
+    }
+
+    /// One completion: from the cache if there, else from the backend with retries.
+    async fn complete(&self, request: &ChatRequest) -> Result<RawCompletion, LlmError> {
+        let purpose = request.purpose.as_str();
+        let key = self.options.cache.as_ref().map(|_| CompletionCache::key(&self.backend.id(), request));
+        if let (Some(cache), Some(key)) = (&self.options.cache, &key) {
+            if let Some(hit) = cache.get(key) {
+                return Ok(hit);
+            }
+            if self.options.replay {
+                return Err(LlmError::ReplayMiss { purpose, key: key.clone() });
+            }
+        } else if self.options.replay {
+            return Err(LlmError::Setup("--replay needs a completion cache directory".into()));
+        }
+
+        let attempts = AtomicU32::new(0);
+        let attempt = || async {
+            attempts.fetch_add(1, Ordering::Relaxed);
+            let _permit = self.limit.acquire().await.expect("the semaphore is never closed");
+            let started = Instant::now();
+            let result = match tokio::time::timeout(self.options.timeout, self.backend.chat(request)).await {
+                Ok(result) => result,
+                Err(_) => Err(BackendError::Transient(format!("no answer within {:?}", self.options.timeout))),
+            };
+            let millis = started.elapsed().as_millis() as u64;
+            let prompt_chars: usize = request.messages.iter().map(|m| m.content.len()).sum();
+            match &result {
+                Ok(c) => self.accounting.record(
+                    purpose,
+                    c.prompt_tokens.unwrap_or(prompt_chars as u64),
+                    c.completion_tokens.unwrap_or(c.text.len() as u64),
+                    millis,
+                ),
+                Err(_) => self.accounting.record(purpose, 0, 0, millis),
+            }
+            result
+        };
+        let backoff = ExponentialBuilder::default()
+            .with_min_delay(self.options.min_backoff)
+            .with_max_delay(Duration::from_secs(10))
+            .with_max_times(self.options.max_retries)
+            .with_jitter();
+        let completion = attempt
+            .retry(backoff)
+            .when(BackendError::is_transient)
+            .notify(|e, wait| tracing::warn!(purpose, error = %e, ?wait, "model call failed; retrying"))
+            .await
+            .map_err(|e| LlmError::Backend {
+                purpose,
+                backend: self.backend.id(),
+                attempts: attempts.load(Ordering::Relaxed),
+                message: e.to_string(),
+            })?;
+        if let (Some(cache), Some(key)) = (&self.options.cache, &key) {
+            cache.put(key, &completion);
+        }
+        Ok(completion)
+    }
+}
+
+fn parse_answer<T: DeserializeOwned>(text: &str, check: &impl Fn(&T) -> Result<(), String>) -> Result<T, String> {
+    let strict = serde_json::from_str::<T>(text.trim()).map_err(|e| e.to_string());
+    let value = match strict {
+        Ok(v) => v,
+        Err(strict_err) => {
+            let json = extract_json(text).ok_or_else(|| format!("no JSON object found ({strict_err})"))?;
+            serde_json::from_value::<T>(json).map_err(|e| e.to_string())?
+        }
+    };
+    check(&value)?;
+    Ok(value)
+}

@@ -1,0 +1,96 @@
+//! Command-line options for the model, shared by every process that calls one.
+
+use crate::cache::CompletionCache;
+use crate::client::{ClientOptions, LlmClient};
+use crate::embedded::EmbeddedBackend;
+use crate::error::LlmError;
+use crate::ollama::OllamaBackend;
+use crate::openai::OpenAiBackend;
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::time::Duration;
+
+/// Which backend answers.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum BackendKind {
+    /// SmolLM2-135M-Instruct in this process; no server needed.
+    Embedded,
+    /// Any OpenAI-compatible chat-completions server (vLLM, llama.cpp server, LM Studio, hosted APIs).
+    Openai,
+    /// Ollama's native API.
+    Ollama,
+}
+
+/// The model options of `d2a-gm` and `d2a-agent` (and, passed through, of `d2a run`).
+#[derive(Debug, Clone, clap::Args)]
+pub struct LlmArgs {
+    /// Which backend answers.
+    #[arg(long = "llm", value_enum, default_value = "embedded")]
+    pub backend: BackendKind,
+    /// Server URL: for openai the base ending in /v1, for ollama the server root.
+    #[arg(long)]
+    pub base_url: Option<String>,
+    /// Model name as the server knows it.
+    #[arg(long)]
+    pub model: Option<String>,
+    /// Environment variable holding the API key sent as a bearer token (if set).
+    #[arg(long, default_value = "OPENAI_API_KEY")]
+    pub api_key_env: String,
+    /// Seconds to wait for one model answer.
+    #[arg(long, default_value_t = 300)]
+    pub llm_timeout_secs: u64,
+    /// Retries of a failed call (429, 5xx, timeouts, connection errors).
+    #[arg(long, default_value_t = 4)]
+    pub llm_retries: usize,
+    /// Model calls in flight at once from this process.
+    #[arg(long, default_value_t = 4)]
+    pub llm_concurrency: usize,
+    /// Sampling temperature; 0 is greedy.
+    #[arg(long, default_value_t = 0.0)]
+    pub temperature: f32,
+    /// Directory of the persistent completion cache.
+    #[arg(long)]
+    pub cache_dir: Option<PathBuf>,
+    /// Answer only from the cache; a miss is an error.
+    #[arg(long)]
+    pub replay: bool,
+    /// Where the embedded model lives (default: $D2A_MODEL_DIR, else ./models).
+    #[arg(long, env = "D2A_MODEL_DIR")]
+    pub model_dir: Option<PathBuf>,
+}
+
+impl LlmArgs {
+    /// Builds the client these options describe; `seed` makes sampling reproducible.
+    pub fn build(&self, seed: u64) -> Result<LlmClient, LlmError> {
+        let api_key = std::env::var(&self.api_key_env).ok().filter(|k| !k.is_empty());
+        let timeout = Duration::from_secs(self.llm_timeout_secs);
+        let backend: Arc<dyn crate::Backend> = match self.backend {
+            BackendKind::Openai => Arc::new(OpenAiBackend::new(
+                self.base_url.as_deref().unwrap_or("http://127.0.0.1:8080/v1"),
+                self.model.as_deref().unwrap_or("default"),
+                api_key,
+                timeout,
+            )?),
+            BackendKind::Ollama => Arc::new(OllamaBackend::new(
+                self.base_url.as_deref().unwrap_or("http://127.0.0.1:11434"),
+                self.model.as_deref().unwrap_or("smollm2:135m"),
+                timeout,
+            )?),
+            BackendKind::Embedded => {
+                let dir = self.model_dir.clone().unwrap_or_else(|| PathBuf::from("models"));
+                Arc::new(EmbeddedBackend::load(&dir)?)
+            }
+        };
+        let options = ClientOptions {
+            timeout,
+            max_retries: self.llm_retries,
+            concurrency: self.llm_concurrency,
+            temperature: self.temperature,
+            seed: Some(seed),
+            cache: self.cache_dir.clone().map(CompletionCache::new),
+            replay: self.replay,
+            ..ClientOptions::default()
+        };
+        Ok(LlmClient::new(backend, options))
+    }
+}

@@ -1,0 +1,28 @@
+//! The language-model layer shared by the Game Master and the agents.
+//!
+//! [`LlmClient`] is what callers use: it adds to any [`Backend`] a per-call purpose label, a timeout,
+//! bounded retries with backoff and jitter, a concurrency limit, strict-then-lenient parsing of structured
+//! answers with one re-ask, per-purpose accounting, and a persistent content-keyed cache.
+
+mod backend;
+mod cache;
+pub mod client;
+mod config;
+pub mod embedded;
+mod error;
+mod ollama;
+mod openai;
+mod parse;
+mod request;
+mod usage;
+
+pub use backend::{Backend, BackendError, RawCompletion};
+pub use cache::CompletionCache;
+pub use client::LlmClient;
+pub use config::{BackendKind, LlmArgs};
+pub use error::LlmError;
+pub use ollama::OllamaBackend;
+pub use openai::OpenAiBackend;
+pub use parse::extract_json;
+pub use request::{ChatMessage, ChatRequest, Purpose, Role, Schema};
+pub use usage::{usage_delta, Accounting};

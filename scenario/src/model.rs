@@ -1,0 +1,193 @@
+//! The shape of a scenario file. Unknown keys are refused everywhere, so a typo is an error, not a default.
+
+use crate::clock::ClockTime;
+use bus_schema::ParticipantName;
+use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
+
+/// A whole scenario: the world, its desire dimensions and its participants.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Scenario {
+    /// Short name, used in run ids and reports.
+    pub name: String,
+    /// One line for humans.
+    #[serde(default)]
+    pub title: String,
+    /// The world as the GM narrates it.
+    pub environment: String,
+    /// Everything participants can use; the GM refuses actions that need anything else.
+    pub facilities: Vec<String>,
+    /// Simulated time of the first step.
+    pub start: ClockTime,
+    /// Simulated minutes per step (the paper: 20).
+    pub step_minutes: u32,
+    /// Options of the desire-driven agents.
+    #[serde(default)]
+    pub d2a: D2aOptions,
+    /// The desire dimensions of this scenario, in the order they are shown.
+    pub dimensions: Vec<Dimension>,
+    /// Everyone at the start of the run.
+    pub participants: Vec<Participant>,
+}
+
+impl Scenario {
+    /// The participant of that name.
+    pub fn participant(&self, name: &str) -> Option<&Participant> {
+        self.participants.iter().find(|p| p.name.as_str() == name)
+    }
+}
+
+/// How the desire-driven agents think (the paper's section 4 and its ablations).
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct D2aOptions {
+    /// The goal given to desire-driven agents.
+    pub goal: String,
+    /// Planner width N: candidate activities proposed per step.
+    pub width: u32,
+    /// How desire values are put into words.
+    pub description: DescriptionMode,
+    /// Extra attempts after a value update is judged unreasonable.
+    pub value_update_retries: u32,
+}
+
+impl Default for D2aOptions {
+    fn default() -> Self {
+        Self {
+            goal: "Choose proper activities to satisfy your desires in every dimension, using only what the \
+                   environment provides."
+                .into(),
+            width: 3,
+            description: DescriptionMode::Llm,
+            value_update_retries: 1,
+        }
+    }
+}
+
+/// How numerical desire values reach the planner's prompts.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum DescriptionMode {
+    /// The language model turns each value into a state sentence (the paper's method).
+    Llm,
+    /// A fixed sentence per value band, from the dimension's anchor text (no model call).
+    Table,
+    /// Numbers only (the paper's "no qualitative description" ablation).
+    Numbers,
+}
+
+/// One desire dimension.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Dimension {
+    /// Name as used in prompts and traces, e.g. `social connectivity`.
+    pub name: String,
+    /// The character trait that sets its expected value and decay, e.g. `sociable`.
+    #[serde(rename = "trait")]
+    pub trait_word: String,
+    /// True where lower is better (hunger, thirst, sleepiness).
+    #[serde(default)]
+    pub lower_is_better: bool,
+    /// How the expected value follows from the trait degree.
+    pub expected: ExpectedRule,
+    /// What 0 and 10 mean (the paper's value description), the anchor of every state sentence.
+    pub description: String,
+}
+
+/// The paper's expected-value table (appendix "Algorithm to calculate expected value").
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum ExpectedRule {
+    /// `3 - degree` (hunger, thirst).
+    ThreeMinusDegree,
+    /// `7 + degree` (every other dimension).
+    SevenPlusDegree,
+    /// A fixed value (sleepiness 3, passion 8).
+    Fixed(f64),
+}
+
+impl ExpectedRule {
+    /// The expected value for a trait of this degree.
+    pub fn expected(self, degree: Degree) -> f64 {
+        match self {
+            Self::ThreeMinusDegree => 3.0 - degree.per_hour(),
+            Self::SevenPlusDegree => 7.0 + degree.per_hour(),
+            Self::Fixed(v) => v,
+        }
+    }
+}
+
+/// Adverb of degree of a trait; also the decay rate per hour.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Degree {
+    /// 2.0 per hour.
+    Extremely,
+    /// 1.5 per hour.
+    Quite,
+    /// 1.0 per hour.
+    Moderately,
+    /// 0.5 per hour.
+    Slightly,
+}
+
+impl Degree {
+    /// Every degree, for seeded draws.
+    pub const ALL: [Degree; 4] = [Degree::Extremely, Degree::Quite, Degree::Moderately, Degree::Slightly];
+
+    /// The paper's degree value: decay steps per hour.
+    pub fn per_hour(self) -> f64 {
+        match self {
+            Self::Extremely => 2.0,
+            Self::Quite => 1.5,
+            Self::Moderately => 1.0,
+            Self::Slightly => 0.5,
+        }
+    }
+
+    /// The adverb as written in prompts.
+    pub fn word(self) -> &'static str {
+        match self {
+            Self::Extremely => "extremely",
+            Self::Quite => "quite",
+            Self::Moderately => "moderately",
+            Self::Slightly => "slightly",
+        }
+    }
+}
+
+/// What drives a participant.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum AgentKind {
+    /// Desire-driven autonomous agent (value system + desire-driven planner).
+    D2a,
+    /// Background agent acting in character from goal, profile and backstory.
+    Npc,
+}
+
+/// One participant of the scenario (also the whole content of an NPC file).
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Participant {
+    /// Name, also its key-expression id.
+    pub name: ParticipantName,
+    /// What drives it.
+    pub kind: AgentKind,
+    /// Who it is.
+    #[serde(default)]
+    pub profile: String,
+    /// What it wants (NPCs; a D2A agent gets the scenario's D2A goal).
+    #[serde(default)]
+    pub goal: String,
+    /// Dated memories that shape the character.
+    #[serde(default)]
+    pub backstory: Vec<String>,
+    /// Degree of each dimension's trait; dimensions left out are drawn from the run seed.
+    #[serde(default)]
+    pub traits: BTreeMap<String, Degree>,
+    /// Initial value of each dimension; dimensions left out are drawn from the run seed in 0..=10.
+    #[serde(default)]
+    pub initial: BTreeMap<String, i32>,
+}

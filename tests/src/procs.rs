@@ -1,0 +1,72 @@
+//! Finding the workspace's binaries and a free loopback port; spawning and reading child processes.
+
+use std::io::{BufRead, BufReader};
+use std::net::TcpListener;
+use std::path::PathBuf;
+use std::process::{Child, ChildStderr, Command, Stdio};
+use std::sync::mpsc;
+
+/// The directory holding `d2a`, `d2a-gm` and `d2a-agent` (the target directory this test was built into).
+pub fn bin_dir() -> PathBuf {
+    let exe = std::env::current_exe().expect("test executable path");
+    let dir = exe.parent().and_then(|deps| deps.parent()).expect("target/<profile>/deps").to_owned();
+    for bin in ["d2a", "d2a-gm", "d2a-agent"] {
+        assert!(
+            dir.join(bin).exists(),
+            "{} is missing: run the suite with `cargo test --workspace`, which builds every binary",
+            dir.join(bin).display()
+        );
+    }
+    dir
+}
+
+/// The `d2a` binary.
+pub fn d2a() -> Command {
+    Command::new(bin_dir().join("d2a"))
+}
+
+/// A loopback TCP endpoint on a port that was free a moment ago.
+pub fn free_endpoint() -> String {
+    let port = TcpListener::bind("127.0.0.1:0").expect("bind").local_addr().expect("addr").port();
+    format!("tcp/127.0.0.1:{port}")
+}
+
+/// Lines of a child's stderr, forwarded through a channel so a test can wait for one.
+pub fn stderr_lines(stderr: ChildStderr) -> mpsc::Receiver<String> {
+    let (tx, rx) = mpsc::channel();
+    std::thread::spawn(move || {
+        for line in BufReader::new(stderr).lines().map_while(Result::ok) {
+            if tx.send(line).is_err() {
+                break;
+            }
+        }
+    });
+    rx
+}
+
+/// Waits until a line containing `needle` arrives (panics with what was seen if the stream ends first).
+pub fn wait_for_line(lines: &mpsc::Receiver<String>, needle: &str) -> String {
+    let mut seen = Vec::new();
+    for line in lines.iter() {
+        if line.contains(needle) {
+            return line;
+        }
+        seen.push(line);
+    }
+    panic!("stream ended before a line containing {needle:?}; saw:\n{}", seen.join("\n"));
+}
+
+/// Kills a child on drop, so a failing test leaves nothing running.
+pub struct KillOnDrop(pub Child);
+
+impl Drop for KillOnDrop {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+/// Spawns `command` with piped stdout and stderr.
+pub fn spawn_piped(mut command: Command) -> KillOnDrop {
+    KillOnDrop(command.stdout(Stdio::piped()).stderr(Stdio::piped()).spawn().expect("spawn"))
+}

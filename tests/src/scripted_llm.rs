@@ -1,0 +1,211 @@
+//! TEST DOUBLE: a scripted OpenAI-compatible chat-completions server on 127.0.0.1.
+//!
+//! It answers each request from the schema name the caller attached (`proposal`, `resolve`, ...) with a
+//! fixed, schema-valid answer, reading only what a real model would read: the prompt. A `Fault` queue lets
+//! tests make it fail (429, 500, hang, truncated body, schema-violating answer) before answering.
+
+use serde_json::{json, Value};
+use std::collections::VecDeque;
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::Duration;
+use wiremock::matchers::{method, path};
+use wiremock::{Mock, MockServer, Request, Respond, ResponseTemplate};
+
+/// A failure to inject for the next request.
+#[derive(Debug, Clone)]
+pub enum Fault {
+    /// Answer with this HTTP status and a short body.
+    Status(u16),
+    /// Hold the request this long before answering normally.
+    Hang(Duration),
+    /// Send a body cut off in the middle of its JSON.
+    Truncated,
+    /// Answer 200 with content that violates the schema.
+    BadContent,
+}
+
+/// One request as the double saw it.
+#[derive(Debug, Clone)]
+pub struct Seen {
+    /// The schema name, or empty for prose requests.
+    pub schema: String,
+    /// The request body.
+    pub body: Value,
+}
+
+#[derive(Default)]
+struct State {
+    faults: Mutex<VecDeque<Fault>>,
+    seen: Mutex<Vec<Seen>>,
+    served: AtomicUsize,
+}
+
+struct Script(Arc<State>);
+
+impl Respond for Script {
+    fn respond(&self, request: &Request) -> ResponseTemplate {
+        let body: Value = serde_json::from_slice(&request.body).unwrap_or(Value::Null);
+        let schema = body["response_format"]["json_schema"]["name"].as_str().unwrap_or("").to_owned();
+        self.0.seen.lock().unwrap().push(Seen { schema, body: body.clone() });
+        self.0.served.fetch_add(1, Ordering::SeqCst);
+        let fault = self.0.faults.lock().unwrap().pop_front();
+        let ok = || ResponseTemplate::new(200).set_body_json(completion(&answer(&body)));
+        match fault {
+            None => ok(),
+            Some(Fault::Status(code)) => {
+                ResponseTemplate::new(code).set_body_json(json!({"error": {"message": "scripted failure"}}))
+            }
+            Some(Fault::Hang(d)) => ok().set_delay(d),
+            Some(Fault::Truncated) => {
+                let full = completion(&answer(&body)).to_string();
+                ResponseTemplate::new(200).set_body_raw(full.as_bytes()[..full.len() / 2].to_vec(), "application/json")
+            }
+            Some(Fault::BadContent) => ResponseTemplate::new(200).set_body_json(completion("this is not json at all")),
+        }
+    }
+}
+
+/// The running double on 127.0.0.1. Dropping it stops the server.
+pub struct ScriptedLlm {
+    server: MockServer,
+    state: Arc<State>,
+    url: String,
+    // Declared last so it outlives the server it drives.
+    _runtime: tokio::runtime::Runtime,
+}
+
+impl ScriptedLlm {
+    /// Starts the double on a free loopback port.
+    pub fn start() -> Self {
+        let runtime =
+            tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build().expect("runtime");
+        let state = Arc::new(State::default());
+        let server = runtime.block_on(async {
+            let server = MockServer::start().await;
+            Mock::given(method("POST"))
+                .and(path("/v1/chat/completions"))
+                .respond_with(Script(state.clone()))
+                .mount(&server)
+                .await;
+            server
+        });
+        let url = format!("{}/v1", server.uri());
+        Self { server, state, url, _runtime: runtime }
+    }
+
+    /// The base URL to pass as `--base-url`.
+    pub fn url(&self) -> &str {
+        &self.url
+    }
+
+    /// Queues faults for the next requests, in order.
+    pub fn inject(&self, faults: impl IntoIterator<Item = Fault>) {
+        self.state.faults.lock().unwrap().extend(faults);
+    }
+
+    /// Requests served so far.
+    pub fn served(&self) -> usize {
+        self.state.served.load(Ordering::SeqCst)
+    }
+
+    /// Every request seen so far.
+    pub fn seen(&self) -> Vec<Seen> {
+        self.state.seen.lock().unwrap().clone()
+    }
+
+    /// The server's address (for tests that talk to it directly).
+    pub fn address(&self) -> std::net::SocketAddr {
+        *self.server.address()
+    }
+}
+
+fn completion(content: &str) -> Value {
+    json!({
+        "id": "scripted", "object": "chat.completion", "model": "scripted",
+        "choices": [{"index": 0, "message": {"role": "assistant", "content": content}, "finish_reason": "stop"}],
+        "usage": {"prompt_tokens": 11, "completion_tokens": 7, "total_tokens": 18},
+    })
+}
+
+fn message(body: &Value, role: &str) -> String {
+    body["messages"]
+        .as_array()
+        .and_then(|ms| ms.iter().find(|m| m["role"] == role))
+        .and_then(|m| m["content"].as_str())
+        .unwrap_or("")
+        .to_owned()
+}
+
+/// The text between `before` and the next `after` in `text`.
+fn between<'a>(text: &'a str, before: &str, after: &str) -> Option<&'a str> {
+    let start = text.find(before)? + before.len();
+    let rest = &text[start..];
+    Some(&rest[..rest.find(after)?])
+}
+
+/// Things the scripted participants sometimes want that the party does not have.
+const ABSENT_THINGS: [&str; 2] = ["swimming pool", "sports car"];
+
+fn answer(body: &Value) -> String {
+    let schema_name = body["response_format"]["json_schema"]["name"].as_str().unwrap_or("");
+    let schema = &body["response_format"]["json_schema"]["schema"];
+    let system = message(body, "system");
+    let user = message(body, "user");
+    match schema_name {
+        "proposal" => {
+            let n = schema["properties"]["activities"]["minItems"].as_u64().unwrap_or(3) as usize;
+            let pool = [
+                "Walk over to Charlie at the photo booths and ask him to take a picture together",
+                "Get a fresh orange juice at the juice bars",
+                "Join the networking lounge and introduce herself to the guests",
+                "Dance on the dance floor near the live music stage",
+                "Rest on a bean bag in the chill-out zone",
+            ];
+            json!({"activities": pool.iter().cycle().take(n).collect::<Vec<_>>()}).to_string()
+        }
+        "imagine" => {
+            let props = schema["properties"].as_object().cloned().unwrap_or_default();
+            let states: serde_json::Map<String, Value> =
+                props.keys().map(|k| (k.clone(), json!(format!("a little better in {k}")))).collect();
+            Value::Object(states).to_string()
+        }
+        "select" => json!({"choice": 1}).to_string(),
+        "value_update" => {
+            // Moves every value one step up the scale from the previous one shown in the prompt.
+            let previous: i64 = between(&user, "Before this step, ", ".")
+                .and_then(|s| s.rsplit(' ').next())
+                .and_then(|v| v.trim().parse().ok())
+                .unwrap_or(5);
+            let letter = (b'a' + (previous + 1).clamp(0, 10) as u8) as char;
+            json!({"reason": "the event touched this desire", "answer": letter.to_string()}).to_string()
+        }
+        "check" => json!({"answer": "a"}).to_string(),
+        "npc_act" => {
+            let name = between(&system, "You play ", " at").unwrap_or("Someone");
+            let action = if user.contains("turned to you") {
+                format!("{name} smiles and answers the guest who spoke to {name}, then keeps chatting")
+            } else if name == "Bob" && !user.contains("[09:00 AM]") {
+                format!("{name} goes for a swim in the swimming pool")
+            } else {
+                format!("{name} greets the guests in the networking lounge")
+            };
+            json!({"action": action}).to_string()
+        }
+        "resolve" => {
+            let agent = between(&user, "Resolve what ", " attempted").unwrap_or("Someone");
+            let action = between(&user, "attempted: \"", "\"").unwrap_or("");
+            let facilities: Vec<&str> = system.lines().filter(|l| l.starts_with("- ")).collect();
+            let absent = ABSENT_THINGS
+                .iter()
+                .find(|thing| action.contains(*thing) && !facilities.iter().any(|f| f.to_lowercase().contains(*thing)));
+            match absent {
+                Some(thing) => json!({"feasible": false, "missing": format!("a {thing}"), "outcome": format!("{agent} looks around in vain.")}),
+                None => json!({"feasible": true, "missing": "", "outcome": format!("{agent} does it: {action}.")}),
+            }
+            .to_string()
+        }
+        "" => "feels steady and calm".to_owned(),
+        other => json!({"error": format!("the scripted server has no answer for schema {other}")}).to_string(),
+    }
+}

@@ -1,0 +1,153 @@
+//! The outdoor party end to end: `d2a run` as four real processes on a loopback zenoh router, against the
+//! scripted OpenAI-compatible test double, watched by a concurrent `d2a tap`.
+
+use serde_json::Value;
+use std::collections::{BTreeMap, BTreeSet};
+use std::path::{Path, PathBuf};
+use test_support::procs::{d2a, free_endpoint, spawn_piped, stderr_lines, wait_for_line};
+use test_support::scripted_llm::ScriptedLlm;
+
+fn scenario_path() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../scenarios/outdoor-party.toml")
+}
+
+fn read_jsonl(path: &Path) -> Vec<Value> {
+    std::fs::read_to_string(path)
+        .unwrap_or_else(|e| panic!("reading {}: {e}", path.display()))
+        .lines()
+        .map(|l| serde_json::from_str(l).expect("every line is JSON"))
+        .collect()
+}
+
+fn run_party(llm: &ScriptedLlm, out: &Path, run_id: &str, steps: u32, bus: &[&str]) -> PathBuf {
+    let mut cmd = d2a();
+    cmd.arg("run").arg(scenario_path());
+    cmd.args(["--steps", &steps.to_string(), "--seed", "7", "--run-id", run_id, "--out"]).arg(out);
+    cmd.args(["--llm", "openai", "--base-url", llm.url(), "--model", "scripted"]);
+    cmd.args(bus);
+    let output = cmd.output().expect("run d2a");
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert!(output.status.success(), "d2a run failed: {stderr}");
+    let trace =
+        PathBuf::from(String::from_utf8_lossy(&output.stdout).trim().lines().last().expect("trace path printed"));
+    assert!(trace.ends_with(format!("{run_id}/trace.jsonl")), "unexpected trace path {}", trace.display());
+    trace
+}
+
+/// (agent, step) -> record
+fn by_agent_step(trace: &[Value]) -> BTreeMap<(String, u64), Value> {
+    trace.iter().map(|r| ((r["agent"].as_str().unwrap().to_owned(), r["step"].as_u64().unwrap()), r.clone())).collect()
+}
+
+#[test]
+fn three_steps_as_four_processes_watched_by_a_tap() {
+    let llm = ScriptedLlm::start();
+    let out = tempfile::tempdir().unwrap();
+    let endpoint = free_endpoint();
+    let run_id = "party-e2e";
+
+    let mut router = spawn_piped({
+        let mut c = d2a();
+        c.args(["router", "--listen", &endpoint]);
+        c
+    });
+    let router_err = stderr_lines(router.0.stderr.take().unwrap());
+    wait_for_line(&router_err, "router listening");
+
+    let mut tap = spawn_piped({
+        let mut c = d2a();
+        c.args(["tap", "--connect", &endpoint, "--run", run_id, "--until-finished"]);
+        c
+    });
+    let tap_err = stderr_lines(tap.0.stderr.take().unwrap());
+    wait_for_line(&tap_err, "tap: subscribed");
+
+    let trace_path = run_party(&llm, out.path(), run_id, 3, &["--connect", &endpoint]);
+
+    // The tap exits by itself once the GM announces the end.
+    let tap_out =
+        std::mem::replace(&mut tap.0, std::process::Command::new("true").spawn().unwrap()).wait_with_output().unwrap();
+    assert!(tap_out.status.success());
+    let tapped: Vec<Value> = String::from_utf8_lossy(&tap_out.stdout)
+        .lines()
+        .map(|l| serde_json::from_str(l).expect("tap prints JSON lines"))
+        .collect();
+    let event_steps: BTreeSet<u64> = tapped
+        .iter()
+        .filter(|s| s["key"] == format!("d2a/{run_id}/event") && s["message"]["finished"] == false)
+        .map(|s| s["message"]["step"].as_u64().unwrap())
+        .collect();
+    assert_eq!(event_steps, BTreeSet::from([1, 2, 3]), "the tap saw every step's events");
+    assert!(tapped.iter().any(|s| s["key"] == format!("d2a/{run_id}/act/Alice")), "the tap saw Alice's actions");
+
+    // Four real processes with distinct PIDs (and none of them the launcher).
+    let meta: Value = serde_json::from_slice(&std::fs::read(trace_path.with_file_name("meta.json")).unwrap()).unwrap();
+    let pids: BTreeSet<u64> =
+        ["gm", "Alice", "Bob", "Charlie"].iter().map(|k| meta["processes"][k].as_u64().unwrap()).collect();
+    assert_eq!(pids.len(), 4, "distinct PIDs: {}", meta["processes"]);
+    assert!(!pids.contains(&meta["processes"]["d2a"].as_u64().unwrap()));
+    assert_eq!(meta["status"], "finished");
+
+    let trace = read_jsonl(&trace_path);
+    assert_eq!(trace.len(), 9, "3 steps x 3 agents");
+    let records = by_agent_step(&trace);
+    for step in 1..=3u64 {
+        for agent in ["Alice", "Bob", "Charlie"] {
+            let r = records.get(&(agent.to_owned(), step)).unwrap_or_else(|| panic!("{agent} step {step} missing"));
+            assert!(!r["action"].as_str().unwrap().is_empty(), "{agent} step {step} has an action");
+            assert!(!r["outcome"].as_str().unwrap().is_empty(), "{agent} step {step} has an outcome");
+            assert_eq!(r["run"], run_id);
+        }
+        let alice = &records[&("Alice".to_owned(), step)];
+        let desires = alice["desires"].as_object().expect("Alice's desires");
+        let expected = alice["expected"].as_object().expect("Alice's expected values");
+        assert_eq!(desires.len(), 10, "the ten outdoor dimensions");
+        let lower_is_better = ["hunger", "thirst", "sleepiness"];
+        let recomputed: f64 = desires
+            .iter()
+            .map(|(dim, v)| {
+                let (v, e) = (v.as_f64().unwrap(), expected[dim].as_f64().unwrap());
+                if lower_is_better.contains(&dim.as_str()) {
+                    (v - e).max(0.0)
+                } else {
+                    (e - v).max(0.0)
+                }
+            })
+            .sum();
+        let reported = alice["dissatisfaction"].as_f64().expect("Alice's dissatisfaction");
+        assert!((reported - recomputed).abs() < 1e-9, "dissatisfaction {reported} vs recomputed {recomputed}");
+        assert!(alice["llm"]["calls"].as_u64().unwrap() > 0, "Alice's model use is accounted");
+        assert!(records[&("Bob".to_owned(), step)].get("desires").is_none(), "NPCs have no desires");
+    }
+    // Alice addressed Charlie in step 1; Charlie perceives it as directed at him in step 2.
+    let charlie2 = &records[&("Charlie".to_owned(), 2)];
+    assert!(
+        charlie2["perceived"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .any(|p| p.as_str().unwrap().contains("Alice turned to you (Charlie)")),
+        "Charlie's perceptions: {}",
+        charlie2["perceived"]
+    );
+    drop(router);
+}
+
+#[test]
+fn an_action_needing_an_absent_facility_fails_and_says_so() {
+    let llm = ScriptedLlm::start();
+    let out = tempfile::tempdir().unwrap();
+    let endpoint = free_endpoint();
+    // This time `d2a run` opens the router itself.
+    let trace = read_jsonl(&run_party(&llm, out.path(), "party-failed", 1, &["--listen", &endpoint]));
+    let records = by_agent_step(&trace);
+    let bob = &records[&("Bob".to_owned(), 1)];
+    assert!(bob["action"].as_str().unwrap().contains("swimming pool"), "the scripted Bob wants a swim: {bob}");
+    assert_eq!(bob["failed"], true, "{bob}");
+    assert!(bob["outcome"].as_str().unwrap().contains("swimming pool is not available"), "{}", bob["outcome"]);
+    let alice = &records[&("Alice".to_owned(), 1)];
+    assert_eq!(alice["failed"], false, "an action using the party's facilities succeeds: {alice}");
+    // The resolver was shown the scenario's facility list.
+    let resolve = llm.seen().into_iter().find(|s| s.schema == "resolve").expect("a resolve call");
+    assert!(resolve.body.to_string().contains("Photo booths with fun props"), "facilities reach the resolver");
+}
