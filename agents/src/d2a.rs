@@ -7,20 +7,18 @@
 use crate::error::AgentError;
 use crate::memory::Memory;
 use crate::prompts::render;
+use crate::schemas::{self, LETTERS};
 use crate::values::{DesireState, ValueSystem};
 use crate::Decision;
 use bus_schema::{DesireReport, Outcome, Turn};
 use futures::future::try_join_all;
-use llm::{ChatMessage, LlmClient, Purpose, Schema};
+use llm::{ChatMessage, LlmClient, Purpose};
 use minijinja::context;
 use scenario::{DescriptionMode, Participant, Scenario};
 use serde::{Deserialize, Serialize};
 use serde_json::json;
 use std::collections::HashMap;
 use std::sync::Arc;
-
-/// Letters of the multiple-choice rating, one per value 0..=10.
-const LETTERS: [&str; 11] = ["a", "b", "c", "d", "e", "f", "g", "h", "i", "j", "k"];
 
 /// A desire-driven agent's mind.
 pub struct D2aMind {
@@ -187,19 +185,14 @@ impl D2aMind {
         let base = context! { name => self.name, start => turn.start, end => turn.end, minutes => turn.step_minutes,
         memory => memory, desires => feelings, width => width };
 
-        let schema = Schema::new(
-            "proposal",
-            json!({"type": "object", "properties": {"activities": {"type": "array", "minItems": width, "maxItems": width,
-                   "items": {"type": "string", "minLength": 5, "maxLength": 240}}},
-                   "required": ["activities"], "additionalProperties": false}),
-        );
+        let schema = schemas::proposal(width);
         let proposal: Proposal = self
             .llm
             .json_checked(
                 Purpose::Proposal,
                 self.ask(render("propose", &base)?)?,
                 &schema,
-                80 * width as u32 + 40,
+                60 * width as u32 + 30,
                 |p: &Proposal| {
                     if p.activities.len() != width {
                         return Err(format!("expected {width} activities, got {}", p.activities.len()));
@@ -217,11 +210,7 @@ impl D2aMind {
         }
 
         let dims: Vec<&str> = self.values.desires.iter().map(|d| d.dimension.name.as_str()).collect();
-        let imagine_schema = Schema::new(
-            "imagine",
-            json!({"type": "object", "additionalProperties": false, "required": dims,
-                   "properties": dims.iter().map(|d| (d.to_string(), json!({"type": "string", "maxLength": 160}))).collect::<serde_json::Map<_, _>>()}),
-        );
+        let imagine_schema = schemas::imagine(&dims);
         let keys = format!("{{{}}}", dims.iter().map(|d| format!("\"{d}\": \"...\"")).collect::<Vec<_>>().join(", "));
         let imagined: Vec<HashMap<String, String>> = try_join_all(candidates.iter().map(|activity| {
             let prompt =
@@ -230,7 +219,7 @@ impl D2aMind {
             let dims = &dims;
             async move {
                 let messages = self.ask(prompt?)?;
-                let states = self.llm.json(Purpose::Imagine, messages, schema, 40 * dims.len() as u32 + 40).await?;
+                let states = self.llm.json(Purpose::Imagine, messages, schema, 28 * dims.len() as u32 + 30).await?;
                 Ok::<_, AgentError>(states)
             }
         }))
@@ -247,11 +236,7 @@ impl D2aMind {
                 json!({"activity": activity, "states": states})
             })
             .collect();
-        let select_schema = Schema::new(
-            "select",
-            json!({"type": "object", "properties": {"choice": {"type": "integer", "minimum": 1, "maximum": width}},
-                   "required": ["choice"], "additionalProperties": false}),
-        );
+        let select_schema = schemas::select(width);
         let prompt = render("select", context! { ..base, ..context! { candidates => candidates_ctx } })?;
         let selection: Selection = self
             .llm
@@ -301,11 +286,7 @@ impl D2aMind {
             "rate",
             context! { ..self.event_context(d, outcome), ..context! { previous => d.value, reflections => reflections, options => options } },
         )?;
-        let schema = Schema::new(
-            "value_update",
-            json!({"type": "object", "properties": {"reason": {"type": "string", "maxLength": 200},
-                   "answer": {"type": "string", "enum": LETTERS}}, "required": ["reason", "answer"], "additionalProperties": false}),
-        );
+        let schema = schemas::value_update();
         let rating: Rating = self
             .llm
             .json_checked(Purpose::ValueUpdate, self.ask(prompt)?, &schema, 90, |r: &Rating| {
@@ -326,11 +307,7 @@ impl D2aMind {
             "check",
             context! { ..self.event_context(d, outcome), ..context! { previous => previous, current => current } },
         )?;
-        let schema = Schema::new(
-            "check",
-            json!({"type": "object", "properties": {"answer": {"type": "string", "enum": ["a", "b"]}},
-                   "required": ["answer"], "additionalProperties": false}),
-        );
+        let schema = schemas::check();
         let answer: YesNo = self
             .llm
             .json_checked(Purpose::Check, self.ask(prompt)?, &schema, 16, |a: &YesNo| {

@@ -11,6 +11,7 @@ pub mod npc;
 pub mod prompts;
 pub mod random;
 pub mod runner;
+pub mod schemas;
 pub mod values;
 
 pub use error::AgentError;

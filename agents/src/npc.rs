@@ -7,11 +7,10 @@ use crate::memory::Memory;
 use crate::prompts::render;
 use crate::Decision;
 use bus_schema::Turn;
-use llm::{ChatMessage, LlmClient, Purpose, Schema};
+use llm::{ChatMessage, LlmClient, Purpose};
 use minijinja::context;
 use scenario::{Participant, Scenario};
 use serde::Deserialize;
-use serde_json::json;
 use std::sync::Arc;
 
 /// An NPC's mind.
@@ -52,11 +51,7 @@ impl NpcMind {
             context! { name => name, start => turn.start, end => turn.end, minutes => turn.step_minutes,
             memory => self.memory.recall(name) },
         )?;
-        let schema = Schema::new(
-            "npc_act",
-            json!({"type": "object", "properties": {"action": {"type": "string", "minLength": 5, "maxLength": 240}},
-                   "required": ["action"], "additionalProperties": false}),
-        );
+        let schema = crate::schemas::npc_act();
         let answer: NpcAction = self
             .llm
             .json_checked(

@@ -71,12 +71,7 @@ pub async fn resolve(
         context! { start => window.start, end => window.end, minutes => window.minutes, actions => everyone,
         agent => agent.as_str(), action => action },
     )?;
-    let schema = Schema::new(
-        "resolve",
-        json!({"type": "object", "additionalProperties": false, "required": ["feasible", "missing", "outcome"],
-               "properties": {"feasible": {"type": "boolean"}, "missing": {"type": "string", "maxLength": 120},
-                              "outcome": {"type": "string", "minLength": 5, "maxLength": 400}}}),
-    );
+    let schema = schema();
     let judgement: Judgement = llm
         .json_checked(
             Purpose::Resolve,
@@ -89,6 +84,16 @@ pub async fn resolve(
         )
         .await?;
     Ok(to_outcome(window.step, agent, action, judgement))
+}
+
+/// The resolver's answer: feasible with the scenario's facilities? what was missing? what happens?
+pub fn schema() -> Schema {
+    Schema::new(
+        "resolve",
+        json!({"type": "object", "additionalProperties": false, "required": ["feasible", "missing", "outcome"],
+               "properties": {"feasible": {"type": "boolean"}, "missing": {"type": "string", "maxLength": 80},
+                              "outcome": {"type": "string", "minLength": 5, "maxLength": 300}}}),
+    )
 }
 
 fn to_outcome(step: u32, agent: &ParticipantName, action: &str, j: Judgement) -> Outcome {

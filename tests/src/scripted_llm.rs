@@ -66,32 +66,35 @@ impl Respond for Script {
     }
 }
 
-/// The running double on 127.0.0.1. Dropping it stops the server.
+/// The running double on 127.0.0.1, served from its own thread and runtime (so it works from sync and
+/// async tests alike). Dropping it stops the server.
 pub struct ScriptedLlm {
-    server: MockServer,
     state: Arc<State>,
     url: String,
-    // Declared last so it outlives the server it drives.
-    _runtime: tokio::runtime::Runtime,
+    address: std::net::SocketAddr,
+    stop: Option<std::sync::mpsc::Sender<()>>,
+    thread: Option<std::thread::JoinHandle<()>>,
 }
 
 impl ScriptedLlm {
     /// Starts the double on a free loopback port.
     pub fn start() -> Self {
-        let runtime =
-            tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build().expect("runtime");
         let state = Arc::new(State::default());
-        let server = runtime.block_on(async {
-            let server = MockServer::start().await;
-            Mock::given(method("POST"))
-                .and(path("/v1/chat/completions"))
-                .respond_with(Script(state.clone()))
-                .mount(&server)
-                .await;
-            server
+        let (ready_tx, ready_rx) = std::sync::mpsc::channel();
+        let (stop, stop_rx) = std::sync::mpsc::channel::<()>();
+        let script = Script(state.clone());
+        let thread = std::thread::spawn(move || {
+            let runtime =
+                tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build().expect("runtime");
+            runtime.block_on(async move {
+                let server = MockServer::start().await;
+                Mock::given(method("POST")).and(path("/v1/chat/completions")).respond_with(script).mount(&server).await;
+                ready_tx.send((server.uri(), *server.address())).expect("the test is waiting");
+                let _ = tokio::task::spawn_blocking(move || stop_rx.recv()).await;
+            });
         });
-        let url = format!("{}/v1", server.uri());
-        Self { server, state, url, _runtime: runtime }
+        let (uri, address) = ready_rx.recv().expect("the scripted server started");
+        Self { state, url: format!("{uri}/v1"), address, stop: Some(stop), thread: Some(thread) }
     }
 
     /// The base URL to pass as `--base-url`.
@@ -114,9 +117,18 @@ impl ScriptedLlm {
         self.state.seen.lock().unwrap().clone()
     }
 
-    /// The server's address (for tests that talk to it directly).
+    /// The server's address.
     pub fn address(&self) -> std::net::SocketAddr {
-        *self.server.address()
+        self.address
+    }
+}
+
+impl Drop for ScriptedLlm {
+    fn drop(&mut self) {
+        drop(self.stop.take());
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
+        }
     }
 }
 

@@ -1,31 +1,72 @@
-//! The embedded default model: SmolLM2-135M-Instruct run in this process, no server needed.
+//! The embedded default model: SmolLM2-135M-Instruct run in this process with candle, no server needed.
+//!
+//! It is real but small: right formats (constrained decoding guarantees schema-valid JSON), weak judgement.
+//! Meaningful behaviour needs a capable model behind the OpenAI-compatible or Ollama backend.
+
+mod engine;
+pub mod setup;
+mod tokenizer;
+
+pub use engine::EngineStats;
 
 use crate::backend::{Backend, BackendError, RawCompletion};
 use crate::error::LlmError;
 use crate::request::ChatRequest;
 use async_trait::async_trait;
-use std::path::Path;
+use candle_core::quantized::gguf_file;
+use candle_core::Device;
+use candle_transformers::models::quantized_llama::ModelWeights;
+use engine::Engine;
+use std::path::{Path, PathBuf};
+use std::sync::{Arc, Mutex};
 
-/// SmolLM2-135M-Instruct in-process.
-pub struct EmbeddedBackend {}
+/// SmolLM2-135M-Instruct in-process. Calls are served one at a time (the CPU is the limit).
+pub struct EmbeddedBackend {
+    engine: Arc<Mutex<Engine>>,
+    path: PathBuf,
+}
 
 impl EmbeddedBackend {
-    /// Loads the model from `dir`.
+    /// Loads the model from `dir`, fetching and preparing it first if it is not there.
     pub fn load(dir: &Path) -> Result<Self, LlmError> {
-        Err(LlmError::Setup(format!(
-            "the embedded model is not available yet (looked in {}); use --llm openai or --llm ollama",
-            dir.display()
-        )))
+        let path = setup::ensure_model(dir)?;
+        Self::load_file(&path)
+    }
+
+    /// Loads a prepared GGUF file.
+    pub fn load_file(path: &Path) -> Result<Self, LlmError> {
+        let err = |e: &dyn std::fmt::Display| LlmError::Setup(format!("loading {}: {e}", path.display()));
+        let mut file = std::fs::File::open(path).map_err(|e| err(&e))?;
+        let content = gguf_file::Content::read(&mut file).map_err(|e| err(&e))?;
+        let tokenizer = tokenizer::from_gguf(&content)?;
+        let vocab = tokenizer.get_vocab_size(true);
+        let model = ModelWeights::from_gguf(content, &mut file, &Device::Cpu).map_err(|e| err(&e))?;
+        let engine = Engine::new(model, tokenizer, vocab).map_err(|e| err(&e))?;
+        Ok(Self { engine: Arc::new(Mutex::new(engine)), path: path.to_owned() })
+    }
+
+    /// Prompt tokens prefilled and reused so far (for the prefix-reuse benchmark).
+    pub fn stats(&self) -> EngineStats {
+        self.engine.lock().unwrap_or_else(|e| e.into_inner()).stats
+    }
+
+    /// Token count of a text, as this model sees it.
+    pub fn count_tokens(&self, text: &str) -> Result<usize, BackendError> {
+        Ok(self.engine.lock().unwrap_or_else(|e| e.into_inner()).encode(text)?.len())
     }
 }
 
 #[async_trait]
 impl Backend for EmbeddedBackend {
     fn id(&self) -> String {
-        "embedded:SmolLM2-135M-Instruct".into()
+        format!("embedded:{}", self.path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default())
     }
 
-    async fn chat(&self, _request: &ChatRequest) -> Result<RawCompletion, BackendError> {
-        Err(BackendError::Permanent("embedded model not loaded".into()))
+    async fn chat(&self, request: &ChatRequest) -> Result<RawCompletion, BackendError> {
+        let engine = self.engine.clone();
+        let request = request.clone();
+        tokio::task::spawn_blocking(move || engine.lock().unwrap_or_else(|e| e.into_inner()).generate(&request))
+            .await
+            .map_err(|e| BackendError::Permanent(format!("embedded model task: {e}")))?
     }
 }

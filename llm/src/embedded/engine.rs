@@ -1,0 +1,218 @@
+//! Text generation with the embedded model: ChatML prompts, a key/value cache reused across calls that
+//! share a prompt prefix, and constrained decoding (llguidance) from the same JSON schemas the servers get.
+//!
+//! Prefix reuse: the model keeps its key/value cache inside the weights struct, and cloning it is cheap
+//! (tensors are shared), so after prefilling a prompt's fixed part (the system message) we keep a clone;
+//! a later call whose prompt starts with the same tokens resumes from it instead of prefilling again.
+
+use crate::backend::{BackendError, RawCompletion};
+use crate::request::{ChatRequest, Role};
+use candle_core::{Device, Tensor};
+use candle_transformers::models::quantized_llama::ModelWeights;
+use llguidance::api::TopLevelGrammar;
+use llguidance::{Matcher, ParserFactory};
+use rand::distr::{weighted::WeightedIndex, Distribution};
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use tokenizers::Tokenizer;
+
+/// `<|im_end|>`: ends a ChatML turn.
+pub const IM_END: u32 = 2;
+/// `<|endoftext|>`.
+pub const END_OF_TEXT: u32 = 0;
+/// Prefix snapshots kept.
+const SNAPSHOTS: usize = 6;
+/// Tokens per prefill chunk (bounds the attention matrices' size).
+const CHUNK: usize = 256;
+/// Penalty on recently generated tokens: a 135M model decoding greedily otherwise loops on a phrase.
+const REPEAT_PENALTY: f32 = 1.15;
+/// How many recent tokens the penalty looks at.
+const REPEAT_WINDOW: usize = 48;
+
+/// Counters for the prefix-reuse benchmark.
+#[derive(Debug, Default, Clone, Copy)]
+pub struct EngineStats {
+    /// Prompt tokens run through the model.
+    pub prefilled: u64,
+    /// Prompt tokens skipped thanks to a snapshot.
+    pub reused: u64,
+}
+
+/// The model, its tokenizer and grammar machinery, and the prefix snapshots.
+pub struct Engine {
+    base: ModelWeights,
+    tokenizer: Tokenizer,
+    factory: ParserFactory,
+    vocab: usize,
+    device: Device,
+    snapshots: Vec<(Vec<u32>, ModelWeights)>,
+    /// Running counters.
+    pub stats: EngineStats,
+}
+
+fn fail(what: &str, e: impl std::fmt::Display) -> BackendError {
+    BackendError::Permanent(format!("embedded model: {what}: {e}"))
+}
+
+impl Engine {
+    /// Wraps a loaded model.
+    pub fn new(base: ModelWeights, tokenizer: Tokenizer, vocab: usize) -> Result<Self, String> {
+        let mut bytes =
+            toktrie_hf_tokenizers::ByteTokenizer::from_tokenizer(tokenizer.clone()).map_err(|e| e.to_string())?;
+        bytes.set_eos_tokens(&[IM_END, END_OF_TEXT]);
+        let env = bytes.into_tok_env(Some(vocab)).map_err(|e| e.to_string())?;
+        let factory = ParserFactory::new_simple(&env).map_err(|e| e.to_string())?;
+        Ok(Self {
+            base,
+            tokenizer,
+            factory,
+            vocab,
+            device: Device::Cpu,
+            snapshots: Vec::new(),
+            stats: EngineStats::default(),
+        })
+    }
+
+    /// The ChatML rendering of a conversation, ending with the assistant's header.
+    pub fn chatml(request: &ChatRequest) -> String {
+        let mut prompt = String::new();
+        for m in &request.messages {
+            let role = match m.role {
+                Role::System => "system",
+                Role::User => "user",
+                Role::Assistant => "assistant",
+            };
+            prompt.push_str(&format!("<|im_start|>{role}\n{}<|im_end|>\n", m.content));
+        }
+        prompt.push_str("<|im_start|>assistant\n");
+        prompt
+    }
+
+    /// Token ids of a text (special tokens recognised).
+    pub fn encode(&self, text: &str) -> Result<Vec<u32>, BackendError> {
+        Ok(self.tokenizer.encode(text, false).map_err(|e| fail("tokenizing", e))?.get_ids().to_vec())
+    }
+
+    fn forward(model: &mut ModelWeights, ids: &[u32], pos: usize, device: &Device) -> Result<Tensor, BackendError> {
+        let mut logits = None;
+        for (i, chunk) in ids.chunks(CHUNK).enumerate() {
+            let input = Tensor::new(chunk, device).and_then(|t| t.unsqueeze(0)).map_err(|e| fail("input", e))?;
+            logits = Some(model.forward(&input, pos + i * CHUNK).map_err(|e| fail("forward pass", e))?);
+        }
+        logits.ok_or_else(|| fail("forward pass", "no tokens"))
+    }
+
+    /// A model whose cache holds the longest known prefix of `ids`, and that prefix's length.
+    fn resume(&mut self, ids: &[u32]) -> (ModelWeights, usize) {
+        let best = self
+            .snapshots
+            .iter()
+            .enumerate()
+            .filter(|(_, (p, _))| p.len() < ids.len() && ids.starts_with(p))
+            .max_by_key(|(_, (p, _))| p.len())
+            .map(|(i, _)| i);
+        match best {
+            Some(i) => {
+                let snap = self.snapshots.remove(i);
+                let resumed = (snap.1.clone(), snap.0.len());
+                self.snapshots.push(snap); // most recently used last
+                resumed
+            }
+            None => (self.base.clone(), 0),
+        }
+    }
+
+    /// Generates an answer; with a schema, only tokens the grammar allows are ever chosen.
+    pub fn generate(&mut self, request: &ChatRequest) -> Result<RawCompletion, BackendError> {
+        let ids = self.encode(&Self::chatml(request))?;
+        // The fixed context is the first message (the system prompt): snapshot right after it.
+        let fixed = ids.iter().position(|&t| t == IM_END).map_or(0, |i| i + 1);
+        let (mut model, mut pos) = self.resume(&ids);
+        self.stats.reused += pos as u64;
+        if pos < fixed && fixed < ids.len() {
+            Self::forward(&mut model, &ids[pos..fixed], pos, &self.device)?;
+            self.stats.prefilled += (fixed - pos) as u64;
+            pos = fixed;
+            if self.snapshots.len() >= SNAPSHOTS {
+                self.snapshots.remove(0);
+            }
+            self.snapshots.push((ids[..fixed].to_vec(), model.clone()));
+        }
+        let mut logits = Self::forward(&mut model, &ids[pos..], pos, &self.device)?;
+        self.stats.prefilled += (ids.len() - pos) as u64;
+        pos = ids.len();
+
+        let mut matcher = match &request.schema {
+            Some(schema) => {
+                let parser = self.factory.create_parser(TopLevelGrammar::from_json_schema(schema.schema.clone()));
+                let m = Matcher::new(parser);
+                if let Some(e) = m.get_error() {
+                    return Err(fail(&format!("schema {}", schema.name), e));
+                }
+                Some(m)
+            }
+            None => None,
+        };
+        let mut rng = ChaCha8Rng::seed_from_u64(
+            request.seed.unwrap_or(0) ^ (ids.len() as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15),
+        );
+        let mut generated: Vec<u32> = Vec::new();
+        for _ in 0..request.max_tokens.max(1) {
+            let recent = &generated[generated.len().saturating_sub(REPEAT_WINDOW)..];
+            let mut scores: Vec<f32> = logits
+                .squeeze(0)
+                .and_then(|l| l.to_dtype(candle_core::DType::F32))
+                .and_then(|l| candle_transformers::utils::apply_repeat_penalty(&l, REPEAT_PENALTY, recent))
+                .and_then(|l| l.to_vec1())
+                .map_err(|e| fail("logits", e))?;
+            scores.truncate(self.vocab);
+            if let Some(m) = matcher.as_mut() {
+                let mask = m.compute_mask().map_err(|e| fail("grammar mask", e))?;
+                for (tok, s) in scores.iter_mut().enumerate() {
+                    if !mask.is_allowed(tok as u32) {
+                        *s = f32::NEG_INFINITY;
+                    }
+                }
+            }
+            let next =
+                pick(&scores, request.temperature, &mut rng).ok_or_else(|| fail("sampling", "no token is allowed"))?;
+            if next == IM_END || next == END_OF_TEXT {
+                break;
+            }
+            generated.push(next);
+            if let Some(m) = matcher.as_mut() {
+                m.consume_token(next).map_err(|e| fail("grammar", e))?;
+                if m.is_stopped() {
+                    break;
+                }
+            }
+            logits = Self::forward(&mut model, &[next], pos, &self.device)?;
+            pos += 1;
+        }
+        let text = self.tokenizer.decode(&generated, true).map_err(|e| fail("decoding", e))?;
+        Ok(RawCompletion {
+            text,
+            prompt_tokens: Some(ids.len() as u64),
+            completion_tokens: Some(generated.len() as u64),
+        })
+    }
+}
+
+/// Greedy at temperature 0, otherwise seeded sampling from the softmax.
+fn pick(scores: &[f32], temperature: f32, rng: &mut ChaCha8Rng) -> Option<u32> {
+    if temperature <= 0.0 {
+        return scores
+            .iter()
+            .enumerate()
+            .filter(|(_, s)| s.is_finite())
+            .max_by(|a, b| a.1.total_cmp(b.1))
+            .map(|(i, _)| i as u32);
+    }
+    let max = scores.iter().copied().filter(|s| s.is_finite()).fold(f32::NEG_INFINITY, f32::max);
+    if !max.is_finite() {
+        return None;
+    }
+    let weights: Vec<f64> =
+        scores.iter().map(|s| if s.is_finite() { f64::from((s - max) / temperature).exp() } else { 0.0 }).collect();
+    WeightedIndex::new(&weights).ok().map(|d| d.sample(rng) as u32)
+}

@@ -1,0 +1,47 @@
+//! The embedded backend on the real SmolLM2-135M-Instruct model: fetched and prepared by the project's
+//! own setup, then asked for prose and for schema-constrained JSON.
+
+use llm::embedded::EmbeddedBackend;
+use llm::{Backend, ChatMessage, ChatRequest, Purpose, Schema};
+use serde_json::json;
+use std::path::PathBuf;
+use std::time::Instant;
+
+fn model_dir() -> PathBuf {
+    std::env::var_os("D2A_MODEL_DIR")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/../models")))
+}
+
+fn request(schema: Option<Schema>, user: &str, max_tokens: u32) -> ChatRequest {
+    ChatRequest {
+        purpose: Purpose::Proposal,
+        messages: vec![
+            ChatMessage::system("You are Alice, a guest at a party in Central Park."),
+            ChatMessage::user(user),
+        ],
+        schema,
+        max_tokens,
+        temperature: 0.0,
+        seed: Some(1),
+    }
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn prose_and_constrained_json_from_the_real_model() {
+    let backend = EmbeddedBackend::load(&model_dir()).expect("the embedded model loads");
+    let started = Instant::now();
+    let prose = backend.chat(&request(None, "Say hello to Bob in one short sentence.", 24)).await.unwrap();
+    assert!(!prose.text.trim().is_empty());
+    let schema = Schema::new(
+        "proposal",
+        json!({"type": "object", "properties": {"activities": {"type": "array", "minItems": 3, "maxItems": 3,
+               "items": {"type": "string", "minLength": 5, "maxLength": 80}}}, "required": ["activities"], "additionalProperties": false}),
+    );
+    let answer = backend.chat(&request(Some(schema), "Propose 3 activities at the party as JSON.", 200)).await.unwrap();
+    let value: serde_json::Value =
+        serde_json::from_str(&answer.text).unwrap_or_else(|e| panic!("{e}: {}", answer.text));
+    assert_eq!(value["activities"].as_array().unwrap().len(), 3, "{}", answer.text);
+    eprintln!("prose: {:?}\njson: {}\n{:?} in {:?}", prose.text, answer.text, backend.stats(), started.elapsed());
+    assert!(backend.stats().reused > 0, "the second call reused the system prompt's prefix");
+}

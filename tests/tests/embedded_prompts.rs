@@ -1,0 +1,118 @@
+//! The embedded model (real SmolLM2-135M-Instruct, prepared by the project's own setup) answers every
+//! structured prompt kind the agents and the GM use with JSON that follows the schema, parsed strictly.
+
+use agents::prompts::render;
+use agents::schemas;
+use llm::embedded::EmbeddedBackend;
+use llm::{Backend, ChatMessage, ChatRequest, Purpose, Schema};
+use minijinja::context;
+use serde_json::Value;
+use std::path::{Path, PathBuf};
+
+fn model_dir() -> PathBuf {
+    std::env::var_os("D2A_MODEL_DIR")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| Path::new(env!("CARGO_MANIFEST_DIR")).join("../models"))
+}
+
+async fn ask(
+    backend: &EmbeddedBackend,
+    purpose: Purpose,
+    system: &str,
+    user: String,
+    schema: Schema,
+    max_tokens: u32,
+) -> Value {
+    let request = ChatRequest {
+        purpose,
+        messages: vec![ChatMessage::system(system), ChatMessage::user(user)],
+        schema: Some(schema.clone()),
+        max_tokens,
+        temperature: 0.0,
+        seed: Some(5),
+    };
+    let answer = backend.chat(&request).await.unwrap();
+    serde_json::from_str(&answer.text)
+        .unwrap_or_else(|e| panic!("{} answer is not strict JSON ({e}): {}", schema.name, answer.text))
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn every_structured_prompt_kind_gets_a_schema_valid_answer() {
+    let scenario =
+        scenario::load(&Path::new(env!("CARGO_MANIFEST_DIR")).join("../scenarios/outdoor-party.toml")).unwrap();
+    let backend = EmbeddedBackend::load(&model_dir()).expect("the embedded model loads");
+    let dims: Vec<&str> = scenario.dimensions.iter().map(|d| d.name.as_str()).collect();
+    let roster = vec!["Alice", "Bob", "Charlie"];
+    let system = render(
+        "d2a_system",
+        context! { name => "Alice", environment => scenario.environment, profile => "A guest.", goal => scenario.d2a.goal,
+                   facilities => scenario.facilities, roster => roster },
+    )
+    .unwrap();
+    let desires: Vec<Value> = dims.iter().map(|d| serde_json::json!({"dimension": d, "text": "feels so-so"})).collect();
+    let base = context! { name => "Alice", start => "09:00 AM", end => "09:20 AM", minutes => 20,
+    memory => vec!["[09:00 AM] Bob greets the guests."], desires => desires, width => 3 };
+
+    let v =
+        ask(&backend, Purpose::Proposal, &system, render("propose", &base).unwrap(), schemas::proposal(3), 210).await;
+    let activities = v["activities"].as_array().expect("activities");
+    assert_eq!(activities.len(), 3, "{v}");
+    assert!(activities.iter().all(|a| a.as_str().is_some_and(|s| s.len() >= 5)), "{v}");
+
+    let keys = format!("{{{}}}", dims.iter().map(|d| format!("\"{d}\": \"...\"")).collect::<Vec<_>>().join(", "));
+    let prompt = render(
+        "imagine",
+        context! { ..base.clone(), ..context! { activity => "Dance on the dance floor", keys => keys } },
+    )
+    .unwrap();
+    let v = ask(&backend, Purpose::Imagine, &system, prompt, schemas::imagine(&dims), 310).await;
+    for d in &dims {
+        assert!(v[*d].is_string(), "imagined state lacks {d}: {v}");
+    }
+
+    let candidates: Vec<Value> = ["Dance", "Get a juice", "Rest"]
+        .iter()
+        .map(|a| serde_json::json!({"activity": a, "states": [{"dimension": "joyfulness", "text": "happier"}]}))
+        .collect();
+    let prompt = render("select", context! { ..base.clone(), ..context! { candidates => candidates } }).unwrap();
+    let v = ask(&backend, Purpose::Select, &system, prompt, schemas::select(3), 16).await;
+    assert!((1..=3).contains(&v["choice"].as_i64().expect("an integer choice")), "{v}");
+
+    let options: Vec<Value> =
+        schemas::LETTERS.iter().enumerate().map(|(v, l)| serde_json::json!({"letter": l, "value": v})).collect();
+    let event = context! { anchor => scenario.dimensions[1].description, name => "Alice", dimension => "thirst",
+    action => "Drink a juice at the juice bar", outcome => "Alice drinks a fresh orange juice." };
+    let prompt = render("rate", context! { ..event.clone(), ..context! { previous => 6, reflections => Vec::<String>::new(), options => options } }).unwrap();
+    let v = ask(&backend, Purpose::ValueUpdate, &system, prompt, schemas::value_update(), 90).await;
+    assert!(schemas::LETTERS.contains(&v["answer"].as_str().expect("a letter")), "{v}");
+    assert!(v["reason"].is_string(), "{v}");
+
+    let prompt = render("check", context! { ..event, ..context! { previous => 6, current => 2 } }).unwrap();
+    let v = ask(&backend, Purpose::Check, &system, prompt, schemas::check(), 16).await;
+    assert!(["a", "b"].contains(&v["answer"].as_str().expect("a or b")), "{v}");
+
+    let bob = scenario.participant("Bob").unwrap();
+    let npc_system = render(
+        "npc_system",
+        context! { name => "Bob", environment => scenario.environment, profile => bob.profile, goal => bob.goal,
+        backstory => bob.backstory, facilities => scenario.facilities, roster => vec!["Alice", "Bob", "Charlie"] },
+    )
+    .unwrap();
+    let prompt = render("npc_act", context! { name => "Bob", start => "09:00 AM", end => "09:20 AM", minutes => 20, memory => Vec::<String>::new() }).unwrap();
+    let v = ask(&backend, Purpose::NpcAct, &npc_system, prompt, schemas::npc_act(), 70).await;
+    assert!(v["action"].as_str().is_some_and(|a| a.len() >= 5), "{v}");
+
+    let v = ask(
+        &backend,
+        Purpose::Resolve,
+        "You are the Game Master. Only these exist: food trucks, a dance floor.",
+        "Resolve what Bob attempted: \"swim in the pool\". Answer as JSON.".into(),
+        gamemaster::resolve::schema(),
+        120,
+    )
+    .await;
+    assert!(
+        v["feasible"].is_boolean() && v["missing"].is_string() && v["outcome"].as_str().is_some_and(|o| o.len() >= 5),
+        "{v}"
+    );
+}
