@@ -147,6 +147,53 @@ mod tests {
         }
     }
 
+    fn party() -> Scenario {
+        scenario::load(std::path::Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/../scenarios/outdoor-party.toml")))
+            .unwrap()
+    }
+
+    #[test]
+    fn the_same_seed_draws_the_same_traits_and_values() {
+        let s = party();
+        let mut alice = s.participant("Alice").unwrap().clone();
+        alice.traits.clear();
+        alice.initial.clear();
+        let draw = |seed| {
+            let v = ValueSystem::new(&s, &alice, seed);
+            v.desires.iter().map(|d| (d.degree, d.value)).collect::<Vec<_>>()
+        };
+        assert_eq!(draw(17), draw(17));
+        assert_ne!(draw(17), draw(18), "another seed draws another agent");
+        assert!(draw(17).iter().all(|(_, v)| (0..=10).contains(v)));
+    }
+
+    #[test]
+    fn fixed_traits_and_values_come_from_the_scenario() {
+        let s = party();
+        let v = ValueSystem::new(&s, s.participant("Alice").unwrap(), 1);
+        let social = v.desires.iter().find(|d| d.dimension.name == "social connectivity").unwrap();
+        assert_eq!((social.degree, social.expected, social.value), (Degree::Extremely, 9.0, 1));
+        let hunger = v.desires.iter().find(|d| d.dimension.name == "hunger").unwrap();
+        assert_eq!((hunger.degree, hunger.expected, hunger.value), (Degree::Slightly, 2.5, 1));
+    }
+
+    #[test]
+    fn dissatisfaction_of_hand_made_states() {
+        let s = party();
+        let mut v = ValueSystem::new(&s, s.participant("Alice").unwrap(), 1);
+        // Paper's case study start: hunger 1 (ok), thirst 1 (ok), comfort 9 vs 7.5 (ok), sleepiness 1 vs 3 (ok),
+        // joy 9 vs 7.5, spiritual 9 vs 7.5, and four extremely-held desires at 1 vs 9: 4 x 8 = 32.
+        assert_eq!(v.dissatisfaction(), 32.0);
+        for d in &mut v.desires {
+            d.value = 10;
+        }
+        // All at 10: only the lower-is-better ones fall short: hunger 7.5 + thirst 7.5 + sleepiness 7.
+        assert_eq!(v.dissatisfaction(), 22.0);
+        let report = v.report(&[]);
+        assert_eq!(report.dissatisfaction, 22.0);
+        assert_eq!(report.readings.len(), 10);
+    }
+
     #[test]
     fn worsen_respects_direction_and_bounds() {
         assert_eq!(worsen(3, true), 4);

@@ -156,6 +156,11 @@ fn between<'a>(text: &'a str, before: &str, after: &str) -> Option<&'a str> {
     Some(&rest[..rest.find(after)?])
 }
 
+/// The imagined feeling the double's selection favours.
+pub const FAVOURED: &str = "completely refreshed and satisfied";
+/// How the double's reflections start, so tests can find them in later prompts.
+pub const REFLECTION: &str = "REFLECTION:";
+
 /// Things the scripted participants sometimes want that the party does not have.
 const ABSENT_THINGS: [&str; 2] = ["swimming pool", "sports car"];
 
@@ -177,22 +182,42 @@ fn answer(body: &Value) -> String {
             json!({"activities": pool.iter().cycle().take(n).collect::<Vec<_>>()}).to_string()
         }
         "imagine" => {
+            // Imagining is where the double has an opinion: at 09:00 talking to Charlie would leave Alice
+            // fully satisfied, later a juice would.
+            let activity = between(&user, "on this activity: ", "\n").unwrap_or("");
+            let wanted = if user.contains("It is 09:00 AM") { "Charlie" } else { "juice" };
+            let feeling = if activity.contains(wanted) { FAVOURED } else { "about the same as now" };
             let props = schema["properties"].as_object().cloned().unwrap_or_default();
-            let states: serde_json::Map<String, Value> =
-                props.keys().map(|k| (k.clone(), json!(format!("a little better in {k}")))).collect();
+            let states: serde_json::Map<String, Value> = props.keys().map(|k| (k.clone(), json!(feeling))).collect();
             Value::Object(states).to_string()
         }
-        "select" => json!({"choice": 1}).to_string(),
+        "select" => {
+            // Picks the activity whose imagined feelings are best, reading them from the prompt.
+            let choice = (1..=10)
+                .find(|i| {
+                    between(&user, &format!("Feelings after activity {i}:"), "Activity ")
+                        .or_else(|| between(&user, &format!("Feelings after activity {i}:"), "Choose"))
+                        .is_some_and(|block| block.contains(FAVOURED))
+                })
+                .unwrap_or(1);
+            json!({"choice": choice}).to_string()
+        }
         "value_update" => {
-            // Moves every value one step up the scale from the previous one shown in the prompt.
+            // A first rating jumps five steps; once a reflection is in the prompt it moves one step.
             let previous: i64 = between(&user, "Before this step, ", ".")
                 .and_then(|s| s.rsplit(' ').next())
                 .and_then(|v| v.trim().parse().ok())
                 .unwrap_or(5);
-            let letter = (b'a' + (previous + 1).clamp(0, 10) as u8) as char;
+            let step = if user.contains(REFLECTION) { 1 } else { 5 };
+            let letter = (b'a' + (previous + step).clamp(0, 10) as u8) as char;
             json!({"reason": "the event touched this desire", "answer": letter.to_string()}).to_string()
         }
-        "check" => json!({"answer": "a"}).to_string(),
+        "check" => {
+            // A change of more than three steps in one 20-minute activity is judged unreasonable.
+            let from: i64 = between(&user, " from ", " to ").and_then(|v| v.trim().parse().ok()).unwrap_or(0);
+            let to: i64 = between(&user, " to ", ".").and_then(|v| v.trim().parse().ok()).unwrap_or(0);
+            json!({"answer": if (to - from).abs() > 3 { "b" } else { "a" }}).to_string()
+        }
         "npc_act" => {
             let name = between(&system, "You play ", " at").unwrap_or("Someone");
             let action = if user.contains("turned to you") {
@@ -217,6 +242,7 @@ fn answer(body: &Value) -> String {
             }
             .to_string()
         }
+        "" if user.contains("judged unreasonable") => format!("{REFLECTION} one activity cannot change it that much."),
         "" => "feels steady and calm".to_owned(),
         other => json!({"error": format!("the scripted server has no answer for schema {other}")}).to_string(),
     }

@@ -1,0 +1,79 @@
+//! Garbage on the bus during a live run: wrong encodings, random bytes, a wrong schema version, an
+//! impersonating action. Every participant ignores it with a warning and the run completes.
+
+use bus_schema::{encode, Action, ActionId, InstanceId, ParticipantName, RunId, RunKeys, WireMessage};
+use test_support::procs::{d2a, free_endpoint, spawn_piped, stderr_lines, wait_for_line};
+use test_support::scripted_llm::ScriptedLlm;
+
+#[tokio::test(flavor = "multi_thread")]
+async fn garbage_on_every_key_is_ignored_and_the_run_completes() {
+    let llm = ScriptedLlm::start();
+    let out = tempfile::tempdir().unwrap();
+    let endpoint = free_endpoint();
+    let mut router = spawn_piped({
+        let mut c = d2a();
+        c.args(["router", "--listen", &endpoint]);
+        c
+    });
+    wait_for_line(&stderr_lines(router.0.stderr.take().unwrap()), "router listening");
+    let session = bus_schema::open_client(std::slice::from_ref(&endpoint)).await.unwrap();
+    let run = RunId::new("garbage").unwrap();
+    let keys = RunKeys::new(run.clone());
+    let alice = ParticipantName::new("Alice").unwrap();
+
+    let mut child = tokio::process::Command::new(test_support::procs::bin_dir().join("d2a"))
+        .arg("run")
+        .arg(concat!(env!("CARGO_MANIFEST_DIR"), "/../scenarios/outdoor-party.toml"))
+        .args(["--steps", "2", "--seed", "1", "--run-id", "garbage", "--out"])
+        .arg(out.path())
+        .args(["--llm", "openai", "--base-url", llm.url(), "--connect", &endpoint])
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+
+    // Bob claiming to be Alice, a wrong schema version, bytes that are nothing, a type mix-up.
+    let forged = Action {
+        id: ActionId { run: run.clone(), agent: alice.clone(), step: 1 },
+        instance: InstanceId::new("forger").unwrap(),
+        text: "Alice leaves the party".into(),
+        settled: None,
+        acted_on: None,
+        usage: vec![],
+    };
+    let mut wrong_version = encode(&forged);
+    wrong_version[0] = 9;
+    let garbage: Vec<(String, Vec<u8>, String)> = vec![
+        (keys.act(&ParticipantName::new("Bob").unwrap()), encode(&forged), Action::encoding()),
+        (keys.act(&alice), wrong_version, Action::encoding()),
+        (keys.act(&alice), vec![0xff; 64], Action::encoding()),
+        (keys.turn(&alice), b"not a turn".to_vec(), "text/plain".into()),
+        (keys.turn(&alice), encode(&forged), bus_schema::Turn::encoding()),
+        (keys.event(), vec![1, 2, 3], bus_schema::StepEvents::encoding()),
+    ];
+    // Keep injecting (a bounded number of rounds) while the run goes on.
+    let mut rounds = 0;
+    let status = loop {
+        for (key, bytes, encoding) in &garbage {
+            session.put(key, bytes.clone()).encoding(encoding.as_str()).await.unwrap();
+        }
+        rounds += 1;
+        tokio::select! {
+            s = child.wait() => break s.unwrap(),
+            _ = tokio::time::sleep(std::time::Duration::from_millis(20)), if rounds < 500 => {}
+        }
+    };
+    let output = child.wait_with_output().await.unwrap();
+    assert!(status.success(), "the run survived the garbage: {}", String::from_utf8_lossy(&output.stderr));
+    assert!(rounds > 1, "garbage was injected during the run");
+    let trace = std::fs::read_to_string(out.path().join("garbage/trace.jsonl")).unwrap();
+    assert_eq!(trace.lines().count(), 6, "2 steps x 3 participants");
+    assert!(!trace.contains("Alice leaves the party"), "the forged action was not taken");
+    let gm_log = std::fs::read_to_string(out.path().join("garbage/logs/gm.log")).unwrap();
+    assert!(gm_log.contains("ignoring an unreadable action"), "the GM said what it ignored");
+    assert!(gm_log.contains("does not belong here"), "the GM refused the impersonation");
+    let alice_log = std::fs::read_to_string(out.path().join("garbage/logs/Alice.log")).unwrap();
+    assert!(alice_log.contains("ignoring an unreadable turn"), "Alice said what she ignored");
+    assert!(!gm_log.contains("panicked") && !alice_log.contains("panicked"));
+    drop(router);
+}
