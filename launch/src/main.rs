@@ -70,7 +70,7 @@ struct RunArgs {
     #[arg(long)]
     connect: Option<String>,
     /// Model backend: embedded (no server), openai (any OpenAI-compatible server), ollama.
-    #[arg(long, default_value = "embedded")]
+    #[arg(long, default_value = "embedded", value_parser = ["embedded", "openai", "ollama"])]
     llm: String,
     /// Server URL (openai: ending in /v1; ollama: the server root).
     #[arg(long)]

@@ -139,3 +139,22 @@ async fn the_cache_answers_reruns_and_replay_refuses_misses() {
     assert!(matches!(err, LlmError::ReplayMiss { .. }), "a different seed is a different key: {err}");
     assert_eq!(llm.served(), 1, "replay never calls the model");
 }
+
+#[tokio::test(flavor = "multi_thread")]
+async fn ollama_native_chat_sends_the_schema_as_format_and_its_options() {
+    let llm = ScriptedLlm::start();
+    llm.inject([Fault::Status(500)]);
+    let backend = llm::OllamaBackend::new(&llm.ollama_url(), "smollm2:135m", Duration::from_secs(5)).unwrap();
+    let c = LlmClient::new(Arc::new(backend), ClientOptions { temperature: 0.3, seed: Some(42), ..fast() });
+    assert_eq!(ask(&c).await.unwrap().choice, 1);
+    assert_eq!(llm.served(), 2, "a 500 is retried on Ollama too");
+    let seen = llm.seen();
+    let body = &seen[1].body;
+    assert_eq!(seen[1].schema, "select", "the schema travelled as format");
+    assert_eq!(body["ollama_options"]["seed"], 42);
+    assert_eq!(body["ollama_options"]["num_predict"], 16);
+    assert!((body["ollama_options"]["temperature"].as_f64().unwrap() - 0.3).abs() < 1e-6);
+    let usage = c.usage();
+    let select = usage.iter().find(|u| u.purpose == "select").unwrap();
+    assert_eq!((select.prompt_tokens, select.completion_tokens), (11, 7), "Ollama's eval counts are accounted");
+}

@@ -41,16 +41,35 @@ struct State {
     served: AtomicUsize,
 }
 
-struct Script(Arc<State>);
+/// Which API a request came through: the answer is wrapped the way that API wraps it.
+#[derive(Clone, Copy)]
+enum Api {
+    OpenAi,
+    Ollama,
+}
+
+struct Script(Arc<State>, Api);
 
 impl Respond for Script {
     fn respond(&self, request: &Request) -> ResponseTemplate {
-        let body: Value = serde_json::from_slice(&request.body).unwrap_or(Value::Null);
+        let raw: Value = serde_json::from_slice(&request.body).unwrap_or(Value::Null);
+        let body = match self.1 {
+            Api::OpenAi => raw,
+            Api::Ollama => from_ollama(raw),
+        };
         let schema = body["response_format"]["json_schema"]["name"].as_str().unwrap_or("").to_owned();
         self.0.seen.lock().unwrap().push(Seen { schema, body: body.clone() });
         self.0.served.fetch_add(1, Ordering::SeqCst);
         let fault = self.0.faults.lock().unwrap().pop_front();
-        let ok = || ResponseTemplate::new(200).set_body_json(completion(&answer(&body)));
+        let api = self.1;
+        let wrap = move |content: &str| match api {
+            Api::OpenAi => completion(content),
+            Api::Ollama => {
+                json!({"model": "scripted", "message": {"role": "assistant", "content": content}, "done": true,
+                                   "prompt_eval_count": 11, "eval_count": 7})
+            }
+        };
+        let ok = || ResponseTemplate::new(200).set_body_json(wrap(&answer(&body)));
         match fault {
             None => ok(),
             Some(Fault::Status(code)) => {
@@ -58,10 +77,10 @@ impl Respond for Script {
             }
             Some(Fault::Hang(d)) => ok().set_delay(d),
             Some(Fault::Truncated) => {
-                let full = completion(&answer(&body)).to_string();
+                let full = wrap(&answer(&body)).to_string();
                 ResponseTemplate::new(200).set_body_raw(full.as_bytes()[..full.len() / 2].to_vec(), "application/json")
             }
-            Some(Fault::BadContent) => ResponseTemplate::new(200).set_body_json(completion("this is not json at all")),
+            Some(Fault::BadContent) => ResponseTemplate::new(200).set_body_json(wrap("this is not json at all")),
         }
     }
 }
@@ -82,13 +101,14 @@ impl ScriptedLlm {
         let state = Arc::new(State::default());
         let (ready_tx, ready_rx) = std::sync::mpsc::channel();
         let (stop, stop_rx) = std::sync::mpsc::channel::<()>();
-        let script = Script(state.clone());
+        let (openai, ollama) = (Script(state.clone(), Api::OpenAi), Script(state.clone(), Api::Ollama));
         let thread = std::thread::spawn(move || {
             let runtime =
                 tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build().expect("runtime");
             runtime.block_on(async move {
                 let server = MockServer::start().await;
-                Mock::given(method("POST")).and(path("/v1/chat/completions")).respond_with(script).mount(&server).await;
+                Mock::given(method("POST")).and(path("/v1/chat/completions")).respond_with(openai).mount(&server).await;
+                Mock::given(method("POST")).and(path("/api/chat")).respond_with(ollama).mount(&server).await;
                 ready_tx.send((server.uri(), *server.address())).expect("the test is waiting");
                 let _ = tokio::task::spawn_blocking(move || stop_rx.recv()).await;
             });
@@ -97,9 +117,14 @@ impl ScriptedLlm {
         Self { state, url: format!("{uri}/v1"), address, stop: Some(stop), thread: Some(thread) }
     }
 
-    /// The base URL to pass as `--base-url`.
+    /// The base URL to pass as `--base-url` for `--llm openai`.
     pub fn url(&self) -> &str {
         &self.url
+    }
+
+    /// The base URL to pass as `--base-url` for `--llm ollama`.
+    pub fn ollama_url(&self) -> String {
+        self.url.trim_end_matches("/v1").to_owned()
     }
 
     /// Queues faults for the next requests, in order.
@@ -130,6 +155,32 @@ impl Drop for ScriptedLlm {
             let _ = t.join();
         }
     }
+}
+
+/// Rewrites an Ollama `/api/chat` body into the OpenAI shape the script reads, naming the schema by its
+/// fields (Ollama requests carry the bare schema in `format`).
+fn from_ollama(body: Value) -> Value {
+    let mut normalised = json!({"messages": body["messages"].clone(), "ollama_options": body["options"].clone()});
+    if let Some(format) = body.get("format").filter(|f| f.is_object()) {
+        let props = &format["properties"];
+        let name = if props.get("activities").is_some() {
+            "proposal"
+        } else if props.get("choice").is_some() {
+            "select"
+        } else if props.get("reason").is_some() {
+            "value_update"
+        } else if props.get("answer").is_some() {
+            "check"
+        } else if props.get("action").is_some() {
+            "npc_act"
+        } else if props.get("feasible").is_some() {
+            "resolve"
+        } else {
+            "imagine"
+        };
+        normalised["response_format"] = json!({"type": "json_schema", "json_schema": {"name": name, "schema": format}});
+    }
+    normalised
 }
 
 fn completion(content: &str) -> Value {

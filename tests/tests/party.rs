@@ -20,10 +20,14 @@ fn read_jsonl(path: &Path) -> Vec<Value> {
 }
 
 fn run_party(llm: &ScriptedLlm, out: &Path, run_id: &str, steps: u32, bus: &[&str]) -> PathBuf {
+    run_party_with(&["--llm", "openai", "--base-url", llm.url(), "--model", "scripted"], out, run_id, steps, bus)
+}
+
+fn run_party_with(model: &[&str], out: &Path, run_id: &str, steps: u32, bus: &[&str]) -> PathBuf {
     let mut cmd = d2a();
     cmd.arg("run").arg(scenario_path());
     cmd.args(["--steps", &steps.to_string(), "--seed", "7", "--run-id", run_id, "--out"]).arg(out);
-    cmd.args(["--llm", "openai", "--base-url", llm.url(), "--model", "scripted"]);
+    cmd.args(model);
     cmd.args(bus);
     let output = cmd.output().expect("run d2a");
     let stderr = String::from_utf8_lossy(&output.stderr);
@@ -150,4 +154,28 @@ fn an_action_needing_an_absent_facility_fails_and_says_so() {
     // The resolver was shown the scenario's facility list.
     let resolve = llm.seen().into_iter().find(|s| s.schema == "resolve").expect("a resolve call");
     assert!(resolve.body.to_string().contains("Photo booths with fun props"), "facilities reach the resolver");
+}
+
+#[test]
+fn a_party_through_the_ollama_api() {
+    let llm = ScriptedLlm::start();
+    let out = tempfile::tempdir().unwrap();
+    let url = llm.ollama_url();
+    let trace = read_jsonl(&run_party_with(
+        &["--llm", "ollama", "--base-url", &url],
+        out.path(),
+        "party-ollama",
+        1,
+        &["--listen", &free_endpoint()],
+    ));
+    assert_eq!(trace.len(), 3);
+    assert!(trace.iter().all(|r| !r["action"].as_str().unwrap().is_empty()));
+    assert!(llm.seen().iter().all(|s| s.body.get("ollama_options").is_some()), "every call went through /api/chat");
+}
+
+#[test]
+fn a_typo_in_the_backend_is_refused_up_front() {
+    let out = d2a().arg("run").arg(scenario_path()).args(["--llm", "olama"]).output().unwrap();
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("olama"));
 }
