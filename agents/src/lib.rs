@@ -19,6 +19,45 @@ pub use runner::{run, AgentConfig};
 
 use bus_schema::{DesireReport, Turn};
 
+/// Where a desire-driven agent's initial values come from (the paper's Random-8 and Fixed-12 settings).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum InitialValues {
+    /// As the scenario file says (dimensions it leaves out are drawn from the seed).
+    Scenario,
+    /// Every dimension drawn from the seed in 0..=10.
+    Random,
+    /// Every dimension at this value.
+    Fixed(i32),
+}
+
+impl std::str::FromStr for InitialValues {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "scenario" => Ok(Self::Scenario),
+            "random" => Ok(Self::Random),
+            _ => s
+                .strip_prefix("fixed:")
+                .and_then(|v| v.parse().ok())
+                .filter(|v| (0..=10).contains(v))
+                .map(Self::Fixed)
+                .ok_or_else(|| format!("{s:?}: expected scenario, random or fixed:V with V in 0..=10")),
+        }
+    }
+}
+
+impl InitialValues {
+    /// The participant with its initial values set accordingly.
+    pub fn apply(self, mut me: scenario::Participant, dimensions: &[String]) -> scenario::Participant {
+        match self {
+            Self::Scenario => {}
+            Self::Random => me.initial.clear(),
+            Self::Fixed(v) => me.initial = dimensions.iter().map(|d| (d.clone(), v)).collect(),
+        }
+        me
+    }
+}
+
 /// What a participant decided for one turn.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Decision {

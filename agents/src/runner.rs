@@ -52,7 +52,8 @@ pub async fn run(config: AgentConfig, llm: LlmClient, shutdown: impl Future<Outp
     // Declared last: the GM sends turns once it sees this token, and by then we are subscribed.
     let _token =
         session.liveliness().declare_token(keys.alive(Role::Agent, name.as_str(), &instance)).await.map_err(zerr)?;
-    tracing::info!(run = %config.run, agent = %name, %instance, "joined the run");
+    tracing::info!(run = %config.run, agent = %name, %instance, width = config.scenario.d2a.width,
+                   initial = ?config.me.initial, "joined the run");
 
     let state = |step: u32, phase: &str, mind: &Mind| AgentState {
         agent: name.clone(),

@@ -17,6 +17,20 @@ struct Cli {
 enum Command {
     /// Run a scenario: a router, the GM and one process per participant.
     Run(RunArgs),
+    /// Run one of the paper's experiments: N trials with different seeds under one directory.
+    Experiment {
+        /// random-8 (random initial values, 8 steps) or fixed-12 (all values 5, 12 steps).
+        #[arg(value_enum)]
+        setting: launch::experiment::Setting,
+        /// Trials (one run each).
+        #[arg(long, default_value_t = 3)]
+        trials: u32,
+        /// Seed of trial k is this plus k.
+        #[arg(long, default_value_t = 0)]
+        first_seed: u64,
+        #[command(flatten)]
+        run: RunArgs,
+    },
     /// Print every message of a live run as JSON lines.
     Tap {
         /// Router endpoint.
@@ -90,6 +104,15 @@ struct RunArgs {
     /// Answer only from the completion cache; a miss is an error.
     #[arg(long)]
     replay: bool,
+    /// Ablation: planner width N (candidates per step), overriding the scenario.
+    #[arg(long)]
+    width: Option<u32>,
+    /// Ablation: llm (the paper's state sentences), table (fixed sentences) or numbers (no description).
+    #[arg(long, value_parser = ["llm", "table", "numbers"])]
+    description: Option<String>,
+    /// Initial desire values: scenario, random, or fixed:V.
+    #[arg(long)]
+    initial: Option<String>,
 }
 
 impl RunArgs {
@@ -112,6 +135,36 @@ impl RunArgs {
         }
         args
     }
+
+    fn agent_args(&self) -> Vec<String> {
+        let mut args = Vec::new();
+        for (flag, value) in [
+            ("--width", self.width.map(|w| w.to_string())),
+            ("--description", self.description.clone()),
+            ("--initial", self.initial.clone()),
+        ] {
+            if let Some(v) = value {
+                args.push(flag.to_owned());
+                args.push(v);
+            }
+        }
+        args
+    }
+
+    fn options(self) -> launch::run::RunOptions {
+        launch::run::RunOptions {
+            llm_args: self.llm_args(),
+            agent_args: self.agent_args(),
+            show_progress: true,
+            scenario: self.scenario,
+            steps: self.steps,
+            seed: self.seed,
+            run_id: self.run_id,
+            out: self.out,
+            listen: self.listen,
+            connect: self.connect,
+        }
+    }
 }
 
 #[tokio::main(flavor = "multi_thread")]
@@ -120,17 +173,14 @@ async fn main() -> ExitCode {
     let shutdown = bus_schema::process::shutdown_signal();
     let result = match Cli::parse().command {
         Command::Run(args) => {
-            let options = launch::run::RunOptions {
-                llm_args: args.llm_args(),
-                scenario: args.scenario,
-                steps: args.steps,
-                seed: args.seed,
-                run_id: args.run_id,
-                out: args.out,
-                listen: args.listen,
-                connect: args.connect,
-            };
-            launch::run::run_party(options, shutdown).await.map(|trace| println!("{}", trace.display()))
+            launch::run::run_party(args.options(), shutdown).await.map(|trace| println!("{}", trace.display()))
+        }
+        Command::Experiment { setting, trials, first_seed, run } => {
+            let options = run.options();
+            tokio::select! {
+                r = launch::experiment::run_experiment(setting, trials, first_seed, options) => r.map(|dir| println!("{}", dir.join("experiment.json").display())),
+                _ = shutdown => Err(anyhow::anyhow!("interrupted")),
+            }
         }
         Command::Tap { connect, run, keyexpr, until_finished } => {
             launch::tap::tap(launch::tap::TapOptions { connect, run, keyexpr, until_finished }, shutdown).await

@@ -16,8 +16,8 @@ pub struct Progress {
 
 impl Progress {
     /// A display for a run of `steps` steps (hidden when stderr is not a terminal).
-    pub fn new(steps: u32) -> Self {
-        let bar = ProgressBar::new(u64::from(steps));
+    pub fn new(steps: u32, visible: bool) -> Self {
+        let bar = if visible { ProgressBar::new(u64::from(steps)) } else { ProgressBar::hidden() };
         bar.set_style(
             ProgressStyle::with_template("{spinner} step {pos}/{len} [{elapsed_precise}] {msg}")
                 .expect("the template is valid"),

@@ -29,6 +29,10 @@ pub struct RunOptions {
     pub connect: Option<String>,
     /// Model options passed through to the GM and every agent (`--llm ...`, `--model ...`).
     pub llm_args: Vec<String>,
+    /// Options passed to every agent only (ablations: `--width`, `--description`, `--initial`).
+    pub agent_args: Vec<String>,
+    /// Draw the progress display (off for experiments' inner runs).
+    pub show_progress: bool,
 }
 
 fn now_secs() -> u64 {
@@ -94,12 +98,9 @@ pub async fn run_party(options: RunOptions, shutdown: impl Future<Output = ()>) 
     let mut agents: Vec<Participant> = Vec::new();
     for p in &scenario.participants {
         let label = p.name.to_string();
-        agents.push(spawn(
-            &label,
-            "d2a-agent",
-            &common(vec!["--name".into(), label.clone()]),
-            &logs.join(format!("{label}.log")),
-        )?);
+        let mut extra = vec!["--name".into(), label.clone()];
+        extra.extend(options.agent_args.iter().cloned());
+        agents.push(spawn(&label, "d2a-agent", &common(extra), &logs.join(format!("{label}.log")))?);
     }
     let mut pids = serde_json::Map::new();
     pids.insert("d2a".into(), json!(std::process::id()));
@@ -111,7 +112,7 @@ pub async fn run_party(options: RunOptions, shutdown: impl Future<Output = ()>) 
     let meta = |status: &str| {
         json!({
             "run": run.as_str(), "scenario": scenario.name, "scenario_file": scenario_path, "steps": options.steps,
-            "seed": seed, "endpoint": endpoint, "llm_args": options.llm_args, "processes": pids,
+            "seed": seed, "endpoint": endpoint, "llm_args": options.llm_args, "agent_args": options.agent_args, "processes": pids,
             "started_unix": started, "status": status, "updated_unix": now_secs(),
         })
     };
@@ -122,7 +123,7 @@ pub async fn run_party(options: RunOptions, shutdown: impl Future<Output = ()>) 
     };
     write_meta(meta("running"))?;
 
-    let mut progress = Progress::new(options.steps);
+    let mut progress = Progress::new(options.steps, options.show_progress);
     tokio::pin!(shutdown);
     let outcome: anyhow::Result<()> = loop {
         tokio::select! {

@@ -26,8 +26,24 @@ struct Cli {
     /// Run seed: every random draw derives from it.
     #[arg(long, default_value_t = 0)]
     seed: u64,
+    /// Ablation: planner width N (overrides the scenario's d2a.width).
+    #[arg(long)]
+    width: Option<u32>,
+    /// Ablation: how desire values are put into words (overrides d2a.description).
+    #[arg(long, value_enum)]
+    description: Option<Description>,
+    /// Initial desire values: as the scenario says, drawn from the seed, or all fixed (e.g. `fixed:5`).
+    #[arg(long, default_value = "scenario")]
+    initial: agents::InitialValues,
     #[command(flatten)]
     llm: llm::LlmArgs,
+}
+
+#[derive(Debug, Clone, Copy, clap::ValueEnum)]
+enum Description {
+    Llm,
+    Table,
+    Numbers,
 }
 
 #[tokio::main(flavor = "multi_thread")]
@@ -44,11 +60,24 @@ async fn main() -> ExitCode {
 }
 
 async fn run(cli: Cli) -> anyhow::Result<()> {
-    let scenario = scenario::load(&cli.scenario)?;
+    let mut scenario = scenario::load(&cli.scenario)?;
+    if let Some(width) = cli.width {
+        anyhow::ensure!((1..=10).contains(&width), "--width must be between 1 and 10");
+        scenario.d2a.width = width;
+    }
+    if let Some(d) = cli.description {
+        scenario.d2a.description = match d {
+            Description::Llm => scenario::DescriptionMode::Llm,
+            Description::Table => scenario::DescriptionMode::Table,
+            Description::Numbers => scenario::DescriptionMode::Numbers,
+        };
+    }
+    let dimensions: Vec<String> = scenario.dimensions.iter().map(|d| d.name.clone()).collect();
     let me = scenario
         .participant(cli.name.as_str())
         .cloned()
         .with_context(|| format!("{} has no participant named {}", cli.scenario.display(), cli.name))?;
+    let me = cli.initial.apply(me, &dimensions);
     let llm = cli.llm.build(cli.seed).context("setting up the language model")?;
     let config =
         agents::AgentConfig { run: cli.run, scenario: Arc::new(scenario), me, seed: cli.seed, connect: cli.connect };

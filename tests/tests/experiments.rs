@@ -1,0 +1,89 @@
+//! The paper's experiment settings and ablations, run as real processes against the scripted test double.
+
+use serde_json::Value;
+use std::path::{Path, PathBuf};
+use test_support::procs::{d2a, free_endpoint};
+use test_support::scripted_llm::ScriptedLlm;
+
+const SCENARIO: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../scenarios/outdoor-party.toml");
+
+fn jsonl(path: &Path) -> Vec<Value> {
+    std::fs::read_to_string(path).unwrap().lines().map(|l| serde_json::from_str(l).unwrap()).collect()
+}
+
+#[test]
+fn fixed_12_runs_every_trial_under_one_directory_with_a_dissatisfaction_curve() {
+    let llm = ScriptedLlm::start();
+    let out = tempfile::tempdir().unwrap();
+    let output = d2a()
+        .args(["experiment", "fixed-12", "--trials", "2", "--first-seed", "40"])
+        .arg(SCENARIO)
+        .arg("--out")
+        .arg(out.path())
+        .args(["--llm", "openai", "--base-url", llm.url(), "--listen", &free_endpoint()])
+        .output()
+        .unwrap();
+    assert!(output.status.success(), "{}", String::from_utf8_lossy(&output.stderr));
+    let summary_path = PathBuf::from(String::from_utf8_lossy(&output.stdout).trim());
+    let summary: Value = serde_json::from_slice(&std::fs::read(&summary_path).unwrap()).unwrap();
+    let dir = summary_path.parent().unwrap();
+    assert!(
+        dir.starts_with(out.path())
+            && dir.file_name().unwrap().to_string_lossy().starts_with("fixed-12-outdoor-party-")
+    );
+    for k in 1..=2u64 {
+        let trace = jsonl(&dir.join(format!("trial-{k}/trace.jsonl")));
+        assert_eq!(trace.len(), 12 * 3, "12 steps x 3 participants in trial {k}");
+        let meta: Value =
+            serde_json::from_slice(&std::fs::read(dir.join(format!("trial-{k}/meta.json"))).unwrap()).unwrap();
+        assert_eq!(meta["seed"], 40 + k);
+        // Every value starts at 5; step 1's decay moves each by at most one.
+        let first = trace.iter().find(|r| r["agent"] == "Alice" && r["step"] == 1).unwrap();
+        for (dim, v) in first["desires_before"].as_object().unwrap() {
+            assert!((4..=6).contains(&v.as_i64().unwrap()), "{dim} = {v}");
+        }
+    }
+    let curve = summary["dissatisfaction"]["Alice"].as_array().expect("Alice's curve");
+    assert_eq!(curve.len(), 12);
+    assert!(curve.iter().all(|p| p["trials"] == 2 && p["mean"].is_number() && p["std"].is_number()));
+    assert!(summary["dissatisfaction"].get("Bob").is_none(), "NPCs have no dissatisfaction");
+}
+
+#[test]
+fn width_one_skips_evaluation_and_numbers_only_skips_descriptions() {
+    let llm = ScriptedLlm::start();
+    let out = tempfile::tempdir().unwrap();
+    let output = d2a()
+        .arg("run")
+        .arg(SCENARIO)
+        .args([
+            "--steps",
+            "2",
+            "--seed",
+            "2",
+            "--run-id",
+            "ablation",
+            "--width",
+            "1",
+            "--description",
+            "numbers",
+            "--out",
+        ])
+        .arg(out.path())
+        .args(["--llm", "openai", "--base-url", llm.url(), "--listen", &free_endpoint()])
+        .output()
+        .unwrap();
+    assert!(output.status.success(), "{}", String::from_utf8_lossy(&output.stderr));
+    let seen = llm.seen();
+    let count = |schema: &str| seen.iter().filter(|s| s.schema == schema).count();
+    assert_eq!(count("proposal"), 2, "one proposal per step");
+    assert_eq!((count("imagine"), count("select")), (0, 0), "width 1: the single proposal is the action");
+    let describe =
+        seen.iter().filter(|s| s.schema.is_empty() && s.body.to_string().contains("do not mention the number")).count();
+    assert_eq!(describe, 0, "numbers only: no description calls");
+    let proposal = seen.iter().find(|s| s.schema == "proposal").unwrap();
+    assert!(proposal.body.to_string().contains("out of 10"), "the planner saw the bare numbers");
+    let trace = jsonl(&out.path().join("ablation/trace.jsonl"));
+    let alice = trace.iter().find(|r| r["agent"] == "Alice" && r["step"] == 1).unwrap();
+    assert!(alice["descriptions"]["hunger"].as_str().unwrap().ends_with("out of 10"));
+}
