@@ -33,6 +33,7 @@ pub struct D2aMind {
     descriptions: Vec<String>,
     description_cache: HashMap<(String, i32), String>,
     last_action: Option<String>,
+    plan: String,
 }
 
 #[derive(Serialize)]
@@ -79,6 +80,7 @@ impl D2aMind {
             descriptions: Vec::new(),
             description_cache: HashMap::new(),
             last_action: None,
+            plan: String::new(),
         }
     }
 
@@ -110,6 +112,10 @@ impl D2aMind {
         self.values.decay(self.seed, &self.name, turn.step);
         self.descriptions = self.describe().await?;
         let acted_on = self.report();
+        let steps_per_hour = (60 / turn.step_minutes.max(1)).max(1);
+        if self.scenario.d2a.hourly_plan && (turn.step - 1) % steps_per_hour == 0 {
+            self.plan = self.replan(turn).await?;
+        }
         let text = self.plan(turn).await?;
         self.memory.remember(format!("[{}] {} chose to: {}", turn.start, self.name, text));
         self.last_action = Some(text.clone());
@@ -176,6 +182,15 @@ impl D2aMind {
             .collect()
     }
 
+    /// The planning ablation: an hourly plan rewritten from the current desire states.
+    async fn replan(&self, turn: &Turn) -> Result<String, AgentError> {
+        let prompt = render(
+            "plan",
+            context! { name => self.name, start => turn.start, desires => self.feelings(), plan => self.plan },
+        )?;
+        Ok(self.llm.text(Purpose::Plan, self.ask(prompt)?, 120).await?)
+    }
+
     // ---- Desire-driven planner ----
 
     async fn plan(&self, turn: &Turn) -> Result<String, AgentError> {
@@ -183,7 +198,7 @@ impl D2aMind {
         let memory = self.memory.recall(&self.name);
         let feelings = self.feelings();
         let base = context! { name => self.name, start => turn.start, end => turn.end, minutes => turn.step_minutes,
-        memory => memory, desires => feelings, width => width };
+        memory => memory, desires => feelings, width => width, plan => self.plan };
 
         let schema = schemas::proposal(width);
         let proposal: Proposal = self

@@ -17,6 +17,7 @@ const TEMPLATES: &[(&str, &str)] = &[
     ("reflect", include_str!("../prompts/reflect.j2")),
     ("npc_system", include_str!("../prompts/npc_system.j2")),
     ("npc_act", include_str!("../prompts/npc_act.j2")),
+    ("plan", include_str!("../prompts/plan.j2")),
 ];
 
 fn env() -> &'static Environment<'static> {
@@ -53,7 +54,7 @@ mod tests {
             memory => Vec::<String>::new(), desires => Vec::<String>::new(), width => 3, activity => "x",
             keys => "{}", candidates => Vec::<String>::new(), anchor => "a", dimension => "hunger", value => 3,
             previous => 2, current => 3, action => "eat", outcome => "ate", reflections => vec!["r"],
-            options => Vec::<String>::new(), backstory => vec!["b"],
+            options => Vec::<String>::new(), backstory => vec!["b"], plan => "",
         };
         for (name, _) in TEMPLATES {
             let text = render(name, &ctx).unwrap();

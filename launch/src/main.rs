@@ -113,6 +113,9 @@ struct RunArgs {
     /// Initial desire values: scenario, random, or fixed:V.
     #[arg(long)]
     initial: Option<String>,
+    /// Ablation: add the hourly multi-step plan component.
+    #[arg(long)]
+    plan: bool,
 }
 
 impl RunArgs {
@@ -138,6 +141,9 @@ impl RunArgs {
 
     fn agent_args(&self) -> Vec<String> {
         let mut args = Vec::new();
+        if self.plan {
+            args.push("--plan".to_owned());
+        }
         for (flag, value) in [
             ("--width", self.width.map(|w| w.to_string())),
             ("--description", self.description.clone()),

@@ -26,6 +26,8 @@ pub enum Purpose {
     NpcAct,
     /// Pairwise human-likeness judgement.
     Judge,
+    /// The optional multi-step (hourly) plan of the planning ablation.
+    Plan,
 }
 
 impl Purpose {
@@ -42,6 +44,7 @@ impl Purpose {
             Self::Resolve => "resolve",
             Self::NpcAct => "npc-act",
             Self::Judge => "judge",
+            Self::Plan => "plan",
         }
     }
 }

@@ -50,6 +50,8 @@ pub struct D2aOptions {
     pub description: DescriptionMode,
     /// Extra attempts after a value update is judged unreasonable.
     pub value_update_retries: u32,
+    /// Ablation: keep an hourly plan, rewritten from the desire states at the top of each hour.
+    pub hourly_plan: bool,
 }
 
 impl Default for D2aOptions {
@@ -61,6 +63,7 @@ impl Default for D2aOptions {
             width: 3,
             description: DescriptionMode::Llm,
             value_update_retries: 1,
+            hourly_plan: false,
         }
     }
 }

@@ -209,6 +209,8 @@ fn between<'a>(text: &'a str, before: &str, after: &str) -> Option<&'a str> {
 
 /// The imagined feeling the double's selection favours.
 pub const FAVOURED: &str = "completely refreshed and satisfied";
+/// The double's hourly plan (the planning ablation).
+pub const PLAN: &str = "PLAN: dance first, then lunch at the food trucks.";
 /// How the double's reflections start, so tests can find them in later prompts.
 pub const REFLECTION: &str = "REFLECTION:";
 
@@ -293,6 +295,7 @@ fn answer(body: &Value) -> String {
             }
             .to_string()
         }
+        "" if user.contains("plan for the next few hours") => PLAN.to_owned(),
         "" if user.contains("judged unreasonable") => format!("{REFLECTION} one activity cannot change it that much."),
         "" => "feels steady and calm".to_owned(),
         other => json!({"error": format!("the scripted server has no answer for schema {other}")}).to_string(),

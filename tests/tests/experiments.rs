@@ -87,3 +87,49 @@ fn width_one_skips_evaluation_and_numbers_only_skips_descriptions() {
     let alice = trace.iter().find(|r| r["agent"] == "Alice" && r["step"] == 1).unwrap();
     assert!(alice["descriptions"]["hunger"].as_str().unwrap().ends_with("out of 10"));
 }
+
+#[test]
+fn the_hourly_plan_is_made_at_the_top_of_each_hour_and_reaches_the_planner() {
+    let llm = ScriptedLlm::start();
+    let out = tempfile::tempdir().unwrap();
+    let output = d2a()
+        .arg("run")
+        .arg(SCENARIO)
+        .args(["--steps", "4", "--seed", "2", "--run-id", "plan", "--plan", "--out"])
+        .arg(out.path())
+        .args(["--llm", "openai", "--base-url", llm.url(), "--listen", &free_endpoint()])
+        .output()
+        .unwrap();
+    assert!(output.status.success(), "{}", String::from_utf8_lossy(&output.stderr));
+    let seen = llm.seen();
+    let plans = seen.iter().filter(|s| s.body.to_string().contains("plan for the next few hours")).count();
+    assert_eq!(plans, 2, "20-minute steps: a new plan at 09:00 and at 10:00");
+    let proposals: Vec<_> = seen.iter().filter(|s| s.schema == "proposal").collect();
+    assert_eq!(proposals.len(), 4);
+    assert!(proposals.iter().all(|p| p.body.to_string().contains(test_support::scripted_llm::PLAN)));
+}
+
+#[test]
+fn the_indoor_house_runs_with_its_eleven_dimensions() {
+    let llm = ScriptedLlm::start();
+    let out = tempfile::tempdir().unwrap();
+    let output = d2a()
+        .arg("run")
+        .arg(concat!(env!("CARGO_MANIFEST_DIR"), "/../scenarios/indoor-house.toml"))
+        .args(["--steps", "2", "--seed", "2", "--run-id", "indoor", "--out"])
+        .arg(out.path())
+        .args(["--llm", "openai", "--base-url", llm.url(), "--listen", &free_endpoint()])
+        .output()
+        .unwrap();
+    assert!(output.status.success(), "{}", String::from_utf8_lossy(&output.stderr));
+    let trace = jsonl(&out.path().join("indoor/trace.jsonl"));
+    assert_eq!(trace.len(), 2, "one participant, two steps");
+    assert_eq!(trace[0]["start"], "08:00 AM");
+    let desires = trace[0]["desires"].as_object().unwrap();
+    assert_eq!(desires.len(), 11);
+    for dim in ["health", "cleanliness", "safeness", "passion"] {
+        assert!(desires.contains_key(dim), "indoor dimension {dim}");
+    }
+    assert_eq!(trace[0]["expected"]["passion"], 8.0, "passion's expected value is fixed at 8");
+    assert_eq!(trace[0]["expected"]["health"], 9.0, "extremely health-conscious: 7 + 2");
+}

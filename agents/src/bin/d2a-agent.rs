@@ -32,6 +32,9 @@ struct Cli {
     /// Ablation: how desire values are put into words (overrides d2a.description).
     #[arg(long, value_enum)]
     description: Option<Description>,
+    /// Ablation: add the hourly multi-step plan component.
+    #[arg(long)]
+    plan: bool,
     /// Initial desire values: as the scenario says, drawn from the seed, or all fixed (e.g. `fixed:5`).
     #[arg(long, default_value = "scenario")]
     initial: agents::InitialValues,
@@ -72,6 +75,7 @@ async fn run(cli: Cli) -> anyhow::Result<()> {
             Description::Numbers => scenario::DescriptionMode::Numbers,
         };
     }
+    scenario.d2a.hourly_plan |= cli.plan;
     let dimensions: Vec<String> = scenario.dimensions.iter().map(|d| d.name.clone()).collect();
     let me = scenario
         .participant(cli.name.as_str())
