@@ -94,6 +94,30 @@ impl D2aMind {
         self.values.report(&self.descriptions)
     }
 
+    /// What this mind needs to resume after a restart.
+    pub fn state(&self) -> crate::snapshot::MindState {
+        crate::snapshot::MindState {
+            memory: self.memory.all().cloned().collect(),
+            values: self.values.desires.iter().map(|d| (d.dimension.name.clone(), d.value)).collect(),
+            descriptions: self.descriptions.clone(),
+            description_cache: self.description_cache.iter().map(|((d, v), t)| (d.clone(), *v, t.clone())).collect(),
+            plan: self.plan.clone(),
+        }
+    }
+
+    /// Resumes from a saved state (dimensions the state does not know keep their initial values).
+    pub fn restore(&mut self, state: &crate::snapshot::MindState) {
+        self.memory.replace(&state.memory);
+        for d in &mut self.values.desires {
+            if let Some(v) = state.values.get(&d.dimension.name) {
+                d.value = (*v).clamp(0, 10);
+            }
+        }
+        self.descriptions = state.descriptions.clone();
+        self.description_cache = state.description_cache.iter().map(|(d, v, t)| ((d.clone(), *v), t.clone())).collect();
+        self.plan = state.plan.clone();
+    }
+
     /// Answers one turn.
     pub async fn answer(&mut self, turn: &Turn) -> Result<Decision, AgentError> {
         self.roster = turn.roster.iter().map(|n| n.to_string()).collect();
@@ -113,7 +137,7 @@ impl D2aMind {
         self.descriptions = self.describe().await?;
         let acted_on = self.report();
         let steps_per_hour = (60 / turn.step_minutes.max(1)).max(1);
-        if self.scenario.d2a.hourly_plan && (turn.step - 1) % steps_per_hour == 0 {
+        if self.scenario.d2a.hourly_plan && (turn.step - 1).is_multiple_of(steps_per_hour) {
             self.plan = self.replan(turn).await?;
         }
         let text = self.plan(turn).await?;

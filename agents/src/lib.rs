@@ -12,6 +12,7 @@ pub mod prompts;
 pub mod random;
 pub mod runner;
 pub mod schemas;
+pub mod snapshot;
 pub mod values;
 
 pub use error::AgentError;
@@ -83,6 +84,22 @@ impl Mind {
         match self {
             Mind::D2a(m) => m.answer(turn).await,
             Mind::Npc(m) => m.answer(turn).await,
+        }
+    }
+
+    /// What the mind needs to resume after a restart.
+    pub fn state(&self) -> snapshot::MindState {
+        match self {
+            Mind::D2a(m) => m.state(),
+            Mind::Npc(m) => snapshot::MindState { memory: m.memory().all().cloned().collect(), ..Default::default() },
+        }
+    }
+
+    /// Resumes from a saved state.
+    pub fn restore(&mut self, state: &snapshot::MindState) {
+        match self {
+            Mind::D2a(m) => m.restore(state),
+            Mind::Npc(m) => m.restore_memory(&state.memory),
         }
     }
 

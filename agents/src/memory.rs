@@ -34,6 +34,11 @@ impl Memory {
         chosen.into_iter().map(|i| self.items[i].clone()).collect()
     }
 
+    /// Replaces every memory (restoring after a restart).
+    pub fn replace(&mut self, items: &[String]) {
+        self.items = items.iter().cloned().collect();
+    }
+
     /// Every memory, oldest first.
     pub fn all(&self) -> impl Iterator<Item = &String> {
         self.items.iter()

@@ -32,6 +32,16 @@ impl NpcMind {
         Self { me, scenario, llm, memory: Memory::default() }
     }
 
+    /// The NPC's memory.
+    pub fn memory(&self) -> &Memory {
+        &self.memory
+    }
+
+    /// Restores the memory after a restart.
+    pub fn restore_memory(&mut self, items: &[String]) {
+        self.memory.replace(items);
+    }
+
     /// Answers one turn in character.
     pub async fn answer(&mut self, turn: &Turn) -> Result<Decision, AgentError> {
         observe(&mut self.memory, turn);

@@ -4,6 +4,7 @@
 use crate::d2a::D2aMind;
 use crate::error::AgentError;
 use crate::npc::NpcMind;
+use crate::snapshot::{Snapshot, SnapshotFile};
 use crate::Mind;
 use bus_schema::process::new_instance_id;
 use bus_schema::{
@@ -28,6 +29,8 @@ pub struct AgentConfig {
     pub seed: u64,
     /// Router endpoints.
     pub connect: Vec<String>,
+    /// Where the participant's snapshot is kept, so a restart resumes (none: nothing is saved).
+    pub state_dir: Option<std::path::PathBuf>,
 }
 
 fn zerr(e: impl std::fmt::Display) -> AgentError {
@@ -45,6 +48,18 @@ pub async fn run(config: AgentConfig, llm: LlmClient, shutdown: impl Future<Outp
         }
         AgentKind::Npc => Mind::Npc(Box::new(NpcMind::new(config.scenario.clone(), config.me.clone(), llm.clone()))),
     };
+
+    let snapshots = config.state_dir.as_ref().map(|dir| SnapshotFile::new(dir, name.as_str()));
+    let mut answered: Option<Action> = None;
+    if let Some(saved) = snapshots.as_ref().and_then(SnapshotFile::load) {
+        mind.restore(&saved.mind);
+        answered = saved.answered.filter(|a| a.id.run == config.run);
+        tracing::info!(
+            step = answered.as_ref().map(|a| a.id.step),
+            memories = saved.mind.memory.len(),
+            "resumed from the snapshot"
+        );
+    }
 
     let session = open_client(&config.connect).await?;
     let turns = session.declare_subscriber(keys.turn(&name)).await.map_err(zerr)?;
@@ -64,7 +79,6 @@ pub async fn run(config: AgentConfig, llm: LlmClient, shutdown: impl Future<Outp
     };
     publish(&session, &keys.state(&name), &state(0, "idle", &mind)).await?;
 
-    let mut answered: Option<Action> = None;
     tokio::pin!(shutdown);
     let outcome = loop {
         tokio::select! {
@@ -100,6 +114,10 @@ pub async fn run(config: AgentConfig, llm: LlmClient, shutdown: impl Future<Outp
                     usage: llm::usage_delta(&before, &llm.usage()),
                 };
                 tracing::info!(step = turn.step, action = %action.text, "acting");
+                if let Some(file) = &snapshots {
+                    // Saved before sending: an answer the GM may have seen is never forgotten.
+                    file.save(&Snapshot { answered: Some(action.clone()), mind: mind.state() })?;
+                }
                 publish(&session, &keys.act(&name), &action).await?;
                 publish(&session, &keys.state(&name), &state(turn.step, "idle", &mind)).await?;
                 answered = Some(action);

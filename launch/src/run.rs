@@ -98,7 +98,8 @@ pub async fn run_party(options: RunOptions, shutdown: impl Future<Output = ()>) 
     let mut agents: Vec<Participant> = Vec::new();
     for p in &scenario.participants {
         let label = p.name.to_string();
-        let mut extra = vec!["--name".into(), label.clone()];
+        let mut extra =
+            vec!["--name".into(), label.clone(), "--state-dir".into(), run_dir.join("agents").display().to_string()];
         extra.extend(options.agent_args.iter().cloned());
         agents.push(spawn(&label, "d2a-agent", &common(extra), &logs.join(format!("{label}.log")))?);
     }

@@ -32,6 +32,9 @@ struct Cli {
     /// Ablation: how desire values are put into words (overrides d2a.description).
     #[arg(long, value_enum)]
     description: Option<Description>,
+    /// Directory of participant snapshots; with it a restarted process resumes where it was.
+    #[arg(long)]
+    state_dir: Option<PathBuf>,
     /// Ablation: add the hourly multi-step plan component.
     #[arg(long)]
     plan: bool,
@@ -83,8 +86,14 @@ async fn run(cli: Cli) -> anyhow::Result<()> {
         .with_context(|| format!("{} has no participant named {}", cli.scenario.display(), cli.name))?;
     let me = cli.initial.apply(me, &dimensions);
     let llm = cli.llm.build(cli.seed).context("setting up the language model")?;
-    let config =
-        agents::AgentConfig { run: cli.run, scenario: Arc::new(scenario), me, seed: cli.seed, connect: cli.connect };
+    let config = agents::AgentConfig {
+        run: cli.run,
+        scenario: Arc::new(scenario),
+        me,
+        seed: cli.seed,
+        connect: cli.connect,
+        state_dir: cli.state_dir,
+    };
     agents::run(config, llm, bus_schema::process::shutdown_signal())
         .await
         .with_context(|| format!("participant {}", cli.name))
