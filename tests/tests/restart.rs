@@ -2,7 +2,7 @@
 //! its desire values, and repeats (does not re-think) an answer the GM asks for again.
 //! The GM and agents are started by hand here, one process each, as a user would on separate hosts.
 
-use bus_schema::{decode_sample, Action, RunId, RunKeys};
+use bus_schema::{decode_sample, Action, RunId, RunKeys, StatusReply};
 use std::path::Path;
 use std::process::{Child, Command, Stdio};
 use test_support::procs::{bin_dir, d2a, free_endpoint, spawn_piped, stderr_lines, wait_for_line, KillOnDrop};
@@ -74,6 +74,14 @@ async fn a_killed_agent_resumes_with_its_memory_and_values() {
     }
     alice.0.kill().unwrap();
     alice.0.wait().unwrap();
+
+    // While Alice is down the GM answers its status queryable: the run is under way, not finished.
+    let replies = session.get(keys.gm_status()).await.unwrap();
+    let reply = replies.recv_async().await.expect("the GM answers gm/status");
+    let status: StatusReply =
+        bus_schema::decode(&reply.result().expect("a status sample").payload().to_bytes()).unwrap();
+    assert_eq!((status.total_steps, status.finished, status.members.len()), (3, false, 3));
+    assert!((1..=2).contains(&status.step), "{status:?}");
     let _alice2 = KillOnDrop(participant("d2a-agent", &agent_args("Alice"), &dir.path().join("alice-2.log")));
 
     let status = tokio::task::spawn_blocking(move || gm.0.wait()).await.unwrap().unwrap();
