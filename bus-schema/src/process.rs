@@ -33,6 +33,18 @@ pub async fn shutdown_signal() {
     }
 }
 
+/// The exit code of a binary's `main`: the error, with its causes, goes to the log and to stderr.
+pub fn exit_code<E: std::fmt::Display>(binary: &str, result: Result<(), E>) -> std::process::ExitCode {
+    match result {
+        Ok(()) => std::process::ExitCode::SUCCESS,
+        Err(e) => {
+            tracing::error!("{e:#}");
+            eprintln!("{binary}: {e:#}");
+            std::process::ExitCode::FAILURE
+        }
+    }
+}
+
 /// A fresh process-incarnation id (16 random hex digits), so a restarted process is told apart.
 pub fn new_instance_id() -> crate::InstanceId {
     let mut bytes = [0u8; 8];

@@ -66,6 +66,15 @@ impl Drop for KillOnDrop {
     }
 }
 
+/// Starts `d2a router` on `endpoint` and returns once it listens.
+pub fn start_router(endpoint: &str) -> KillOnDrop {
+    let mut command = d2a();
+    command.args(["router", "--listen", endpoint]);
+    let mut router = spawn_piped(command);
+    wait_for_line(&stderr_lines(router.0.stderr.take().expect("piped stderr")), "router listening");
+    router
+}
+
 /// Spawns `command` with piped stdout and stderr.
 pub fn spawn_piped(mut command: Command) -> KillOnDrop {
     KillOnDrop(command.stdout(Stdio::piped()).stderr(Stdio::piped()).spawn().expect("spawn"))

@@ -2,7 +2,7 @@
 //! impersonating action. Every participant ignores it with a warning and the run completes.
 
 use bus_schema::{encode, Action, ActionId, InstanceId, ParticipantName, RunId, RunKeys, WireMessage};
-use test_support::procs::{d2a, free_endpoint, spawn_piped, stderr_lines, wait_for_line};
+use test_support::procs::{free_endpoint, start_router};
 use test_support::scripted_llm::ScriptedLlm;
 
 #[tokio::test(flavor = "multi_thread")]
@@ -10,12 +10,7 @@ async fn garbage_on_every_key_is_ignored_and_the_run_completes() {
     let llm = ScriptedLlm::start();
     let out = tempfile::tempdir().unwrap();
     let endpoint = free_endpoint();
-    let mut router = spawn_piped({
-        let mut c = d2a();
-        c.args(["router", "--listen", &endpoint]);
-        c
-    });
-    wait_for_line(&stderr_lines(router.0.stderr.take().unwrap()), "router listening");
+    let router = start_router(&endpoint);
     let session = bus_schema::open_client(std::slice::from_ref(&endpoint)).await.unwrap();
     let run = RunId::new("garbage").unwrap();
     let keys = RunKeys::new(run.clone());

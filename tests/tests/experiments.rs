@@ -11,6 +11,20 @@ fn jsonl(path: &Path) -> Vec<Value> {
     std::fs::read_to_string(path).unwrap().lines().map(|l| serde_json::from_str(l).unwrap()).collect()
 }
 
+/// `d2a run SCENARIO` against the scripted double, with `args`, into `out`; returns on success.
+fn run_scripted(llm: &ScriptedLlm, scenario: &str, out: &Path, args: &[&str]) {
+    let output = d2a()
+        .arg("run")
+        .arg(scenario)
+        .args(args)
+        .arg("--out")
+        .arg(out)
+        .args(["--llm", "openai", "--base-url", llm.url(), "--listen", &free_endpoint()])
+        .output()
+        .unwrap();
+    assert!(output.status.success(), "{}", String::from_utf8_lossy(&output.stderr));
+}
+
 #[test]
 fn fixed_12_runs_every_trial_under_one_directory_with_a_dissatisfaction_curve() {
     let llm = ScriptedLlm::start();
@@ -53,27 +67,12 @@ fn fixed_12_runs_every_trial_under_one_directory_with_a_dissatisfaction_curve() 
 fn width_one_skips_evaluation_and_numbers_only_skips_descriptions() {
     let llm = ScriptedLlm::start();
     let out = tempfile::tempdir().unwrap();
-    let output = d2a()
-        .arg("run")
-        .arg(SCENARIO)
-        .args([
-            "--steps",
-            "2",
-            "--seed",
-            "2",
-            "--run-id",
-            "ablation",
-            "--width",
-            "1",
-            "--description",
-            "numbers",
-            "--out",
-        ])
-        .arg(out.path())
-        .args(["--llm", "openai", "--base-url", llm.url(), "--listen", &free_endpoint()])
-        .output()
-        .unwrap();
-    assert!(output.status.success(), "{}", String::from_utf8_lossy(&output.stderr));
+    run_scripted(
+        &llm,
+        SCENARIO,
+        out.path(),
+        &["--steps", "2", "--seed", "2", "--run-id", "ablation", "--width", "1", "--description", "numbers"],
+    );
     let seen = llm.seen();
     let count = |schema: &str| seen.iter().filter(|s| s.schema == schema).count();
     assert_eq!(count("proposal"), 2, "one proposal per step");
@@ -92,15 +91,7 @@ fn width_one_skips_evaluation_and_numbers_only_skips_descriptions() {
 fn the_hourly_plan_is_made_at_the_top_of_each_hour_and_reaches_the_planner() {
     let llm = ScriptedLlm::start();
     let out = tempfile::tempdir().unwrap();
-    let output = d2a()
-        .arg("run")
-        .arg(SCENARIO)
-        .args(["--steps", "4", "--seed", "2", "--run-id", "plan", "--plan", "--out"])
-        .arg(out.path())
-        .args(["--llm", "openai", "--base-url", llm.url(), "--listen", &free_endpoint()])
-        .output()
-        .unwrap();
-    assert!(output.status.success(), "{}", String::from_utf8_lossy(&output.stderr));
+    run_scripted(&llm, SCENARIO, out.path(), &["--steps", "4", "--seed", "2", "--run-id", "plan", "--plan"]);
     let seen = llm.seen();
     let plans = seen.iter().filter(|s| s.body.to_string().contains("plan for the next few hours")).count();
     assert_eq!(plans, 2, "20-minute steps: a new plan at 09:00 and at 10:00");
@@ -113,15 +104,8 @@ fn the_hourly_plan_is_made_at_the_top_of_each_hour_and_reaches_the_planner() {
 fn the_indoor_house_runs_with_its_eleven_dimensions() {
     let llm = ScriptedLlm::start();
     let out = tempfile::tempdir().unwrap();
-    let output = d2a()
-        .arg("run")
-        .arg(concat!(env!("CARGO_MANIFEST_DIR"), "/../scenarios/indoor-house.toml"))
-        .args(["--steps", "2", "--seed", "2", "--run-id", "indoor", "--out"])
-        .arg(out.path())
-        .args(["--llm", "openai", "--base-url", llm.url(), "--listen", &free_endpoint()])
-        .output()
-        .unwrap();
-    assert!(output.status.success(), "{}", String::from_utf8_lossy(&output.stderr));
+    let indoor = concat!(env!("CARGO_MANIFEST_DIR"), "/../scenarios/indoor-house.toml");
+    run_scripted(&llm, indoor, out.path(), &["--steps", "2", "--seed", "2", "--run-id", "indoor"]);
     let trace = jsonl(&out.path().join("indoor/trace.jsonl"));
     assert_eq!(trace.len(), 2, "one participant, two steps");
     assert_eq!(trace[0]["start"], "08:00 AM");

@@ -4,7 +4,7 @@
 use serde_json::Value;
 use std::collections::{BTreeMap, BTreeSet};
 use std::path::{Path, PathBuf};
-use test_support::procs::{d2a, free_endpoint, spawn_piped, stderr_lines, wait_for_line};
+use test_support::procs::{d2a, free_endpoint, spawn_piped, start_router, stderr_lines, wait_for_line};
 use test_support::scripted_llm::ScriptedLlm;
 
 fn scenario_path() -> PathBuf {
@@ -50,13 +50,7 @@ fn three_steps_as_four_processes_watched_by_a_tap() {
     let endpoint = free_endpoint();
     let run_id = "party-e2e";
 
-    let mut router = spawn_piped({
-        let mut c = d2a();
-        c.args(["router", "--listen", &endpoint]);
-        c
-    });
-    let router_err = stderr_lines(router.0.stderr.take().unwrap());
-    wait_for_line(&router_err, "router listening");
+    let router = start_router(&endpoint);
 
     let mut tap = spawn_piped({
         let mut c = d2a();

@@ -5,7 +5,7 @@
 use bus_schema::{decode_sample, Action, RunId, RunKeys, StatusReply};
 use std::path::Path;
 use std::process::{Child, Command, Stdio};
-use test_support::procs::{bin_dir, d2a, free_endpoint, spawn_piped, stderr_lines, wait_for_line, KillOnDrop};
+use test_support::procs::{bin_dir, free_endpoint, start_router, KillOnDrop};
 use test_support::scripted_llm::ScriptedLlm;
 
 const SCENARIO: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../scenarios/outdoor-party.toml");
@@ -26,12 +26,7 @@ async fn a_killed_agent_resumes_with_its_memory_and_values() {
     let llm = ScriptedLlm::start();
     let dir = tempfile::tempdir().unwrap();
     let endpoint = free_endpoint();
-    let mut router = spawn_piped({
-        let mut c = d2a();
-        c.args(["router", "--listen", &endpoint]);
-        c
-    });
-    wait_for_line(&stderr_lines(router.0.stderr.take().unwrap()), "router listening");
+    let router = start_router(&endpoint);
     let session = bus_schema::open_client(std::slice::from_ref(&endpoint)).await.unwrap();
     let keys = RunKeys::new(RunId::new("restart").unwrap());
     let alice_acts = session.declare_subscriber(keys.act(&"Alice".parse().unwrap())).await.unwrap();

@@ -40,14 +40,7 @@ struct Cli {
 #[tokio::main(flavor = "multi_thread")]
 async fn main() -> ExitCode {
     bus_schema::process::init_tracing();
-    match run(Cli::parse()).await {
-        Ok(()) => ExitCode::SUCCESS,
-        Err(e) => {
-            tracing::error!("{e:#}");
-            eprintln!("d2a-gm: {e:#}");
-            ExitCode::FAILURE
-        }
-    }
+    bus_schema::process::exit_code("d2a-gm", run(Cli::parse()).await)
 }
 
 async fn run(cli: Cli) -> anyhow::Result<()> {
