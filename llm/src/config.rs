@@ -84,7 +84,9 @@ impl LlmArgs {
         let options = ClientOptions {
             timeout,
             max_retries: self.llm_retries,
-            concurrency: self.llm_concurrency,
+            // The embedded model serves one call at a time: queue on the client's semaphore, where waiting is
+            // not timed, rather than on the model's lock, where a queued call would time out and be re-sent.
+            concurrency: if self.backend == BackendKind::Embedded { 1 } else { self.llm_concurrency },
             temperature: self.temperature,
             seed: Some(seed),
             cache: self.cache_dir.clone().map(CompletionCache::new),

@@ -8,12 +8,36 @@ use serde_json::json;
 use std::time::Duration;
 
 /// A server speaking the OpenAI chat-completions API: vLLM, llama.cpp server, LM Studio, hosted APIs.
-#[derive(Debug, Clone)]
+#[derive(Debug)]
 pub struct OpenAiBackend {
     http: reqwest::Client,
     base_url: String,
     model: String,
     api_key: Option<String>,
+    /// How this server takes a schema, learnt from its refusals (see [`StructuredFormat`]).
+    format: std::sync::atomic::AtomicU8,
+}
+
+/// How a structured answer is requested. Servers differ: OpenAI and vLLM take `json_schema`;
+/// llama-cpp-python's server only takes `json_object` with a `schema`; some take neither.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum StructuredFormat {
+    /// `response_format: {type: "json_schema", json_schema: {name, schema, strict}}`.
+    JsonSchema = 0,
+    /// `response_format: {type: "json_object", schema}`.
+    JsonObject = 1,
+    /// No `response_format`: the schema is only in the prompt, the answer parsed leniently.
+    None = 2,
+}
+
+impl StructuredFormat {
+    fn from_u8(v: u8) -> Self {
+        match v {
+            0 => Self::JsonSchema,
+            1 => Self::JsonObject,
+            _ => Self::None,
+        }
+    }
 }
 
 impl OpenAiBackend {
@@ -25,7 +49,13 @@ impl OpenAiBackend {
             base_url: base_url.trim_end_matches('/').to_owned(),
             model: model.to_owned(),
             api_key,
+            format: std::sync::atomic::AtomicU8::new(StructuredFormat::JsonSchema as u8),
         })
+    }
+
+    /// How structured answers are currently requested from this server.
+    pub fn structured_format(&self) -> StructuredFormat {
+        StructuredFormat::from_u8(self.format.load(std::sync::atomic::Ordering::Relaxed))
     }
 }
 
@@ -85,14 +115,45 @@ impl Backend for OpenAiBackend {
         if let Some(seed) = request.seed {
             body["seed"] = json!(seed);
         }
-        if let Some(schema) = &request.schema {
-            body["response_format"] = json!({
-                "type": "json_schema",
-                "json_schema": { "name": schema.name, "schema": schema.schema, "strict": true },
-            });
-        }
         let url = format!("{}/chat/completions", self.base_url);
-        let answer = post_json(&self.http, &url, self.api_key.as_deref(), &body).await?;
+        let answer = loop {
+            let format = self.structured_format();
+            if let Some(schema) = &request.schema {
+                match format {
+                    StructuredFormat::JsonSchema => {
+                        body["response_format"] = json!({
+                            "type": "json_schema",
+                            "json_schema": { "name": schema.name, "schema": schema.schema, "strict": true },
+                        })
+                    }
+                    StructuredFormat::JsonObject => {
+                        body["response_format"] = json!({"type": "json_object", "schema": schema.schema})
+                    }
+                    StructuredFormat::None => {
+                        body.as_object_mut().map(|b| b.remove("response_format"));
+                    }
+                }
+            }
+            match post_json(&self.http, &url, self.api_key.as_deref(), &body).await {
+                // A refusal that names response_format is about the form, not the load: step down once.
+                Err(e)
+                    if request.schema.is_some()
+                        && format != StructuredFormat::None
+                        && e.to_string().contains("response_format") =>
+                {
+                    let next = StructuredFormat::from_u8(format as u8 + 1);
+                    tracing::warn!(server = %self.base_url, from = ?format, to = ?next, error = %e,
+                                   "the server refused this form of structured output; trying the next");
+                    let _ = self.format.compare_exchange(
+                        format as u8,
+                        next as u8,
+                        std::sync::atomic::Ordering::Relaxed,
+                        std::sync::atomic::Ordering::Relaxed,
+                    );
+                }
+                other => break other?,
+            }
+        };
         let text = answer["choices"][0]["message"]["content"]
             .as_str()
             .ok_or_else(|| BackendError::Transient(format!("{url}: answer has no choices[0].message.content")))?

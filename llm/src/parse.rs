@@ -1,9 +1,45 @@
 //! Getting JSON out of an answer: strictly when the server honoured the schema, leniently when it did not.
 
-/// Finds the JSON object in an answer that may wrap it in prose or a code fence.
+/// Finds the JSON object in an answer that may wrap it in prose or a code fence, or that has raw control
+/// characters (newlines, tabs) inside its strings, as some servers' grammars let through.
 ///
 /// Returns the whole text when it parses; otherwise the first balanced `{...}` that parses.
 pub fn extract_json(text: &str) -> Option<serde_json::Value> {
+    find_object(text).or_else(|| {
+        let repaired = escape_control_chars_in_strings(text);
+        (repaired != text).then(|| find_object(&repaired)).flatten()
+    })
+}
+
+/// Escapes control characters that stand raw inside JSON string literals (JSON requires `\n`, not a newline).
+pub fn escape_control_chars_in_strings(text: &str) -> String {
+    let (mut out, mut in_str, mut escaped) = (String::with_capacity(text.len()), false, false);
+    for c in text.chars() {
+        if in_str {
+            if escaped {
+                escaped = false;
+            } else if c == '\\' {
+                escaped = true;
+            } else if c == '"' {
+                in_str = false;
+            } else if (c as u32) < 0x20 {
+                match c {
+                    '\n' => out.push_str("\\n"),
+                    '\t' => out.push_str("\\t"),
+                    '\r' => out.push_str("\\r"),
+                    other => out.push_str(&format!("\\u{:04x}", other as u32)),
+                }
+                continue;
+            }
+        } else if c == '"' {
+            in_str = true;
+        }
+        out.push(c);
+    }
+    out
+}
+
+fn find_object(text: &str) -> Option<serde_json::Value> {
     let trimmed = text.trim();
     if let Ok(v) = serde_json::from_str(trimmed) {
         return Some(v);
@@ -53,5 +89,16 @@ mod tests {
         assert_eq!(extract_json("x {bad} then {\"b\":2}").unwrap()["b"], 2);
         assert!(extract_json("no json here").is_none());
         assert!(extract_json("{\"a\":").is_none());
+    }
+
+    #[test]
+    fn repairs_raw_control_characters_inside_strings() {
+        let raw = "{ \"activities\":[ \"dance\nthen eat\", \"rest\tquietly\"] }";
+        assert!(serde_json::from_str::<serde_json::Value>(raw).is_err(), "raw newlines are invalid JSON");
+        let v = extract_json(raw).unwrap();
+        assert_eq!(v["activities"][0], "dance\nthen eat");
+        assert_eq!(v["activities"][1], "rest\tquietly");
+        // Outside strings, whitespace control characters are left alone.
+        assert_eq!(escape_control_chars_in_strings("{\n\"a\": 1\n}"), "{\n\"a\": 1\n}");
     }
 }
