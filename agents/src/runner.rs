@@ -89,6 +89,10 @@ pub async fn run(config: AgentConfig, llm: LlmClient, shutdown: impl Future<Outp
                     Ok(t) => t,
                     Err(e) => { tracing::warn!(key = %sample.key_expr(), error = %e, "ignoring an unreadable turn"); continue; }
                 };
+                if turn.step == 0 || turn.step > turn.total_steps.saturating_add(1) || turn.step_minutes == 0 {
+                    tracing::warn!(step = turn.step, total = turn.total_steps, "ignoring a turn whose numbers make no sense");
+                    continue;
+                }
                 if let Some(prev) = &answered {
                     if turn.step == prev.id.step {
                         publish(&session, &keys.act(&name), prev).await?; // the GM missed it: repeat, don't rethink

@@ -19,7 +19,13 @@ fn zero_steps_is_refused() {
     let scenario = concat!(env!("CARGO_MANIFEST_DIR"), "/../scenarios/outdoor-party.toml");
     let out = gm().args(["--run", "r1", "--scenario", scenario, "--steps", "0", "--llm", "openai"]).output().unwrap();
     assert!(!out.status.success());
-    assert!(String::from_utf8_lossy(&out.stderr).contains("--steps must be at least 1"));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("--steps must be between 1 and 10080"));
+    let out = gm()
+        .args(["--run", "r1", "--scenario", scenario, "--steps", "4000000000", "--llm", "openai"])
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("--steps must be between"));
 }
 
 #[test]

@@ -42,7 +42,7 @@ fn now_secs() -> u64 {
 /// Runs the party to the end and returns the trace's path.
 pub async fn run_party(options: RunOptions, shutdown: impl Future<Output = ()>) -> anyhow::Result<PathBuf> {
     let scenario = scenario::load(&options.scenario)?;
-    anyhow::ensure!(options.steps >= 1, "--steps must be at least 1");
+    anyhow::ensure!((1..=10_080).contains(&options.steps), "--steps must be between 1 and 10080");
     let seed = options.seed.unwrap_or_else(|| u64::from(uuid::Uuid::new_v4().as_fields().0));
     let run = match &options.run_id {
         Some(id) => id.clone(),

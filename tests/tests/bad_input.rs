@@ -38,7 +38,19 @@ async fn garbage_on_every_key_is_ignored_and_the_run_completes() {
     };
     let mut wrong_version = encode(&forged);
     wrong_version[0] = 9;
+    let nonsense_turn = bus_schema::Turn {
+        step: 0,
+        total_steps: 2,
+        start: String::new(),
+        end: String::new(),
+        step_minutes: 0,
+        closing: false,
+        last_outcome: None,
+        perceptions: vec![],
+        roster: vec![],
+    };
     let garbage: Vec<(String, Vec<u8>, String)> = vec![
+        (keys.turn(&alice), encode(&nonsense_turn), bus_schema::Turn::encoding()),
         (keys.act(&ParticipantName::new("Bob").unwrap()), encode(&forged), Action::encoding()),
         (keys.act(&alice), wrong_version, Action::encoding()),
         (keys.act(&alice), vec![0xff; 64], Action::encoding()),
@@ -69,6 +81,7 @@ async fn garbage_on_every_key_is_ignored_and_the_run_completes() {
     assert!(gm_log.contains("does not belong here"), "the GM refused the impersonation");
     let alice_log = std::fs::read_to_string(out.path().join("garbage/logs/Alice.log")).unwrap();
     assert!(alice_log.contains("ignoring an unreadable turn"), "Alice said what she ignored");
+    assert!(alice_log.contains("numbers make no sense"), "Alice ignored a well-formed turn with step 0");
     assert!(!gm_log.contains("panicked") && !alice_log.contains("panicked"));
     drop(router);
 }

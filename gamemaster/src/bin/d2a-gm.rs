@@ -8,6 +8,9 @@ use std::process::ExitCode;
 use std::sync::Arc;
 use std::time::Duration;
 
+/// Longest run accepted (a week of 1-minute steps); keeps the clock arithmetic far from overflow.
+const MAX_STEPS: u32 = 7 * 24 * 60;
+
 /// Runs the Game Master of one party.
 #[derive(Debug, Parser)]
 #[command(version)]
@@ -44,7 +47,7 @@ async fn main() -> ExitCode {
 }
 
 async fn run(cli: Cli) -> anyhow::Result<()> {
-    anyhow::ensure!(cli.steps >= 1, "--steps must be at least 1");
+    anyhow::ensure!((1..=MAX_STEPS).contains(&cli.steps), "--steps must be between 1 and {MAX_STEPS}");
     let scenario = scenario::load(&cli.scenario)?;
     let llm = cli.llm.build(cli.seed).context("setting up the language model")?;
     let config = gamemaster::GmConfig {
