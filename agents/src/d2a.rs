@@ -118,6 +118,28 @@ impl D2aMind {
         self.plan = state.plan.clone();
     }
 
+    /// Replays a turn this mind answered in an earlier life (from the GM's history), with the same effect
+    /// on memory and values as answering it had, without asking the model anything.
+    pub fn catch_up(&mut self, turn: &Turn, action: Option<&bus_schema::Action>) {
+        self.roster = turn.roster.iter().map(|n| n.to_string()).collect();
+        observe(&mut self.memory, turn);
+        let Some(action) = action else { return };
+        if let Some(report) = action.acted_on.as_ref().or(action.settled.as_ref()) {
+            for d in &mut self.values.desires {
+                if let Some(r) = report.readings.iter().find(|r| r.dimension == d.dimension.name) {
+                    d.value = r.value.clamp(0, 10);
+                }
+            }
+        }
+        if let Some(report) = &action.acted_on {
+            self.descriptions = report.readings.iter().map(|r| r.description.clone()).collect();
+        }
+        if !turn.closing && !action.text.is_empty() {
+            self.memory.remember(format!("[{}] {} chose to: {}", turn.start, self.name, action.text));
+            self.last_action = Some(action.text.clone());
+        }
+    }
+
     /// Answers one turn.
     pub async fn answer(&mut self, turn: &Turn) -> Result<Decision, AgentError> {
         self.roster = turn.roster.iter().map(|n| n.to_string()).collect();

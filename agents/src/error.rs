@@ -17,6 +17,12 @@ pub enum AgentError {
         /// What minijinja said.
         message: String,
     },
+    /// The participant's journal could not be written (a full disk, a read-only directory).
+    #[error(transparent)]
+    Journal(#[from] journal::JournalError),
+    /// The GM refused to let this participant join.
+    #[error("the GM refused the join: {0}")]
+    JoinRefused(String),
     /// The configuration does not fit the scenario.
     #[error("{0}")]
     Config(String),

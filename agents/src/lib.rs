@@ -6,6 +6,7 @@
 
 pub mod d2a;
 mod error;
+pub mod join;
 pub mod memory;
 pub mod npc;
 pub mod prompts;
@@ -84,6 +85,14 @@ impl Mind {
         match self {
             Mind::D2a(m) => m.answer(turn).await,
             Mind::Npc(m) => m.answer(turn).await,
+        }
+    }
+
+    /// Replays a turn answered in an earlier life, from the GM's history.
+    pub fn catch_up(&mut self, turn: &Turn, action: Option<&bus_schema::Action>) {
+        match self {
+            Mind::D2a(m) => m.catch_up(turn, action),
+            Mind::Npc(m) => m.catch_up(turn, action),
         }
     }
 

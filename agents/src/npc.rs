@@ -42,6 +42,14 @@ impl NpcMind {
         self.memory.replace(items);
     }
 
+    /// Replays a turn answered in an earlier life (from the GM's history), as answering it did.
+    pub fn catch_up(&mut self, turn: &Turn, action: Option<&bus_schema::Action>) {
+        observe(&mut self.memory, turn);
+        if let Some(a) = action.filter(|a| !turn.closing && !a.text.is_empty()) {
+            self.memory.remember(format!("[{}] {} chose to: {}", turn.start, self.me.name, a.text));
+        }
+    }
+
     /// Answers one turn in character.
     pub async fn answer(&mut self, turn: &Turn) -> Result<Decision, AgentError> {
         observe(&mut self.memory, turn);

@@ -1,5 +1,8 @@
 //! The bus loop of a participant: receive turns, answer each once, repeat the answer when the GM repeats a
 //! turn, publish telemetry, leave when the GM announces the end of the run or shutdown is requested.
+//!
+//! A restarted participant resumes from its own journal (`--state-dir`); when it has none, or it missed
+//! turns while it was down, it catches up from the GM's `gm/history/<agent>` before answering.
 
 use crate::d2a::D2aMind;
 use crate::error::AgentError;
@@ -8,13 +11,15 @@ use crate::snapshot::{Snapshot, SnapshotFile};
 use crate::Mind;
 use bus_schema::process::new_instance_id;
 use bus_schema::{
-    decode_sample, open_client, publish, Action, ActionId, AgentState, BusError, ParticipantName, Role, RunId, RunKeys,
-    StepEvents, Turn,
+    decode, decode_sample, open_client, publish, Action, ActionId, AgentState, BusError, Departure, HistoryReply,
+    ParticipantName, Role, RunId, RunKeys, StepEvents, Turn,
 };
 use llm::LlmClient;
 use scenario::{AgentKind, Participant, Scenario};
 use std::future::Future;
 use std::sync::Arc;
+use std::time::Duration;
+use zenoh::Session;
 
 /// Everything a participant process needs to know.
 #[derive(Debug, Clone)]
@@ -49,16 +54,21 @@ pub async fn run(config: AgentConfig, llm: LlmClient, shutdown: impl Future<Outp
         AgentKind::Npc => Mind::Npc(Box::new(NpcMind::new(config.scenario.clone(), config.me.clone(), llm.clone()))),
     };
 
-    let snapshots = config.state_dir.as_ref().map(|dir| SnapshotFile::new(dir, name.as_str()));
+    let mut snapshots = match &config.state_dir {
+        Some(dir) => Some(SnapshotFile::open(dir, name.as_str())?),
+        None => None,
+    };
     let mut answered: Option<Action> = None;
-    if let Some(saved) = snapshots.as_ref().and_then(SnapshotFile::load) {
-        mind.restore(&saved.mind);
-        answered = saved.answered.filter(|a| a.id.run == config.run);
-        tracing::info!(
-            step = answered.as_ref().map(|a| a.id.step),
-            memories = saved.mind.memory.len(),
-            "resumed from the snapshot"
-        );
+    if let Some(saved) = snapshots.as_ref().and_then(SnapshotFile::last) {
+        if saved.answered.as_ref().is_some_and(|a| a.id.run == config.run) {
+            mind.restore(&saved.mind);
+            answered = saved.answered.clone();
+            tracing::info!(
+                step = answered.as_ref().map(|a| a.id.step),
+                memories = saved.mind.memory.len(),
+                "resumed from the snapshot"
+            );
+        }
     }
 
     let session = open_client(&config.connect).await?;
@@ -80,9 +90,18 @@ pub async fn run(config: AgentConfig, llm: LlmClient, shutdown: impl Future<Outp
     publish(&session, &keys.state(&name), &state(0, "idle", &mind)).await?;
 
     tokio::pin!(shutdown);
+    let leave = |answered: &Option<Action>| Departure {
+        agent: name.clone(),
+        instance: instance.clone(),
+        last_step: answered.as_ref().map_or(0, |a| a.id.step),
+    };
     let outcome = loop {
         tokio::select! {
-            _ = &mut shutdown => break Ok(()),
+            _ = &mut shutdown => {
+                tracing::info!("leaving the party");
+                publish(&session, &keys.leave(&name), &leave(&answered)).await?;
+                break Ok(());
+            }
             sample = turns.recv_async() => {
                 let sample = sample.map_err(zerr)?;
                 let turn: Turn = match decode_sample(&sample) {
@@ -103,11 +122,19 @@ pub async fn run(config: AgentConfig, llm: LlmClient, shutdown: impl Future<Outp
                         continue;
                     }
                 }
+                let known = answered.as_ref().map_or(0, |a| a.id.step);
+                if turn.step > known + 1 {
+                    catch_up(&session, &keys, &name, &mut mind, known, turn.step).await;
+                }
                 publish(&session, &keys.state(&name), &state(turn.step, "thinking", &mind)).await?;
                 let before = llm.usage();
                 let decision = tokio::select! {
                     d = mind.answer(&turn) => d?,
-                    _ = &mut shutdown => break Ok(()),
+                    _ = &mut shutdown => {
+                        tracing::info!("leaving the party");
+                        publish(&session, &keys.leave(&name), &leave(&answered)).await?;
+                        break Ok(());
+                    }
                 };
                 let action = Action {
                     id: ActionId { run: config.run.clone(), agent: name.clone(), step: turn.step },
@@ -118,7 +145,7 @@ pub async fn run(config: AgentConfig, llm: LlmClient, shutdown: impl Future<Outp
                     usage: llm::usage_delta(&before, &llm.usage()),
                 };
                 tracing::info!(step = turn.step, action = %action.text, "acting");
-                if let Some(file) = &snapshots {
+                if let Some(file) = &mut snapshots {
                     // Saved before sending: an answer the GM may have seen is never forgotten.
                     file.save(&Snapshot { answered: Some(action.clone()), mind: mind.state() })?;
                 }
@@ -138,4 +165,42 @@ pub async fn run(config: AgentConfig, llm: LlmClient, shutdown: impl Future<Outp
     };
     let _ = session.close().await;
     outcome
+}
+
+/// Asks the GM for this participant's history, a few times (the GM may itself be restarting).
+pub async fn fetch_history(session: &Session, keys: &RunKeys, name: &ParticipantName) -> Option<HistoryReply> {
+    for attempt in 1..=5u32 {
+        let replies = match session.get(keys.gm_history(name)).timeout(Duration::from_secs(3)).await {
+            Ok(r) => r,
+            Err(e) => {
+                tracing::warn!(error = %e, "cannot ask the GM for history");
+                return None;
+            }
+        };
+        while let Ok(reply) = replies.recv_async().await {
+            match reply.result() {
+                Ok(sample) => match decode::<HistoryReply>(&sample.payload().to_bytes()) {
+                    Ok(h) if &h.agent == name => return Some(h),
+                    Ok(_) => tracing::warn!("the GM answered with another participant's history"),
+                    Err(e) => tracing::warn!(error = %e, "unreadable history reply"),
+                },
+                Err(e) => tracing::warn!(error = ?e, "history query failed"),
+            }
+        }
+        tracing::info!(attempt, "no history from the GM yet");
+    }
+    None
+}
+
+/// Replays the turns between what this process knows (`known`) and the turn it is asked (`now`).
+async fn catch_up(session: &Session, keys: &RunKeys, name: &ParticipantName, mind: &mut Mind, known: u32, now: u32) {
+    let Some(history) = fetch_history(session, keys, name).await else {
+        tracing::warn!(known, now, "missed turns but got no history; answering from what I remember");
+        return;
+    };
+    let missed: Vec<_> = history.entries.iter().filter(|e| e.turn.step > known && e.turn.step < now).collect();
+    for e in &missed {
+        mind.catch_up(&e.turn, e.action.as_ref());
+    }
+    tracing::info!(known, now, replayed = missed.len(), "caught up from the GM's history");
 }

@@ -1,15 +1,16 @@
 //! A participant's state on disk, so a restarted process resumes where it was: its memory, its desire
 //! values and descriptions, its plan, and its last answer (repeated, not re-thought, if the GM asks again).
 //!
-//! Written after every answer, atomically (temporary file, fsync, rename), so a crash leaves either the old
-//! or the new snapshot, never a torn one. An unreadable snapshot is set aside and reported, never trusted.
+//! Kept in an append-only journal (`<state-dir>/<name>.journal`): one checksummed record per answer, synced
+//! before the answer is sent. A torn last record (a crash mid-write) is cut off on open and the one before it
+//! is used; nothing damaged is trusted.
 
 use crate::error::AgentError;
 use bus_schema::Action;
+use journal::Journal;
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
-use std::io::Write;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 /// What a mind needs to resume.
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
@@ -35,45 +36,31 @@ pub struct Snapshot {
     pub mind: MindState,
 }
 
-/// Where one participant's snapshot lives.
-#[derive(Debug, Clone)]
+/// One participant's journal of snapshots.
 pub struct SnapshotFile {
-    path: PathBuf,
-}
-
-fn io(path: &Path) -> impl Fn(std::io::Error) -> AgentError + '_ {
-    move |e| AgentError::Config(format!("snapshot {}: {e}", path.display()))
+    journal: Journal<Snapshot>,
+    last: Option<Snapshot>,
 }
 
 impl SnapshotFile {
-    /// `dir/<name>.json`.
-    pub fn new(dir: &Path, name: &str) -> Self {
-        Self { path: dir.join(format!("{name}.json")) }
-    }
-
-    /// The saved snapshot, if any; a corrupt one is renamed `*.corrupt` and reported as absent.
-    pub fn load(&self) -> Option<Snapshot> {
-        let bytes = std::fs::read(&self.path).ok()?;
-        match serde_json::from_slice(&bytes) {
-            Ok(s) => Some(s),
-            Err(e) => {
-                let aside = self.path.with_extension("json.corrupt");
-                tracing::error!(path = %self.path.display(), error = %e, aside = %aside.display(),
-                                "snapshot unreadable; starting fresh and keeping it aside");
-                let _ = std::fs::rename(&self.path, aside);
-                None
-            }
+    /// Opens (or creates) `dir/<name>.journal`; its last intact snapshot is [`SnapshotFile::last`].
+    pub fn open(dir: &Path, name: &str) -> Result<Self, AgentError> {
+        let (journal, mut records, recovery) = Journal::open(dir.join(format!("{name}.journal")))?;
+        if let Some(reason) = recovery.reason {
+            tracing::error!(cut = recovery.cut_bytes, %reason, "the snapshot journal had a damaged tail; it was cut off");
         }
+        Ok(Self { journal, last: records.pop() })
     }
 
-    /// Saves atomically.
-    pub fn save(&self, snapshot: &Snapshot) -> Result<(), AgentError> {
-        let dir = self.path.parent().expect("snapshot paths have a directory");
-        std::fs::create_dir_all(dir).map_err(io(dir))?;
-        let tmp = self.path.with_extension("json.tmp");
-        let mut file = std::fs::File::create(&tmp).map_err(io(&tmp))?;
-        file.write_all(&serde_json::to_vec(snapshot).expect("snapshots serialise")).map_err(io(&tmp))?;
-        file.sync_all().map_err(io(&tmp))?;
-        std::fs::rename(&tmp, &self.path).map_err(io(&self.path))
+    /// The most recent snapshot, if any.
+    pub fn last(&self) -> Option<&Snapshot> {
+        self.last.as_ref()
+    }
+
+    /// Appends a snapshot, synced to disk before returning (a full disk is an error, not a silent loss).
+    pub fn save(&mut self, snapshot: &Snapshot) -> Result<(), AgentError> {
+        self.journal.append(snapshot)?;
+        self.last = Some(snapshot.clone());
+        Ok(())
     }
 }

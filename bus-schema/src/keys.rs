@@ -46,6 +46,16 @@ impl RunKeys {
         self.key("act/*")
     }
 
+    /// Agent -> GM: a participant leaving on purpose.
+    pub fn leave(&self, agent: &ParticipantName) -> String {
+        self.key(&format!("leave/{agent}"))
+    }
+
+    /// Every participant's departures, as the GM subscribes to them.
+    pub fn leave_all(&self) -> String {
+        self.key("leave/*")
+    }
+
     /// GM -> everyone: the resolved events of each step.
     pub fn event(&self) -> String {
         self.key("event")
@@ -79,6 +89,16 @@ impl RunKeys {
     /// Queryable served by the GM: one participant's turns and actions so far.
     pub fn gm_history(&self, agent: &ParticipantName) -> String {
         self.key(&format!("gm/history/{agent}"))
+    }
+
+    /// Every history key, as the GM serves them.
+    pub fn gm_history_all(&self) -> String {
+        self.key("gm/history/*")
+    }
+
+    /// Queryable served by the GM: a new NPC process asks to enter the party (payload: a `JoinRequest`).
+    pub fn gm_join(&self) -> String {
+        self.key("gm/join")
     }
 
     /// Everything of this run, for taps.

@@ -138,16 +138,17 @@ proptest! {
             members: ms.into_iter().map(|(name, alive, acted)| MemberStatus { name, alive, acted }).collect() })
     }
     #[test]
-    fn history_round_trips(agent in name(), es in prop::collection::vec((turn(), prop::option::of(text()), prop::option::of(outcome())), 0..3),
+    fn history_round_trips(agent in name(), es in prop::collection::vec((turn(), prop::option::of(action()), prop::option::of(outcome())), 0..3),
                            last_state in prop::option::of(state())) {
         round_trip(HistoryReply { agent, last_state,
             entries: es.into_iter().map(|(turn, action, outcome)| HistoryEntry { turn, action, outcome }).collect() })
     }
     #[test]
     fn join_round_trips(name in name(), instance in instance(), profile in profile(),
-                        accepted in any::<bool>(), reason in text(), first_step in any::<u32>()) {
-        round_trip(JoinRequest { name, instance, profile });
-        round_trip(JoinReply { accepted, reason, first_step });
+                        accepted in any::<bool>(), reason in text(), first_step in any::<u32>(), seed in any::<u64>()) {
+        round_trip(JoinRequest { name: name.clone(), instance: instance.clone(), profile });
+        round_trip(JoinReply { accepted, reason: reason.clone(), first_step, scenario_toml: reason, seed });
+        round_trip(Departure { agent: name, instance, last_step: first_step });
     }
 
     #[test]
@@ -169,14 +170,21 @@ proptest! {
 
 #[test]
 fn wrong_version_is_an_error() {
-    let mut bytes = encode(&JoinReply { accepted: true, reason: String::new(), first_step: 2 });
+    let mut bytes = encode(&JoinReply {
+        accepted: true,
+        reason: String::new(),
+        first_step: 2,
+        scenario_toml: String::new(),
+        seed: 1,
+    });
     bytes[0] = 7; // varint schema version lives in the first byte
     assert_eq!(decode::<JoinReply>(&bytes), Err(DecodeError::WrongVersion { found: 7, expected: SCHEMA_VERSION }));
 }
 
 #[test]
 fn trailing_bytes_are_an_error() {
-    let mut bytes = encode(&JoinReply { accepted: true, reason: "x".into(), first_step: 2 });
+    let mut bytes =
+        encode(&JoinReply { accepted: true, reason: "x".into(), first_step: 2, scenario_toml: String::new(), seed: 1 });
     bytes.push(0);
     assert_eq!(decode::<JoinReply>(&bytes), Err(DecodeError::TrailingBytes(1)));
 }

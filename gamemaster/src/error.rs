@@ -19,6 +19,9 @@ pub enum GmError {
         /// What the OS said.
         source: std::io::Error,
     },
+    /// The journal could not be written or does not fit this run.
+    #[error("journal: {0}")]
+    Journal(String),
     /// Shutdown was requested before the run finished.
     #[error("interrupted before the run finished")]
     Interrupted,
@@ -30,6 +33,12 @@ pub enum GmError {
         /// What minijinja said.
         message: String,
     },
+}
+
+impl From<journal::JournalError> for GmError {
+    fn from(e: journal::JournalError) -> Self {
+        Self::Journal(e.to_string())
+    }
 }
 
 impl GmError {

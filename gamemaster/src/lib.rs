@@ -4,9 +4,12 @@
 mod error;
 pub mod perceive;
 mod prompts;
+mod queries;
 pub mod resolve;
+mod shared;
+pub mod state;
 pub mod trace;
 mod turns;
 
 pub use error::GmError;
-pub use turns::{run, GmConfig, RunSummary};
+pub use turns::{journal_path, run, GmConfig, RunSummary};

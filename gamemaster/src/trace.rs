@@ -118,12 +118,18 @@ pub struct TraceWriter {
 }
 
 impl TraceWriter {
-    /// Creates (or appends to) `dir/trace.jsonl`.
-    pub fn open(dir: &Path) -> Result<Self, GmError> {
+    /// Starts `dir/trace.jsonl` over with `records` (what the journal says is complete), replacing any file
+    /// there atomically, and opens it for appending. The journal, not the trace, is the source of truth.
+    pub fn open(dir: &Path, records: &[TraceRecord]) -> Result<Self, GmError> {
         let path = dir.join("trace.jsonl");
         let io = |source| GmError::Io { path: path.clone(), source };
         std::fs::create_dir_all(dir).map_err(io)?;
-        let file = OpenOptions::new().create(true).append(true).open(&path).map_err(io)?;
+        let tmp = dir.join("trace.jsonl.tmp");
+        let mut fresh = File::create(&tmp).map_err(io)?;
+        fresh.write_all(&lines(records)).map_err(io)?;
+        fresh.sync_all().map_err(io)?;
+        std::fs::rename(&tmp, &path).map_err(io)?;
+        let file = OpenOptions::new().append(true).open(&path).map_err(io)?;
         Ok(Self { path, file })
     }
 
@@ -134,13 +140,17 @@ impl TraceWriter {
 
     /// Writes the records of one step and syncs them to disk.
     pub fn append(&mut self, records: &[TraceRecord]) -> Result<(), GmError> {
-        let mut buf = Vec::new();
-        for r in records {
-            serde_json::to_writer(&mut buf, r).expect("trace records always serialise");
-            buf.push(b'\n');
-        }
         let io = |source| GmError::Io { path: self.path.clone(), source };
-        self.file.write_all(&buf).map_err(io)?;
+        self.file.write_all(&lines(records)).map_err(io)?;
         self.file.sync_data().map_err(io)
     }
+}
+
+fn lines(records: &[TraceRecord]) -> Vec<u8> {
+    let mut buf = Vec::new();
+    for r in records {
+        serde_json::to_writer(&mut buf, r).expect("trace records always serialise");
+        buf.push(b'\n');
+    }
+    buf
 }

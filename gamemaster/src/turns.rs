@@ -1,28 +1,33 @@
-//! The simultaneous-move turn protocol.
+//! The simultaneous-move turn protocol, driven from the journaled run state.
 //!
 //! For each step the GM sends every roster member its turn, re-sending until that member's action is in
-//! (and at once when a member's liveliness token appears, e.g. after a restart), resolves all actions in
-//! parallel, writes the previous step's trace records (completed by the desires each agent settled at the
-//! start of this step), publishes the events, and carries outcomes and perceptions into the next turns.
-//! After the last step a closing turn lets desire-driven agents settle the last outcome.
+//! (and at once when a member's liveliness token appears, e.g. after a restart). A member whose token goes
+//! away gets a grace period to come back; after it, the member is marked absent for that step and the run
+//! goes on. The collected actions are journaled, resolved in parallel, the resolution journaled, and the
+//! events published. A restarted GM replays its journal and carries on with the pending phase: the same
+//! turns again, or the resolution of actions it had already collected.
 
 use crate::error::GmError;
-use crate::perceive::perceptions;
+use crate::queries::{serve_history, serve_join, serve_status, JoinInfo};
 use crate::resolve::{resolve, StepAction, Window};
-use crate::trace::{TraceRecord, TraceWriter, UsageSummary};
+use crate::shared::{lock, Shared, SharedRef};
+use crate::state::{GmRecord, Phase, RunState};
+use crate::trace::TraceWriter;
 use bus_schema::process::new_instance_id;
 use bus_schema::{
-    decode_sample, encode, open_client, publish, Action, EventEntry, MemberStatus, Outcome, ParticipantName,
-    PurposeUsage, Role, RunId, RunKeys, StatusReply, StepEvents, Turn, WireMessage,
+    decode_sample, open_client, publish, Action, AgentState, Departure, EventEntry, Outcome, ParticipantName, Role,
+    RunId, RunKeys, StepEvents, Turn,
 };
 use futures::future::try_join_all;
+use journal::Journal;
 use llm::LlmClient;
-use scenario::{AgentKind, Scenario};
-use std::collections::BTreeMap;
+use scenario::Scenario;
+use std::collections::{BTreeMap, BTreeSet};
 use std::future::Future;
 use std::path::PathBuf;
-use std::sync::{Arc, Mutex};
+use std::sync::Arc;
 use std::time::Duration;
+use tokio::time::Instant;
 use zenoh::handlers::FifoChannelHandler;
 use zenoh::pubsub::Subscriber;
 use zenoh::sample::{Sample, SampleKind};
@@ -35,14 +40,20 @@ pub struct GmConfig {
     pub run: RunId,
     /// The world.
     pub scenario: Arc<Scenario>,
+    /// The scenario file's text, handed to NPCs that join from another host.
+    pub scenario_toml: String,
+    /// The run seed, handed to joining NPCs.
+    pub seed: u64,
     /// Steps to simulate.
     pub steps: u32,
     /// Router endpoints.
     pub connect: Vec<String>,
-    /// Where the run's files go (`trace.jsonl`).
+    /// Where the run's files go (`trace.jsonl`, `gm.journal`).
     pub run_dir: PathBuf,
     /// How often a turn is re-sent to a member whose action is not in yet.
     pub resend_every: Duration,
+    /// How long a member that went away may take to come back before it is marked absent for the step.
+    pub grace: Duration,
 }
 
 /// What a finished run produced.
@@ -61,62 +72,102 @@ struct Gm {
     llm: LlmClient,
     session: Session,
     keys: RunKeys,
-    roster: Vec<ParticipantName>,
+    shared: SharedRef,
     actions: Sub,
     alive: Sub,
-    status: Arc<Mutex<StatusReply>>,
+    leaves: Sub,
     trace: TraceWriter,
+    /// When each member's last token went away (cleared when one comes back).
+    gone_since: BTreeMap<ParticipantName, Instant>,
 }
 
-/// Runs the party to the end (or until `shutdown`), writing the trace.
+/// The journal file of a run directory.
+pub fn journal_path(run_dir: &std::path::Path) -> PathBuf {
+    run_dir.join("gm.journal")
+}
+
+/// Runs the party to the end (or until `shutdown`), resuming from the run directory's journal if there is one.
 pub async fn run(config: GmConfig, llm: LlmClient, shutdown: impl Future<Output = ()>) -> Result<RunSummary, GmError> {
-    let trace = TraceWriter::open(&config.run_dir)?;
+    let (journal, records, recovery) = Journal::<GmRecord>::open(journal_path(&config.run_dir))?;
+    let mut state = RunState::new(config.run.clone(), config.scenario.clone());
+    for record in &records {
+        state.apply(record).map_err(|e| GmError::Journal(e.to_string()))?;
+    }
+    let recovered = !records.is_empty();
+    if recovered && state.total_steps() != config.steps {
+        return Err(GmError::Journal(format!(
+            "the journal is of a {}-step run, but --steps is {}",
+            state.total_steps(),
+            config.steps
+        )));
+    }
+    let trace = TraceWriter::open(&config.run_dir, state.trace())?;
+    state.mark_trace_written();
+    let shared = Shared::new(state, journal);
+    if recovered {
+        tracing::info!(records = records.len(), cut_bytes = recovery.cut_bytes, phase = ?lock(&shared).state.phase(),
+                       "recovered from the journal");
+    } else {
+        lock(&shared).commit(GmRecord::Started { run: config.run.clone(), steps: config.steps })?;
+    }
+
     let session = open_client(&config.connect).await?;
     let keys = RunKeys::new(config.run.clone());
-    let roster: Vec<ParticipantName> = config.scenario.participants.iter().map(|p| p.name.clone()).collect();
     let actions = session.declare_subscriber(keys.act_all()).await.map_err(GmError::zenoh)?;
+    let leaves = session.declare_subscriber(keys.leave_all()).await.map_err(GmError::zenoh)?;
     let alive = session
         .liveliness()
         .declare_subscriber(keys.alive_role(Role::Agent))
         .history(true)
         .await
         .map_err(GmError::zenoh)?;
-    let status = Arc::new(Mutex::new(StatusReply {
-        step: 0,
-        total_steps: config.steps,
-        finished: false,
-        members: roster.iter().map(|n| MemberStatus { name: n.clone(), alive: false, acted: false }).collect(),
-    }));
-    let status_task = tokio::spawn(serve_status(session.clone(), keys.gm_status(), status.clone()));
+    let states = session.declare_subscriber(keys.state_all()).await.map_err(GmError::zenoh)?;
+    let info = JoinInfo { scenario_toml: config.scenario_toml.clone(), seed: config.seed };
+    let tasks = [
+        tokio::spawn(serve_status(session.clone(), keys.clone(), shared.clone())),
+        tokio::spawn(serve_history(session.clone(), keys.clone(), shared.clone())),
+        tokio::spawn(serve_join(session.clone(), keys.clone(), shared.clone(), info)),
+        tokio::spawn(keep_states(states, shared.clone())),
+    ];
     let _token = session
         .liveliness()
         .declare_token(keys.alive(Role::Gm, "gm", &new_instance_id()))
         .await
         .map_err(GmError::zenoh)?;
-    tracing::info!(run = %config.run, steps = config.steps, llm = %llm.backend_id(), "game master up");
+    tracing::info!(run = %config.run, steps = config.steps, llm = %llm.backend_id(), recovered, "game master up");
 
-    let mut gm = Gm { config, llm, session: session.clone(), keys, roster, actions, alive, status, trace };
+    let mut gm = Gm {
+        config,
+        llm,
+        session: session.clone(),
+        keys,
+        shared,
+        actions,
+        alive,
+        leaves,
+        trace,
+        gone_since: BTreeMap::new(),
+    };
     let result = tokio::select! {
-        r = gm.drive() => r,
+        r = gm.drive(recovered) => r,
         _ = shutdown => {
-            tracing::warn!("interrupted; the trace holds every completed step");
+            tracing::warn!("interrupted; the journal holds every completed phase and the run can be resumed");
             Err(GmError::Interrupted)
         }
     };
-    status_task.abort();
+    tasks.iter().for_each(|t| t.abort());
     let _ = session.close().await;
     result
 }
 
-async fn serve_status(session: Session, key: String, status: Arc<Mutex<StatusReply>>) {
-    let Ok(queryable) = session.declare_queryable(&key).await else {
-        tracing::error!(%key, "cannot serve the status queryable");
-        return;
-    };
-    while let Ok(query) = queryable.recv_async().await {
-        let reply = encode(&*status.lock().unwrap_or_else(|e| e.into_inner()));
-        if let Err(e) = query.reply(&key, reply).encoding(StatusReply::encoding()).await {
-            tracing::warn!(error = %e, "status reply failed");
+/// Keeps each participant's last telemetry, for `gm/history`.
+async fn keep_states(states: Sub, shared: SharedRef) {
+    while let Ok(sample) = states.recv_async().await {
+        match decode_sample::<AgentState>(&sample) {
+            Ok(s) => {
+                lock(&shared).last_state.insert(s.agent.clone(), s);
+            }
+            Err(e) => tracing::debug!(error = %e, "ignoring unreadable telemetry"),
         }
     }
 }
@@ -128,165 +179,159 @@ impl Gm {
         Window { step, start: start.label(), end: start.plus(minutes).label(), minutes }
     }
 
-    fn kind_of(&self, name: &ParticipantName) -> AgentKind {
-        self.config.scenario.participant(name.as_str()).map_or(AgentKind::Npc, |p| p.kind)
-    }
-
-    fn set_status(&self, f: impl FnOnce(&mut StatusReply)) {
-        f(&mut self.status.lock().unwrap_or_else(|e| e.into_inner()));
-    }
-
-    async fn drive(&mut self) -> Result<RunSummary, GmError> {
+    async fn drive(&mut self, recovered: bool) -> Result<RunSummary, GmError> {
         let total = self.config.steps;
-        let mut last_outcomes: BTreeMap<ParticipantName, Outcome> = BTreeMap::new();
-        let mut perceived: BTreeMap<ParticipantName, Vec<String>> = BTreeMap::new();
-        let mut pending: Vec<TraceRecord> = Vec::new();
-        let mut last_entries = Vec::new();
-
-        for step in 1..=total + 1 {
-            let closing = step > total;
-            let window = self.window(step);
-            let turns: BTreeMap<ParticipantName, Turn> = self
-                .roster
-                .iter()
-                .map(|n| {
-                    let turn = Turn {
-                        step,
-                        total_steps: total,
-                        start: window.start.clone(),
-                        end: window.end.clone(),
-                        step_minutes: window.minutes,
-                        closing,
-                        last_outcome: last_outcomes.get(n).cloned(),
-                        perceptions: perceived.get(n).cloned().unwrap_or_default(),
-                        roster: self.roster.clone(),
-                    };
-                    (n.clone(), turn)
-                })
-                .collect();
-            self.set_status(|s| {
-                s.step = step.min(total);
-                s.members.iter_mut().for_each(|m| m.acted = false);
-            });
-            if closing {
-                tracing::info!("closing turn: agents settle the last outcome");
-            } else {
-                tracing::info!(step, start = %window.start, "step begins");
+        let phase = lock(&self.shared).state.phase();
+        if let (true, Phase::Collect(s) | Phase::Resolve(s)) = (recovered, phase) {
+            // The events of the last resolved step may not have gone out before the crash.
+            if s > 1 {
+                self.publish_events((s - 1).min(total), false).await?;
             }
-            let actions = self.collect(step, &turns).await?;
-
-            // The actions of this step carry the desires settled from the previous step's outcomes.
-            for record in &mut pending {
-                if let Some(a) = ParticipantName::new(record.agent.clone()).ok().and_then(|n| actions.get(&n)) {
-                    record.set_desires(a.settled.as_ref(), None);
-                    if closing {
-                        record.llm = merge_usage(&record.llm, &a.usage);
-                    }
-                }
-            }
-            if !pending.is_empty() {
-                self.trace.append(&pending)?;
-                pending.clear();
-            }
-            if closing {
-                break;
-            }
-
-            let everyone: Vec<StepAction> =
-                actions.iter().map(|(n, a)| StepAction { agent: n.to_string(), text: a.text.clone() }).collect();
-            let this = &*self;
-            let (everyone, window_ref, actions_ref) = (&everyone, &window, &actions);
-            let outcomes: Vec<Outcome> = try_join_all(this.roster.iter().map(|n| async move {
-                resolve(&this.llm, &this.config.scenario, &this.roster, window_ref, everyone, n, &actions_ref[n].text)
-                    .await
-            }))
-            .await?;
-
-            last_entries = outcomes
-                .iter()
-                .map(|o| EventEntry {
-                    agent: o.agent.clone(),
-                    action: o.action.clone(),
-                    outcome: o.text.clone(),
-                    failed: o.failed,
-                    absent: false,
-                })
-                .collect();
-            for o in &outcomes {
-                let action = &actions[&o.agent];
-                let mut record = TraceRecord {
-                    run: self.config.run.to_string(),
-                    step,
-                    agent: o.agent.to_string(),
-                    kind: match self.kind_of(&o.agent) {
-                        AgentKind::D2a => "d2a".into(),
-                        AgentKind::Npc => "npc".into(),
-                    },
-                    start: window.start.clone(),
-                    end: window.end.clone(),
-                    action: o.action.clone(),
-                    outcome: o.text.clone(),
-                    failed: o.failed,
-                    absent: false,
-                    perceived: turns[&o.agent].perceptions.clone(),
-                    desires: None,
-                    expected: None,
-                    dissatisfaction: None,
-                    dissatisfaction_by_dimension: None,
-                    desires_before: None,
-                    descriptions: None,
-                    llm: UsageSummary::from_usage(&action.usage),
-                };
-                record.set_desires(None, action.acted_on.as_ref());
-                pending.push(record);
-            }
-            perceived = self.roster.iter().map(|n| (n.clone(), perceptions(n, &window.start, &outcomes))).collect();
-            last_outcomes = outcomes.into_iter().map(|o| (o.agent.clone(), o)).collect();
-            let events = StepEvents {
-                step,
-                total_steps: total,
-                start: window.start.clone(),
-                end: window.end.clone(),
-                entries: last_entries.clone(),
-                finished: false,
-            };
-            publish(&self.session, &self.keys.event(), &events).await?;
-            tracing::info!(step, "step resolved");
         }
-
-        self.set_status(|s| s.finished = true);
-        let window = self.window(total);
-        let finished = StepEvents {
-            step: total,
-            total_steps: total,
-            start: window.start,
-            end: window.end,
-            entries: last_entries,
-            finished: true,
-        };
-        publish(&self.session, &self.keys.event(), &finished).await?;
+        loop {
+            let phase = lock(&self.shared).state.phase();
+            match phase {
+                Phase::Collect(step) => {
+                    if step > total {
+                        tracing::info!("closing turn: agents settle the last outcome");
+                    } else {
+                        tracing::info!(step, start = %self.window(step).start, "step begins");
+                    }
+                    let turns = lock(&self.shared).state.turns(step);
+                    let (actions, absent) = self.collect(step, &turns).await?;
+                    let new_records = {
+                        let mut s = lock(&self.shared);
+                        s.commit(GmRecord::Collected { step, actions, absent })?;
+                        s.state.take_new_trace()
+                    };
+                    self.trace.append(&new_records)?;
+                }
+                Phase::Resolve(step) => {
+                    let outcomes = self.resolve_step(step).await?;
+                    lock(&self.shared).commit(GmRecord::Resolved { step, outcomes })?;
+                    self.publish_events(step, false).await?;
+                    tracing::info!(step, "step resolved");
+                }
+                Phase::Done => break,
+            }
+        }
+        self.publish_events(total, true).await?;
         tracing::info!(trace = %self.trace.path().display(), "run finished");
         Ok(RunSummary { trace: self.trace.path().to_owned(), steps: total })
     }
 
-    /// Collects one action per roster member for `step`, re-sending turns until each is in.
+    async fn resolve_step(&self, step: u32) -> Result<Vec<Outcome>, GmError> {
+        let (actions, roster) = {
+            let s = lock(&self.shared);
+            (s.state.actions(step), s.state.roster_at(step))
+        };
+        let window = self.window(step);
+        let everyone: Vec<StepAction> =
+            actions.iter().map(|a| StepAction { agent: a.id.agent.to_string(), text: a.text.clone() }).collect();
+        let (everyone, window, roster) = (&everyone, &window, &roster);
+        try_join_all(actions.iter().map(|a| async move {
+            resolve(&self.llm, &self.config.scenario, roster, window, everyone, &a.id.agent, &a.text).await
+        }))
+        .await
+    }
+
+    async fn publish_events(&self, step: u32, finished: bool) -> Result<(), GmError> {
+        let (outcomes, absent) = {
+            let s = lock(&self.shared);
+            (s.state.outcomes(step), s.state.absent(step))
+        };
+        let window = self.window(step.max(1));
+        let mut entries: Vec<EventEntry> = outcomes
+            .into_iter()
+            .map(|o| EventEntry { agent: o.agent, action: o.action, outcome: o.text, failed: o.failed, absent: false })
+            .collect();
+        entries.extend(absent.into_iter().map(|n| EventEntry {
+            outcome: format!("{n} was away."),
+            agent: n,
+            action: String::new(),
+            failed: false,
+            absent: true,
+        }));
+        let events = StepEvents {
+            step,
+            total_steps: self.config.steps,
+            start: window.start,
+            end: window.end,
+            entries,
+            finished,
+        };
+        Ok(publish(&self.session, &self.keys.event(), &events).await?)
+    }
+
+    /// When a member still missing must be given up on for this step (None: wait for it).
+    fn deadline(&self, s: &Shared, name: &ParticipantName, step: u32, started: Instant) -> Option<Instant> {
+        if s.is_alive(name) {
+            return None;
+        }
+        if let Some(since) = self.gone_since.get(name) {
+            return Some(*since + self.config.grace);
+        }
+        if step > 1 && s.state.absent(step - 1).contains(name) {
+            return Some(started); // still away: no second grace period
+        }
+        let took_part = s.state.history(name).iter().any(|e| e.action.is_some());
+        // Never seen and never acted: still starting up (a first model download can take minutes).
+        (took_part || s.seen.contains(name)).then_some(started + self.config.grace)
+    }
+
+    /// Collects one action per roster member for `step`, re-sending turns until each is in, the member is
+    /// marked absent, or it leaves.
     async fn collect(
         &mut self,
         step: u32,
         turns: &BTreeMap<ParticipantName, Turn>,
-    ) -> Result<BTreeMap<ParticipantName, Action>, GmError> {
+    ) -> Result<(Vec<Action>, Vec<ParticipantName>), GmError> {
         let mut got: BTreeMap<ParticipantName, Action> = BTreeMap::new();
+        let mut absent: BTreeSet<ParticipantName> = BTreeSet::new();
+        lock(&self.shared).acted.clear();
+        let started = Instant::now();
         let mut resend = tokio::time::interval(self.config.resend_every);
         loop {
-            if got.len() == turns.len() {
-                return Ok(got);
-            }
-            tokio::select! {
-                _ = resend.tick() => {
-                    for (name, turn) in turns.iter().filter(|(n, _)| !got.contains_key(*n)) {
-                        publish(&self.session, &self.keys.turn(name), turn).await?;
+            let (pending, next_deadline) = {
+                let s = lock(&self.shared);
+                let pending: Vec<ParticipantName> = turns
+                    .keys()
+                    .filter(|n| !got.contains_key(*n) && !absent.contains(*n) && s.state.is_member(n))
+                    .cloned()
+                    .collect();
+                let mut next: Option<Instant> = None;
+                let now = Instant::now();
+                for n in &pending {
+                    if let Some(d) = self.deadline(&s, n, step, started) {
+                        if d <= now {
+                            tracing::warn!(agent = %n, step, grace_ms = self.config.grace.as_millis() as u64,
+                                           "down past the grace period: absent for this step");
+                            absent.insert(n.clone());
+                        } else {
+                            next = Some(next.map_or(d, |x: Instant| x.min(d)));
+                        }
                     }
                 }
+                (pending.into_iter().filter(|n| !absent.contains(n)).collect::<Vec<_>>(), next)
+            };
+            if pending.is_empty() {
+                let mut actions: Vec<Action> = got.into_values().collect();
+                actions.sort_by(|a, b| a.id.agent.cmp(&b.id.agent));
+                return Ok((actions, absent.into_iter().collect()));
+            }
+            let grace_timer = async {
+                match next_deadline {
+                    Some(d) => tokio::time::sleep_until(d).await,
+                    None => std::future::pending().await,
+                }
+            };
+            tokio::select! {
+                _ = resend.tick() => {
+                    for name in &pending {
+                        publish(&self.session, &self.keys.turn(name), &turns[name]).await?;
+                    }
+                }
+                _ = grace_timer => {}
                 sample = self.actions.recv_async() => {
                     let sample = sample.map_err(GmError::zenoh)?;
                     let action: Action = match decode_sample(&sample) {
@@ -294,49 +339,61 @@ impl Gm {
                         Err(e) => { tracing::warn!(key = %sample.key_expr(), error = %e, "ignoring an unreadable action"); continue; }
                     };
                     let sender = RunKeys::last_chunk(sample.key_expr().as_str());
-                    if action.id.run != self.config.run || sender.as_ref() != Some(&action.id.agent) || !turns.contains_key(&action.id.agent) {
+                    if action.id.run != self.config.run || sender.as_ref() != Some(&action.id.agent) {
                         tracing::warn!(key = %sample.key_expr(), id = ?action.id, "ignoring an action that does not belong here");
                         continue;
                     }
-                    if action.id.step != step {
-                        tracing::debug!(id = ?action.id, "ignoring an action of another step (a re-send)");
-                        continue;
-                    }
-                    if got.contains_key(&action.id.agent) {
+                    if action.id.step != step || !pending.contains(&action.id.agent) {
+                        tracing::debug!(id = ?action.id, "ignoring an action not awaited (a re-send or another step)");
                         continue; // a re-sent action is a no-op
                     }
-                    self.set_status(|s| s.members.iter_mut().filter(|m| m.name == action.id.agent).for_each(|m| m.acted = true));
+                    lock(&self.shared).acted.insert(action.id.agent.clone());
                     got.insert(action.id.agent.clone(), action);
                 }
                 sample = self.alive.recv_async() => {
                     let sample = sample.map_err(GmError::zenoh)?;
                     let Some((_, _, name, instance)) = RunKeys::parse_alive(sample.key_expr().as_str()) else { continue };
                     let present = sample.kind() == SampleKind::Put;
-                    tracing::info!(%name, %instance, present, "membership change");
-                    self.set_status(|s| s.members.iter_mut().filter(|m| m.name == name).for_each(|m| m.alive = present));
-                    if present && !got.contains_key(&name) {
-                        if let Some(turn) = turns.get(&name) {
-                            publish(&self.session, &self.keys.turn(&name), turn).await?;
+                    let rejoin = {
+                        let mut s = lock(&self.shared);
+                        let set = s.alive.entry(name.clone()).or_default();
+                        if present { set.insert(instance.clone()); } else { set.remove(&instance); }
+                        if present { s.seen.insert(name.clone()); }
+                        let known = s.state.roster_at(u32::MAX).contains(&name) || s.state.joined_profile(&name).is_some()
+                            || self.config.scenario.participant(name.as_str()).is_some();
+                        present && known && !s.state.is_member(&name)
+                    };
+                    if present {
+                        tracing::info!(%name, %instance, "member present");
+                        self.gone_since.remove(&name);
+                        if pending.contains(&name) {
+                            publish(&self.session, &self.keys.turn(&name), &turns[&name]).await?;
                         }
+                    } else if !lock(&self.shared).is_alive(&name) {
+                        tracing::warn!(%name, %instance, grace_ms = self.config.grace.as_millis() as u64, "member went away");
+                        self.gone_since.insert(name.clone(), Instant::now());
                     }
+                    if rejoin {
+                        tracing::info!(%name, first_step = step + 1, "a participant that had left is back");
+                        lock(&self.shared).commit(GmRecord::Joined { name, profile: None, first_step: step + 1 })?;
+                    }
+                }
+                sample = self.leaves.recv_async() => {
+                    let sample = sample.map_err(GmError::zenoh)?;
+                    let departure: Departure = match decode_sample(&sample) {
+                        Ok(d) => d,
+                        Err(e) => { tracing::warn!(error = %e, "ignoring an unreadable departure"); continue; }
+                    };
+                    let mut s = lock(&self.shared);
+                    let newer = s.alive.get(&departure.agent).is_some_and(|set| set.iter().any(|i| i != &departure.instance));
+                    if !s.state.is_member(&departure.agent) || newer {
+                        continue;
+                    }
+                    let from_step = if got.contains_key(&departure.agent) { step + 1 } else { step };
+                    tracing::info!(agent = %departure.agent, from_step, "a participant left the party");
+                    s.commit(GmRecord::Left { name: departure.agent.clone(), from_step })?;
                 }
             }
         }
     }
-}
-
-fn merge_usage(summary: &UsageSummary, extra: &[PurposeUsage]) -> UsageSummary {
-    let mut all: Vec<PurposeUsage> = summary.by_purpose.values().cloned().collect();
-    for e in extra {
-        match all.iter_mut().find(|u| u.purpose == e.purpose) {
-            Some(u) => {
-                u.calls += e.calls;
-                u.prompt_tokens += e.prompt_tokens;
-                u.completion_tokens += e.completion_tokens;
-                u.millis += e.millis;
-            }
-            None => all.push(e.clone()),
-        }
-    }
-    UsageSummary::from_usage(&all)
 }

@@ -3,8 +3,10 @@
 
 pub mod children;
 pub mod experiment;
+pub mod join;
 pub mod progress;
 pub mod run;
+pub mod supervise;
 pub mod tap;
 
 /// The ordinary router endpoint.

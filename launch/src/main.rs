@@ -45,6 +45,22 @@ enum Command {
         #[arg(long)]
         until_finished: bool,
     },
+    /// Enter a running party as a new NPC process, defined only by its own file; Ctrl-C leaves the party.
+    Join {
+        /// The NPC file: name, kind = "npc", goal, profile, backstory.
+        npc: PathBuf,
+        /// The run to join (as `d2a run` printed it).
+        #[arg(long)]
+        run: RunId,
+        /// Router endpoint of the run.
+        #[arg(long, default_value = DEFAULT_ENDPOINT)]
+        connect: String,
+        /// Directory for the NPC's snapshot journal, so a restarted `d2a join` resumes.
+        #[arg(long)]
+        state_dir: Option<PathBuf>,
+        #[command(flatten)]
+        llm: LlmOpts,
+    },
     /// Check a scenario file; errors name the offending key.
     Validate {
         /// The scenario file.
@@ -71,7 +87,7 @@ struct RunArgs {
     /// Run seed (random when not given; printed and kept in meta.json).
     #[arg(long)]
     seed: Option<u64>,
-    /// Run id (made up when not given).
+    /// Run id (made up when not given). The id of an interrupted run resumes it from its journals.
     #[arg(long)]
     run_id: Option<RunId>,
     /// Directory of run outputs.
@@ -83,6 +99,37 @@ struct RunArgs {
     /// Join this router instead of opening one.
     #[arg(long)]
     connect: Option<String>,
+    /// When a child process that exits is started again.
+    #[arg(long, value_enum, default_value = "on-failure")]
+    restart: launch::supervise::RestartPolicy,
+    /// Restarts allowed per child process.
+    #[arg(long, default_value_t = 5)]
+    max_restarts: u32,
+    /// Milliseconds before the first restart of a child (doubled each time, up to ten times this).
+    #[arg(long, default_value_t = 500)]
+    restart_backoff_ms: u64,
+    /// Milliseconds a participant that went away may take to come back before it is marked absent for a step.
+    #[arg(long, default_value_t = 30_000)]
+    grace_ms: u64,
+    #[command(flatten)]
+    llm: LlmOpts,
+    /// Ablation: planner width N (candidates per step), overriding the scenario.
+    #[arg(long)]
+    width: Option<u32>,
+    /// Ablation: llm (the paper's state sentences), table (fixed sentences) or numbers (no description).
+    #[arg(long, value_parser = ["llm", "table", "numbers"])]
+    description: Option<String>,
+    /// Initial desire values: scenario, random, or fixed:V.
+    #[arg(long)]
+    initial: Option<String>,
+    /// Ablation: add the hourly multi-step plan component.
+    #[arg(long)]
+    plan: bool,
+}
+
+/// The language-model options every process gets.
+#[derive(Debug, Clone, clap::Args)]
+struct LlmOpts {
     /// Model backend: embedded (no server), openai (any OpenAI-compatible server), ollama.
     #[arg(long, default_value = "embedded", value_parser = ["embedded", "openai", "ollama"])]
     llm: String,
@@ -98,28 +145,16 @@ struct RunArgs {
     /// Seconds to wait for one model answer.
     #[arg(long)]
     llm_timeout_secs: Option<u64>,
-    /// Completion cache directory (default: OUT/cache, shared by runs).
+    /// Completion cache directory (default: OUT/cache for runs, runs/cache for join; shared by runs).
     #[arg(long)]
     cache_dir: Option<PathBuf>,
     /// Answer only from the completion cache; a miss is an error.
     #[arg(long)]
     replay: bool,
-    /// Ablation: planner width N (candidates per step), overriding the scenario.
-    #[arg(long)]
-    width: Option<u32>,
-    /// Ablation: llm (the paper's state sentences), table (fixed sentences) or numbers (no description).
-    #[arg(long, value_parser = ["llm", "table", "numbers"])]
-    description: Option<String>,
-    /// Initial desire values: scenario, random, or fixed:V.
-    #[arg(long)]
-    initial: Option<String>,
-    /// Ablation: add the hourly multi-step plan component.
-    #[arg(long)]
-    plan: bool,
 }
 
-impl RunArgs {
-    fn llm_args(&self) -> Vec<String> {
+impl LlmOpts {
+    fn args(&self, default_cache: PathBuf) -> Vec<String> {
         let mut args = vec!["--llm".to_owned(), self.llm.clone()];
         let mut opt = |flag: &str, value: Option<String>| {
             if let Some(v) = value {
@@ -131,14 +166,16 @@ impl RunArgs {
         opt("--model", self.model.clone());
         opt("--temperature", self.temperature.map(|t| t.to_string()));
         opt("--llm-timeout-secs", self.llm_timeout_secs.map(|t| t.to_string()));
-        let cache = self.cache_dir.clone().unwrap_or_else(|| self.out.join("cache"));
+        let cache = self.cache_dir.clone().unwrap_or(default_cache);
         opt("--cache-dir", Some(cache.display().to_string()));
         if self.replay {
             args.push("--replay".into());
         }
         args
     }
+}
 
+impl RunArgs {
     fn agent_args(&self) -> Vec<String> {
         let mut args = Vec::new();
         if self.plan {
@@ -159,9 +196,15 @@ impl RunArgs {
 
     fn options(self) -> launch::run::RunOptions {
         launch::run::RunOptions {
-            llm_args: self.llm_args(),
+            llm_args: self.llm.args(self.out.join("cache")),
             agent_args: self.agent_args(),
             show_progress: true,
+            restart: launch::supervise::RestartOptions {
+                policy: self.restart,
+                max_restarts: self.max_restarts,
+                backoff: std::time::Duration::from_millis(self.restart_backoff_ms),
+            },
+            grace_ms: self.grace_ms,
             scenario: self.scenario,
             steps: self.steps,
             seed: self.seed,
@@ -190,6 +233,15 @@ async fn main() -> ExitCode {
         }
         Command::Tap { connect, run, keyexpr, until_finished } => {
             launch::tap::tap(launch::tap::TapOptions { connect, run, keyexpr, until_finished }, shutdown).await
+        }
+        Command::Join { npc, run, connect, state_dir, llm } => {
+            let mut args = vec!["--join".to_owned(), npc.display().to_string(), "--run".into(), run.to_string()];
+            args.extend(["--connect".to_owned(), connect]);
+            if let Some(dir) = state_dir {
+                args.extend(["--state-dir".to_owned(), dir.display().to_string()]);
+            }
+            args.extend(llm.args(PathBuf::from("runs/cache")));
+            launch::join::join(args, shutdown).await
         }
         Command::Validate { file } => launch::validate(&file).map(|summary| println!("{summary}")).map_err(Into::into),
         Command::Router { listen, connect } => launch::router(listen, connect, shutdown).await,

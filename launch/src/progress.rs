@@ -10,6 +10,7 @@ pub struct Progress {
     bar: ProgressBar,
     thinking: BTreeSet<ParticipantName>,
     step: u32,
+    restarts: u32,
     /// Set once the GM announces the end of the run.
     pub finished: bool,
 }
@@ -23,17 +24,31 @@ impl Progress {
                 .expect("the template is valid"),
         );
         bar.enable_steady_tick(std::time::Duration::from_millis(200));
-        Self { bar, thinking: BTreeSet::new(), step: 0, finished: false }
+        Self { bar, thinking: BTreeSet::new(), step: 0, restarts: 0, finished: false }
     }
 
     /// Prints a line above the bar.
     pub fn println(&self, line: impl AsRef<str>) {
-        self.bar.println(line);
+        if self.bar.is_hidden() {
+            eprintln!("{}", line.as_ref()); // no terminal: the line still reaches the log
+        } else {
+            self.bar.println(line);
+        }
+    }
+
+    /// Counts and shows a restart of a child process.
+    pub fn restarted(&mut self, line: &str) {
+        self.restarts += 1;
+        self.println(line);
+        self.refresh();
     }
 
     fn refresh(&self) {
         let who: Vec<&str> = self.thinking.iter().map(|n| n.as_str()).collect();
-        let msg = if who.is_empty() { "resolving".to_owned() } else { format!("thinking: {}", who.join(", ")) };
+        let mut msg = if who.is_empty() { "resolving".to_owned() } else { format!("thinking: {}", who.join(", ")) };
+        if self.restarts > 0 {
+            msg.push_str(&format!(" | restarts: {}", self.restarts));
+        }
         self.bar.set_message(msg);
     }
 

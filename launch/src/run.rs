@@ -1,8 +1,13 @@
 //! `d2a run`: the party as separate processes: a router (or an existing one), the GM, one agent process
-//! per participant; a live progress display; per-process logs and run metadata; the trace's path at the end.
+//! per participant, each supervised with a restart policy; a live progress display; per-process logs and
+//! run metadata (restarts included); the trace's path at the end.
+//!
+//! Given the id of an interrupted run (`--run-id`), it resumes it: the GM replays its journal and the agents
+//! their snapshots.
 
-use crate::children::{spawn, tail, terminate, Participant};
+use crate::children::{tail, terminate};
 use crate::progress::Progress;
+use crate::supervise::{next_restart, sleep_until, wait_any, RestartOptions, RestartRecord, Supervised, Verdict};
 use anyhow::{bail, Context};
 use bus_schema::{RunId, RunKeys};
 use serde_json::json;
@@ -33,6 +38,10 @@ pub struct RunOptions {
     pub agent_args: Vec<String>,
     /// Draw the progress display (off for experiments' inner runs).
     pub show_progress: bool,
+    /// How children that exit are restarted.
+    pub restart: RestartOptions,
+    /// Milliseconds the GM waits for a participant that went away before marking it absent for the step.
+    pub grace_ms: u64,
 }
 
 fn now_secs() -> u64 {
@@ -89,105 +98,121 @@ pub async fn run_party(options: RunOptions, shutdown: impl Future<Output = ()>) 
         args.extend(options.llm_args.iter().cloned());
         args
     };
-    let mut gm = spawn(
-        "gm",
-        "d2a-gm",
-        &common(vec!["--steps".into(), options.steps.to_string(), "--out".into(), options.out.display().to_string()]),
-        &logs.join("gm.log"),
-    )?;
-    let mut agents: Vec<Participant> = Vec::new();
+    let gm_args = common(vec![
+        "--steps".into(),
+        options.steps.to_string(),
+        "--out".into(),
+        options.out.display().to_string(),
+        "--grace-ms".into(),
+        options.grace_ms.to_string(),
+    ]);
+    let mut children = vec![Supervised::start("gm", "d2a-gm", gm_args, logs.join("gm.log"))?];
     for p in &scenario.participants {
         let label = p.name.to_string();
         let mut extra =
             vec!["--name".into(), label.clone(), "--state-dir".into(), run_dir.join("agents").display().to_string()];
         extra.extend(options.agent_args.iter().cloned());
-        agents.push(spawn(&label, "d2a-agent", &common(extra), &logs.join(format!("{label}.log")))?);
-    }
-    let mut pids = serde_json::Map::new();
-    pids.insert("d2a".into(), json!(std::process::id()));
-    pids.insert("gm".into(), json!(gm.child.id()));
-    for a in &agents {
-        pids.insert(a.label.clone(), json!(a.child.id()));
+        children.push(Supervised::start(&label, "d2a-agent", common(extra), logs.join(format!("{label}.log")))?);
     }
     let started = now_secs();
-    let meta = |status: &str| {
+    let mut restarts: Vec<RestartRecord> = Vec::new();
+    let meta = |status: &str, children: &[Supervised], restarts: &[RestartRecord]| {
+        let mut pids = serde_json::Map::new();
+        pids.insert("d2a".into(), json!(std::process::id()));
+        for c in children {
+            pids.insert(c.label.clone(), json!(c.pid()));
+        }
         json!({
             "run": run.as_str(), "scenario": scenario.name, "scenario_file": scenario_path, "steps": options.steps,
-            "seed": seed, "endpoint": endpoint, "llm_args": options.llm_args, "agent_args": options.agent_args, "processes": pids,
+            "seed": seed, "endpoint": endpoint, "llm_args": options.llm_args, "agent_args": options.agent_args,
+            "restart_policy": options.restart, "grace_ms": options.grace_ms, "processes": pids, "restarts": restarts,
             "started_unix": started, "status": status, "updated_unix": now_secs(),
         })
     };
     let meta_path = run_dir.join("meta.json");
-    let write_meta = |value: serde_json::Value| {
-        std::fs::write(&meta_path, serde_json::to_vec_pretty(&value).expect("json"))
+    let write_meta = |value: serde_json::Value| -> anyhow::Result<()> {
+        let tmp = run_dir.join("meta.json.tmp");
+        std::fs::write(&tmp, serde_json::to_vec_pretty(&value).expect("json"))
+            .and_then(|()| std::fs::rename(&tmp, &meta_path))
             .with_context(|| format!("writing {}", meta_path.display()))
     };
-    write_meta(meta("running"))?;
+    write_meta(meta("running", &children, &restarts))?;
 
     let mut progress = Progress::new(options.steps, options.show_progress);
     tokio::pin!(shutdown);
     let outcome: anyhow::Result<()> = loop {
+        let due = next_restart(&children);
         tokio::select! {
             _ = &mut shutdown => break Err(anyhow::anyhow!("interrupted")),
             sample = tap.recv_async() => {
                 if let Ok(sample) = sample { progress.observe(&sample); }
             }
-            status = gm.child.wait() => {
-                let status = status.context("waiting for the GM")?;
-                if status.success() { break Ok(()); }
-                break Err(anyhow::anyhow!("the GM exited with {status}; its log ({}) ends with:\n{}", gm.log.display(), tail(&gm.log, 15)));
-            }
-            (i, status) = wait_any(&mut agents) => {
-                let a = &agents[i];
-                match status {
-                    Ok(s) if s.success() && progress.finished => { agents.remove(i); }
-                    Ok(s) => break Err(anyhow::anyhow!("participant {} exited with {s} before the run finished; its log ({}) ends with:\n{}", a.label, a.log.display(), tail(&a.log, 15))),
-                    Err(e) => break Err(anyhow::anyhow!("waiting for {}: {e}", a.label)),
+            () = sleep_until(due) => {
+                let mut changed = false;
+                for c in &mut children {
+                    if let Some(record) = c.restart_if_due()? {
+                        progress.restarted(&format!("{} restarted (attempt {}, previous exit: {})", record.participant, record.attempt, record.exit));
+                        restarts.push(record);
+                        changed = true;
+                    }
                 }
+                if changed {
+                    write_meta(meta("running", &children, &restarts))?;
+                }
+            }
+            (i, status) = wait_any(&mut children) => {
+                let status = match status {
+                    Ok(s) => s,
+                    Err(e) => break Err(anyhow::anyhow!("waiting for {}: {e}", children[i].label)),
+                };
+                let child = &mut children[i];
+                if child.label == "gm" && status.success() {
+                    child.process = None;
+                    break Ok(());
+                }
+                if child.label != "gm" && progress.finished && status.success() {
+                    child.process = None;
+                    continue;
+                }
+                let log = child.log.clone();
+                match child.exited(&status, &options.restart) {
+                    Verdict::Restart(delay) => progress.println(format!("{} exited ({status}); restarting in {} ms", child.label, delay.as_millis())),
+                    Verdict::StayDown(why) if child.label != "gm" => progress.println(format!("{why}; the run goes on without it")),
+                    Verdict::StayDown(why) | Verdict::GiveUp(why) => {
+                        break Err(anyhow::anyhow!("{why}; its log ({}) ends with:\n{}", log.display(), tail(&log, 15)));
+                    }
+                }
+                write_meta(meta("running", &children, &restarts))?;
             }
         }
     };
     progress.finish();
 
-    // Let the others leave on their own (they exit when the GM announces the end), then make sure.
-    for a in &mut agents {
+    // Let the agents leave on their own (they exit when the GM announces the end), then make sure.
+    for c in children.iter_mut().rev() {
+        let Some(p) = c.process.as_mut() else { continue };
         if outcome.is_err() {
-            terminate(&a.child);
+            terminate(&p.child);
         }
-        if tokio::time::timeout(Duration::from_secs(10), a.child.wait()).await.is_err() {
-            terminate(&a.child);
-            let _ = tokio::time::timeout(Duration::from_secs(5), a.child.wait()).await;
-            let _ = a.child.kill().await;
+        if tokio::time::timeout(Duration::from_secs(10), p.child.wait()).await.is_err() {
+            terminate(&p.child);
+            let _ = tokio::time::timeout(Duration::from_secs(5), p.child.wait()).await;
+            let _ = p.child.kill().await;
         }
-    }
-    if outcome.is_err() {
-        terminate(&gm.child);
-        let _ = tokio::time::timeout(Duration::from_secs(5), gm.child.wait()).await;
-        let _ = gm.child.kill().await;
     }
     let _ = session.close().await;
     let trace = run_dir.join("trace.jsonl");
     match outcome {
         Ok(()) => {
-            write_meta(meta("finished"))?;
+            write_meta(meta("finished", &children, &restarts))?;
             if !trace.exists() {
                 bail!("the GM finished but wrote no trace at {}", trace.display());
             }
             Ok(trace)
         }
         Err(e) => {
-            write_meta(meta("failed"))?;
+            write_meta(meta("failed", &children, &restarts))?;
             Err(e.context(format!("run {run} failed; logs in {}", logs.display())))
         }
     }
-}
-
-/// Waits for whichever agent exits first (never resolves when there are none).
-async fn wait_any(agents: &mut [Participant]) -> (usize, std::io::Result<std::process::ExitStatus>) {
-    if agents.is_empty() {
-        return std::future::pending().await;
-    }
-    let waits = agents.iter_mut().map(|a| Box::pin(a.child.wait()));
-    let (status, index, _) = futures::future::select_all(waits).await;
-    (index, status)
 }

@@ -17,12 +17,15 @@ struct Cli {
     /// Run id (as printed by `d2a run`).
     #[arg(long)]
     run: RunId,
-    /// Scenario file shared with the GM.
-    #[arg(long)]
-    scenario: PathBuf,
+    /// Scenario file shared with the GM (not needed with --join: the GM sends it).
+    #[arg(long, required_unless_present = "join")]
+    scenario: Option<PathBuf>,
     /// Which participant of the scenario to play.
+    #[arg(long, required_unless_present = "join", conflicts_with = "join")]
+    name: Option<ParticipantName>,
+    /// Enter the running party as the NPC defined in this file (name, goal, profile, backstory).
     #[arg(long)]
-    name: ParticipantName,
+    join: Option<PathBuf>,
     /// Run seed: every random draw derives from it.
     #[arg(long, default_value_t = 0)]
     seed: u64,
@@ -59,7 +62,30 @@ async fn main() -> ExitCode {
 }
 
 async fn run(cli: Cli) -> anyhow::Result<()> {
-    let mut scenario = scenario::load(&cli.scenario)?;
+    if let Some(file) = &cli.join {
+        let npc = scenario::load_npc(file)?;
+        let admission = tokio::select! {
+            a = agents::join::enter(&cli.connect, &cli.run, &npc) => a.with_context(|| format!("joining run {}", cli.run))?,
+            _ = bus_schema::process::shutdown_signal() => anyhow::bail!("interrupted while waiting to join"),
+        };
+        let llm = cli.llm.build(admission.seed).context("setting up the language model")?;
+        let name = npc.name.clone();
+        let config = agents::AgentConfig {
+            run: cli.run,
+            scenario: Arc::new(admission.scenario),
+            me: npc,
+            seed: admission.seed,
+            connect: cli.connect,
+            state_dir: cli.state_dir,
+        };
+        return agents::run(config, llm, bus_schema::process::shutdown_signal())
+            .await
+            .with_context(|| format!("participant {name}"));
+    }
+    let (Some(scenario_file), Some(name)) = (cli.scenario.clone(), cli.name.clone()) else {
+        anyhow::bail!("--scenario and --name are required without --join");
+    };
+    let mut scenario = scenario::load(&scenario_file)?;
     if let Some(width) = cli.width {
         anyhow::ensure!((1..=10).contains(&width), "--width must be between 1 and 10");
         scenario.d2a.width = width;
@@ -74,9 +100,9 @@ async fn run(cli: Cli) -> anyhow::Result<()> {
     scenario.d2a.hourly_plan |= cli.plan;
     let dimensions: Vec<String> = scenario.dimensions.iter().map(|d| d.name.clone()).collect();
     let me = scenario
-        .participant(cli.name.as_str())
+        .participant(name.as_str())
         .cloned()
-        .with_context(|| format!("{} has no participant named {}", cli.scenario.display(), cli.name))?;
+        .with_context(|| format!("{} has no participant named {name}", scenario_file.display()))?;
     let me = cli.initial.apply(me, &dimensions);
     let llm = cli.llm.build(cli.seed).context("setting up the language model")?;
     let config = agents::AgentConfig {
@@ -89,5 +115,5 @@ async fn run(cli: Cli) -> anyhow::Result<()> {
     };
     agents::run(config, llm, bus_schema::process::shutdown_signal())
         .await
-        .with_context(|| format!("participant {}", cli.name))
+        .with_context(|| format!("participant {name}"))
 }

@@ -11,4 +11,4 @@ pub use broadcast::{AgentState, EventEntry, StepEvents};
 pub use common::{DesireReading, DesireReport, Outcome, PurposeUsage};
 pub use replies::{HistoryEntry, HistoryReply, JoinReply, JoinRequest, MemberStatus, NpcProfile, StatusReply};
 pub use to_agent::Turn;
-pub use to_gm::Action;
+pub use to_gm::{Action, Departure};

@@ -3,6 +3,7 @@
 use super::broadcast::AgentState;
 use super::common::Outcome;
 use super::to_agent::Turn;
+use super::to_gm::Action;
 use crate::ids::{InstanceId, ParticipantName};
 use serde::{Deserialize, Serialize};
 
@@ -35,8 +36,8 @@ pub struct StatusReply {
 pub struct HistoryEntry {
     /// The turn the GM sent.
     pub turn: Turn,
-    /// The action the participant answered with, if any.
-    pub action: Option<String>,
+    /// The action the participant answered with (with the desires it settled and acted on), if any.
+    pub action: Option<Action>,
     /// The GM's resolution of that action, once resolved.
     pub outcome: Option<Outcome>,
 }
@@ -83,4 +84,8 @@ pub struct JoinReply {
     pub reason: String,
     /// The first step the newcomer takes part in.
     pub first_step: u32,
+    /// The scenario file's text, so a newcomer on another host needs only its own NPC file.
+    pub scenario_toml: String,
+    /// The run seed, from which the newcomer derives its random draws.
+    pub seed: u64,
 }

@@ -1,7 +1,7 @@
-//! Agent -> GM (`d2a/<run>/act/<agent>`).
+//! Agent -> GM (`d2a/<run>/act/<agent>`, `d2a/<run>/leave/<agent>`).
 
 use super::common::{DesireReport, PurposeUsage};
-use crate::ids::{ActionId, InstanceId};
+use crate::ids::{ActionId, InstanceId, ParticipantName};
 use serde::{Deserialize, Serialize};
 
 /// A participant's answer to its turn. The GM keys it by `id`, so a re-sent action is a no-op.
@@ -20,4 +20,16 @@ pub struct Action {
     pub acted_on: Option<DesireReport>,
     /// Language-model use spent producing this answer, per purpose.
     pub usage: Vec<PurposeUsage>,
+}
+
+/// A participant leaving the party on purpose (Ctrl-C, `d2a join` stopped): the GM drops it from the roster
+/// at once instead of waiting out the grace period, and the others perceive the departure.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Departure {
+    /// Who leaves.
+    pub agent: ParticipantName,
+    /// The incarnation leaving; a departure of an older incarnation is ignored.
+    pub instance: InstanceId,
+    /// The last step the participant answered (0 if none).
+    pub last_step: u32,
 }

@@ -36,6 +36,9 @@ struct Cli {
     /// Milliseconds between re-sends of a turn whose action is not in yet.
     #[arg(long, default_value_t = 2000)]
     resend_ms: u64,
+    /// Milliseconds a participant that went away may take to come back before it is marked absent for the step.
+    #[arg(long, default_value_t = 30_000)]
+    grace_ms: u64,
     #[command(flatten)]
     llm: llm::LlmArgs,
 }
@@ -49,14 +52,19 @@ async fn main() -> ExitCode {
 async fn run(cli: Cli) -> anyhow::Result<()> {
     anyhow::ensure!((1..=MAX_STEPS).contains(&cli.steps), "--steps must be between 1 and {MAX_STEPS}");
     let scenario = scenario::load(&cli.scenario)?;
+    let scenario_toml =
+        std::fs::read_to_string(&cli.scenario).with_context(|| format!("reading {}", cli.scenario.display()))?;
     let llm = cli.llm.build(cli.seed).context("setting up the language model")?;
     let config = gamemaster::GmConfig {
         run_dir: cli.out.join(cli.run.as_str()),
         run: cli.run,
         scenario: Arc::new(scenario),
+        scenario_toml,
+        seed: cli.seed,
         steps: cli.steps,
         connect: cli.connect,
         resend_every: Duration::from_millis(cli.resend_ms.max(50)),
+        grace: Duration::from_millis(cli.grace_ms),
     };
     let summary = gamemaster::run(config, llm, bus_schema::process::shutdown_signal()).await?;
     println!("{}", summary.trace.display());

@@ -1,0 +1,65 @@
+//! Entering a running party as a new process: an NPC defined only by its own file asks the GM (`gm/join`)
+//! and receives the scenario and the first step it takes part in.
+
+use crate::error::AgentError;
+use bus_schema::process::new_instance_id;
+use bus_schema::{decode, encode, open_client, JoinReply, JoinRequest, NpcProfile, RunId, RunKeys};
+use scenario::{AgentKind, Participant, Scenario};
+use std::time::Duration;
+
+/// What the GM granted.
+#[derive(Debug, Clone)]
+pub struct Admission {
+    /// The run's scenario, as the GM has it.
+    pub scenario: Scenario,
+    /// The run seed.
+    pub seed: u64,
+    /// The first step the newcomer takes part in.
+    pub first_step: u32,
+}
+
+/// Asks the GM of `run` to admit `npc`, waiting for the GM as long as it takes; a refusal is an error that
+/// says why.
+pub async fn enter(connect: &[String], run: &RunId, npc: &Participant) -> Result<Admission, AgentError> {
+    if npc.kind != AgentKind::Npc {
+        return Err(AgentError::Config(format!("{}: only NPCs (kind = \"npc\") can join a running party", npc.name)));
+    }
+    let session = open_client(connect).await?;
+    let keys = RunKeys::new(run.clone());
+    let request = JoinRequest {
+        name: npc.name.clone(),
+        instance: new_instance_id(),
+        profile: NpcProfile { goal: npc.goal.clone(), profile: npc.profile.clone(), backstory: npc.backstory.clone() },
+    };
+    let reply = loop {
+        match ask(&session, &keys, &request).await {
+            Some(reply) => break reply,
+            None => {
+                tracing::info!(%run, "waiting for the GM to answer the join request");
+                tokio::time::sleep(Duration::from_secs(1)).await;
+            }
+        }
+    };
+    let _ = session.close().await;
+    if !reply.accepted {
+        return Err(AgentError::JoinRefused(reply.reason));
+    }
+    let scenario = scenario::parse(&reply.scenario_toml)
+        .map_err(|e| AgentError::Config(format!("the scenario the GM sent does not load: {e}")))?;
+    tracing::info!(%run, first_step = reply.first_step, "admitted to the party");
+    Ok(Admission { scenario, seed: reply.seed, first_step: reply.first_step })
+}
+
+async fn ask(session: &zenoh::Session, keys: &RunKeys, request: &JoinRequest) -> Option<JoinReply> {
+    let replies = session.get(keys.gm_join()).payload(encode(request)).timeout(Duration::from_secs(3)).await.ok()?;
+    while let Ok(reply) = replies.recv_async().await {
+        match reply.result() {
+            Ok(sample) => match decode::<JoinReply>(&sample.payload().to_bytes()) {
+                Ok(r) => return Some(r),
+                Err(e) => tracing::warn!(error = %e, "unreadable join reply"),
+            },
+            Err(e) => tracing::warn!(error = ?e, "join query failed"),
+        }
+    }
+    None
+}

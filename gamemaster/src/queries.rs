@@ -1,0 +1,130 @@
+//! The GM's queryables: `gm/status` (where the run stands), `gm/history/<agent>` (what a restarted agent
+//! rebuilds itself from) and `gm/join` (a new NPC process asking to enter the party).
+
+use crate::shared::{lock, SharedRef};
+use crate::state::{GmRecord, Phase};
+use bus_schema::{
+    decode, encode, HistoryReply, JoinReply, JoinRequest, ParticipantName, RunKeys, WireMessage, MAX_MESSAGE_BYTES,
+};
+use zenoh::Session;
+
+/// What a join reply needs besides the state.
+#[derive(Debug, Clone)]
+pub struct JoinInfo {
+    /// The scenario file's text.
+    pub scenario_toml: String,
+    /// The run seed.
+    pub seed: u64,
+}
+
+/// Serves `gm/status` until the session closes.
+pub async fn serve_status(session: Session, keys: RunKeys, shared: SharedRef) {
+    let key = keys.gm_status();
+    let Ok(queryable) = session.declare_queryable(&key).await else {
+        tracing::error!(%key, "cannot serve the status queryable");
+        return;
+    };
+    while let Ok(query) = queryable.recv_async().await {
+        let reply = encode(&lock(&shared).status());
+        if let Err(e) = query.reply(&key, reply).encoding(bus_schema::StatusReply::encoding()).await {
+            tracing::warn!(error = %e, "status reply failed");
+        }
+    }
+}
+
+/// Serves `gm/history/<agent>` until the session closes.
+pub async fn serve_history(session: Session, keys: RunKeys, shared: SharedRef) {
+    let key = keys.gm_history_all();
+    let Ok(queryable) = session.declare_queryable(&key).await else {
+        tracing::error!(%key, "cannot serve the history queryable");
+        return;
+    };
+    while let Ok(query) = queryable.recv_async().await {
+        let asked = query.key_expr().to_string();
+        let Some(agent) = RunKeys::last_chunk(&asked) else {
+            tracing::warn!(key = %asked, "history asked for an invalid participant name");
+            continue;
+        };
+        let reply = {
+            let s = lock(&shared);
+            HistoryReply {
+                entries: s.state.history(&agent),
+                last_state: s.last_state.get(&agent).cloned(),
+                agent: agent.clone(),
+            }
+        };
+        let bytes = encode(&reply);
+        if bytes.len() > MAX_MESSAGE_BYTES {
+            tracing::error!(%agent, size = bytes.len(), "history too large for one message; not sent");
+            continue;
+        }
+        if let Err(e) = query.reply(&asked, bytes).encoding(HistoryReply::encoding()).await {
+            tracing::warn!(error = %e, "history reply failed");
+        }
+    }
+}
+
+/// Serves `gm/join`: admits a new NPC (or a returning one) from the next step on, journaled before it is
+/// told so.
+pub async fn serve_join(session: Session, keys: RunKeys, shared: SharedRef, info: JoinInfo) {
+    let key = keys.gm_join();
+    let Ok(queryable) = session.declare_queryable(&key).await else {
+        tracing::error!(%key, "cannot serve the join queryable");
+        return;
+    };
+    while let Ok(query) = queryable.recv_async().await {
+        let request = query.payload().map(|p| p.to_bytes().to_vec()).unwrap_or_default();
+        let reply = match decode::<JoinRequest>(&request) {
+            Ok(request) => admit(&shared, &request, &info),
+            Err(e) => {
+                tracing::warn!(error = %e, "ignoring an unreadable join request");
+                refuse(format!("unreadable join request: {e}"), &info)
+            }
+        };
+        if let Err(e) = query.reply(&key, encode(&reply)).encoding(JoinReply::encoding()).await {
+            tracing::warn!(error = %e, "join reply failed");
+        }
+    }
+}
+
+fn refuse(reason: String, info: &JoinInfo) -> JoinReply {
+    JoinReply { accepted: false, reason, first_step: 0, scenario_toml: String::new(), seed: info.seed }
+}
+
+fn admit(shared: &SharedRef, request: &JoinRequest, info: &JoinInfo) -> JoinReply {
+    let mut s = lock(shared);
+    let name: &ParticipantName = &request.name;
+    let step = s.state.current_step();
+    let total = s.state.total_steps();
+    let accept = |first_step| JoinReply {
+        accepted: true,
+        reason: String::new(),
+        first_step,
+        scenario_toml: info.scenario_toml.clone(),
+        seed: info.seed,
+    };
+    if s.state.phase() == Phase::Done || step >= total {
+        return refuse(format!("run is in its last step ({step} of {total}); nothing left to join"), info);
+    }
+    if s.state.is_member(name) {
+        if s.state.joined_profile(name).is_some() {
+            // The same NPC again (its process was restarted): it keeps its place.
+            let first = s.state.history(name).first().map_or(step + 1, |e| e.turn.step);
+            tracing::info!(%name, first, "a joined NPC came back");
+            return accept(first);
+        }
+        return refuse(format!("{name} is already on the roster; pick another name"), info);
+    }
+    let first_step = step + 1;
+    let record = GmRecord::Joined { name: name.clone(), profile: Some(request.profile.clone()), first_step };
+    match s.commit(record) {
+        Ok(()) => {
+            tracing::info!(%name, first_step, "a new participant joins");
+            accept(first_step)
+        }
+        Err(e) => {
+            tracing::error!(%name, error = %e, "could not journal a join");
+            refuse(format!("the GM could not record the join: {e}"), info)
+        }
+    }
+}
