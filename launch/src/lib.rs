@@ -12,8 +12,13 @@ pub mod tap;
 /// The ordinary router endpoint.
 pub const DEFAULT_ENDPOINT: &str = "tcp/127.0.0.1:7447";
 
-/// Validates a scenario file and summarises it, or says which key is wrong.
+/// Validates a scenario file (or an NPC file for `d2a join`) and summarises it, or says which key is wrong.
 pub fn validate(path: &std::path::Path) -> Result<String, scenario::ScenarioError> {
+    let text = std::fs::read_to_string(path).unwrap_or_default();
+    if !text.contains("[[participants]]") && text.lines().any(|l| l.starts_with("kind")) {
+        let npc = scenario::load_npc(path)?;
+        return Ok(format!("{}: ok (NPC {}, {} backstory entries)", path.display(), npc.name, npc.backstory.len()));
+    }
     let s = scenario::load(path)?;
     Ok(format!(
         "{}: ok ({} participants, {} desire dimensions, {} facilities, {}-minute steps from {})",

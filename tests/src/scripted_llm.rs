@@ -36,6 +36,7 @@ pub struct Seen {
 
 #[derive(Default)]
 struct State {
+    latency: Duration,
     faults: Mutex<VecDeque<Fault>>,
     seen: Mutex<Vec<Seen>>,
     served: AtomicUsize,
@@ -69,7 +70,8 @@ impl Respond for Script {
                                    "prompt_eval_count": 11, "eval_count": 7})
             }
         };
-        let ok = || ResponseTemplate::new(200).set_body_json(wrap(&answer(&body)));
+        let latency = self.0.latency;
+        let ok = || ResponseTemplate::new(200).set_body_json(wrap(&answer(&body))).set_delay(latency);
         match fault {
             None => ok(),
             Some(Fault::Status(code)) => {
@@ -98,7 +100,13 @@ pub struct ScriptedLlm {
 impl ScriptedLlm {
     /// Starts the double on a free loopback port.
     pub fn start() -> Self {
-        let state = Arc::new(State::default());
+        Self::start_with_latency(Duration::ZERO)
+    }
+
+    /// Starts the double answering every request after `latency`, so that a step lasts long enough for a
+    /// test to act in the middle of it (killing a participant mid-step, joining during a step).
+    pub fn start_with_latency(latency: Duration) -> Self {
+        let state = Arc::new(State { latency, ..State::default() });
         let (ready_tx, ready_rx) = std::sync::mpsc::channel();
         let (stop, stop_rx) = std::sync::mpsc::channel::<()>();
         let (openai, ollama) = (Script(state.clone(), Api::OpenAi), Script(state.clone(), Api::Ollama));

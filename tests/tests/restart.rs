@@ -1,8 +1,10 @@
-//! A participant killed with SIGKILL and started again resumes from its snapshot: it keeps its memory and
-//! its desire values, and repeats (does not re-think) an answer the GM asks for again.
+//! A participant killed with SIGKILL and started again resumes: from its own snapshot journal, or, when that
+//! is gone (a participant moved to another host), from the GM's `gm/history/<agent>`. Either way it keeps its
+//! memory and desire values and does not re-think a step it answered. A GM killed while the agents wait is
+//! started again, replays its journal, and the run completes.
 //! The GM and agents are started by hand here, one process each, as a user would on separate hosts.
 
-use bus_schema::{decode_sample, Action, RunId, RunKeys, StatusReply};
+use bus_schema::{decode_sample, Action, RunId, RunKeys, StatusReply, Turn};
 use std::path::Path;
 use std::process::{Child, Command, Stdio};
 use test_support::procs::{bin_dir, free_endpoint, start_router, KillOnDrop};
@@ -22,7 +24,16 @@ fn participant(bin: &str, args: &[&str], log: &Path) -> Child {
 }
 
 #[tokio::test(flavor = "multi_thread")]
-async fn a_killed_agent_resumes_with_its_memory_and_values() {
+async fn a_killed_agent_resumes_from_its_journal_with_its_memory_and_values() {
+    killed_alice_resumes(true).await;
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn a_killed_agent_without_its_journal_catches_up_from_the_gms_history() {
+    killed_alice_resumes(false).await;
+}
+
+async fn killed_alice_resumes(keep_journal: bool) {
     let llm = ScriptedLlm::start();
     let dir = tempfile::tempdir().unwrap();
     let endpoint = free_endpoint();
@@ -34,6 +45,7 @@ async fn a_killed_agent_resumes_with_its_memory_and_values() {
     let state_dir = dir.path().join("agents");
     let out = dir.path().display().to_string();
     let state = state_dir.display().to_string();
+    let elsewhere = dir.path().join("another-host").display().to_string();
     let common = [
         "--connect",
         &endpoint,
@@ -77,7 +89,13 @@ async fn a_killed_agent_resumes_with_its_memory_and_values() {
         bus_schema::decode(&reply.result().expect("a status sample").payload().to_bytes()).unwrap();
     assert_eq!((status.total_steps, status.finished, status.members.len()), (3, false, 3));
     assert!((1..=2).contains(&status.step), "{status:?}");
-    let _alice2 = KillOnDrop(participant("d2a-agent", &agent_args("Alice"), &dir.path().join("alice-2.log")));
+    let mut alice2_args = agent_args("Alice");
+    if !keep_journal {
+        // Started where her journal is not: all she has is the GM's history.
+        let last = alice2_args.len() - 1;
+        alice2_args[last] = &elsewhere;
+    }
+    let _alice2 = KillOnDrop(participant("d2a-agent", &alice2_args, &dir.path().join("alice-2.log")));
 
     let status = tokio::task::spawn_blocking(move || gm.0.wait()).await.unwrap().unwrap();
     assert!(status.success(), "{}", std::fs::read_to_string(dir.path().join("gm.log")).unwrap());
@@ -89,7 +107,12 @@ async fn a_killed_agent_resumes_with_its_memory_and_values() {
     assert_eq!(trace.len(), 9, "no step of anyone is missing");
 
     let log2 = std::fs::read_to_string(dir.path().join("alice-2.log")).unwrap();
-    assert!(log2.contains("resumed from the snapshot"), "{log2}");
+    if keep_journal {
+        assert!(log2.contains("resumed from the snapshot"), "{log2}");
+    } else {
+        assert!(!log2.contains("resumed from the snapshot"), "{log2}");
+        assert!(log2.contains("caught up from the GM's history") && log2.contains("replayed=1"), "{log2}");
+    }
     let seen = llm.seen();
     let proposals =
         |at: &str| seen.iter().filter(|s| s.schema == "proposal" && s.body.to_string().contains(at)).count();
@@ -110,4 +133,86 @@ async fn a_killed_agent_resumes_with_its_memory_and_values() {
         );
     }
     drop(router);
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn the_gm_killed_while_the_agents_wait_is_restarted_and_the_run_completes() {
+    // Answers take a moment, so the GM is still resolving step 1 when it is killed.
+    let llm = ScriptedLlm::start_with_latency(std::time::Duration::from_millis(150));
+    let dir = tempfile::tempdir().unwrap();
+    let endpoint = free_endpoint();
+    let _router = start_router(&endpoint);
+    let session = bus_schema::open_client(std::slice::from_ref(&endpoint)).await.unwrap();
+    let keys = RunKeys::new(RunId::new("gmdown").unwrap());
+    let acts = session.declare_subscriber(keys.act_all()).await.unwrap();
+    let turns = session.declare_subscriber(keys.turn_all()).await.unwrap();
+    let out = dir.path().display().to_string();
+    let state = dir.path().join("agents").display().to_string();
+    let common = [
+        "--connect",
+        &endpoint,
+        "--run",
+        "gmdown",
+        "--scenario",
+        SCENARIO,
+        "--seed",
+        "8",
+        "--llm",
+        "openai",
+        "--base-url",
+        llm.url(),
+    ];
+    let mut gm_args = common.to_vec();
+    gm_args.extend(["--steps", "3", "--out", &out, "--resend-ms", "200"]);
+    let mut gm = KillOnDrop(participant("d2a-gm", &gm_args, &dir.path().join("gm-1.log")));
+    let mut agents = Vec::new();
+    for name in ["Alice", "Bob", "Charlie"] {
+        let mut a = common.to_vec();
+        a.extend(["--name", name, "--state-dir", &state]);
+        agents.push(KillOnDrop(participant("d2a-agent", &a, &dir.path().join(format!("{name}.log")))));
+    }
+
+    // Every step-1 action is in: the agents now wait while the GM resolves. Kill the GM.
+    let mut step1 = std::collections::BTreeSet::new();
+    while step1.len() < 3 {
+        let a: Action = decode_sample(&acts.recv_async().await.unwrap()).unwrap();
+        if a.id.step == 1 {
+            step1.insert(a.id.agent.to_string());
+        }
+    }
+    gm.0.kill().unwrap();
+    gm.0.wait().unwrap();
+
+    // The agents are still there, waiting.
+    let tokens = session.liveliness().get(keys.alive_role(bus_schema::Role::Agent)).await.unwrap();
+    let mut alive = 0;
+    while let Ok(reply) = tokens.recv_async().await {
+        alive += usize::from(reply.result().is_ok());
+    }
+    assert_eq!(alive, 3, "all three agents wait for the GM");
+    while turns.try_recv().ok().flatten().is_some() {}
+
+    let restarted = std::time::Instant::now();
+    let mut gm2 = KillOnDrop(participant("d2a-gm", &gm_args, &dir.path().join("gm-2.log")));
+    let first_turn: Turn = decode_sample(&turns.recv_async().await.unwrap()).unwrap();
+    let to_first_turn = restarted.elapsed();
+    assert!(first_turn.step <= 2, "the new GM carries on where the old one was: {first_turn:?}");
+    let status = tokio::task::spawn_blocking(move || gm2.0.wait()).await.unwrap().unwrap();
+    let log2 = std::fs::read_to_string(dir.path().join("gm-2.log")).unwrap();
+    assert!(status.success(), "{log2}");
+    assert!(log2.contains("recovered from the journal"), "{log2}");
+
+    let trace: Vec<serde_json::Value> = std::fs::read_to_string(dir.path().join("gmdown/trace.jsonl"))
+        .unwrap()
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    let keys_seen: std::collections::BTreeSet<(String, u64)> =
+        trace.iter().map(|r| (r["agent"].as_str().unwrap().to_owned(), r["step"].as_u64().unwrap())).collect();
+    assert_eq!((trace.len(), keys_seen.len()), (9, 9), "3 steps x 3 agents, none twice");
+    let proposals =
+        llm.seen().iter().filter(|s| s.schema == "proposal" && s.body.to_string().contains("It is 09:00 AM")).count();
+    assert_eq!(proposals, 1, "no agent re-thought step 1 for the new GM");
+    drop(agents);
+    eprintln!("MEASURED: GM restart to its first turn: {} ms", to_first_turn.as_millis());
 }

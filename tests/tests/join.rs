@@ -1,0 +1,110 @@
+//! An NPC defined only in its own file (`scenarios/npcs/dave.toml`) joins a running party with `d2a join`
+//! during step 2, acts from step 3, is perceived by the others, and leaves cleanly on Ctrl-C (SIGINT), which
+//! the others perceive too. The scenario file is never touched.
+
+use bus_schema::{decode_sample, Action, RunId, RunKeys, StepEvents};
+use serde_json::Value;
+use std::path::{Path, PathBuf};
+use std::time::{Duration, Instant};
+use test_support::procs::{d2a, free_endpoint, start_router, KillOnDrop};
+use test_support::scripted_llm::ScriptedLlm;
+
+fn repo(path: &str) -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("..").join(path)
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn an_npc_from_its_own_file_joins_a_running_party_and_leaves_on_ctrl_c() {
+    let llm = ScriptedLlm::start_with_latency(Duration::from_millis(100));
+    let out = tempfile::tempdir().unwrap();
+    let endpoint = free_endpoint();
+    let _router = start_router(&endpoint);
+    let run = "joinable";
+    let scenario = repo("scenarios/outdoor-party.toml");
+    let scenario_before = std::fs::read(&scenario).unwrap();
+    let model = ["--llm", "openai", "--base-url", llm.url(), "--model", "scripted"];
+
+    let session = bus_schema::open_client(std::slice::from_ref(&endpoint)).await.unwrap();
+    let keys = RunKeys::new(RunId::new(run).unwrap());
+    let events = session.declare_subscriber(keys.event()).await.unwrap();
+    let dave_acts = session.declare_subscriber(keys.act(&"Dave".parse().unwrap())).await.unwrap();
+
+    let mut party = d2a();
+    party.arg("run").arg(&scenario).args(["--steps", "5", "--seed", "3", "--run-id", run, "--connect", &endpoint]);
+    party.arg("--out").arg(out.path()).args(model);
+    party.stdout(std::process::Stdio::piped()).stderr(std::process::Stdio::piped());
+    let party = KillOnDrop(party.spawn().unwrap());
+
+    // Step 1 resolved: step 2 is under way. Dave joins now.
+    loop {
+        let ev: StepEvents = decode_sample(&events.recv_async().await.unwrap()).unwrap();
+        if ev.step == 1 {
+            break;
+        }
+    }
+    let joined_at = Instant::now();
+    let mut join = d2a();
+    join.arg("join").arg(repo("scenarios/npcs/dave.toml")).args(["--run", run, "--connect", &endpoint]);
+    join.args(model).arg("--cache-dir").arg(out.path().join("cache"));
+    join.stderr(std::fs::File::create(out.path().join("join.log")).unwrap());
+    let mut join = KillOnDrop(join.spawn().unwrap());
+
+    let first: Action = decode_sample(&dave_acts.recv_async().await.unwrap()).unwrap();
+    let join_to_action = joined_at.elapsed();
+    assert_eq!(first.id.step, 3, "Dave joined during step 2 and takes part from step 3");
+
+    // After step 3, Dave leaves with Ctrl-C.
+    loop {
+        let ev: StepEvents = decode_sample(&events.recv_async().await.unwrap()).unwrap();
+        if ev.step == 3 {
+            assert!(ev.entries.iter().any(|e| e.agent.as_str() == "Dave"), "Dave is in step 3's events");
+            break;
+        }
+    }
+    // SAFETY: kill(2) on a pid this test spawned, with a valid signal number.
+    assert_eq!(unsafe { libc::kill(join.0.id() as i32, libc::SIGINT) }, 0);
+    let join_status = tokio::task::spawn_blocking(move || join.0.wait()).await.unwrap().unwrap();
+    let join_log = std::fs::read_to_string(out.path().join("join.log")).unwrap();
+    assert!(join_status.success(), "d2a join exits cleanly on Ctrl-C: {join_log}");
+    assert!(join_log.contains("leaving the party"), "{join_log}");
+
+    let output = tokio::task::spawn_blocking(move || {
+        let mut party = party;
+        let child = std::mem::replace(&mut party.0, std::process::Command::new("true").spawn().unwrap());
+        child.wait_with_output()
+    })
+    .await
+    .unwrap()
+    .unwrap();
+    assert!(output.status.success(), "{}", String::from_utf8_lossy(&output.stderr));
+
+    let trace: Vec<Value> = std::fs::read_to_string(out.path().join(run).join("trace.jsonl"))
+        .unwrap()
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    let dave_steps: Vec<u64> =
+        trace.iter().filter(|r| r["agent"] == "Dave").map(|r| r["step"].as_u64().unwrap()).collect();
+    assert_eq!(dave_steps.first(), Some(&3), "Dave's first record is step 3: {dave_steps:?}");
+    assert!(dave_steps.iter().all(|s| (3..=4).contains(s)), "no record after he left: {dave_steps:?}");
+    assert!(
+        trace.iter().filter(|r| r["agent"] == "Dave").all(|r| !r["action"].as_str().unwrap().is_empty()),
+        "Dave's records have actions"
+    );
+    let perceived_by_others = |needle: &str| {
+        trace
+            .iter()
+            .filter(|r| r["agent"] != "Dave")
+            .any(|r| r["perceived"].as_array().unwrap().iter().any(|p| p.as_str().unwrap().contains(needle)))
+    };
+    assert!(perceived_by_others("Dave arrived at the party"), "someone perceives the arrival");
+    assert!(perceived_by_others("Dave does it"), "someone perceives what Dave did");
+    assert!(perceived_by_others("Dave left the party"), "someone perceives the departure");
+    for step in 1..=5u64 {
+        for agent in ["Alice", "Bob", "Charlie"] {
+            assert!(trace.iter().any(|r| r["agent"] == agent && r["step"] == step), "{agent} step {step}");
+        }
+    }
+    assert_eq!(std::fs::read(&scenario).unwrap(), scenario_before, "the scenario file is not touched");
+    eprintln!("MEASURED: d2a join to Dave's first action: {} ms", join_to_action.as_millis());
+}
