@@ -106,6 +106,13 @@ impl ScriptedLlm {
     /// Starts the double answering every request after `latency`, so that a step lasts long enough for a
     /// test to act in the middle of it (killing a participant mid-step, joining during a step).
     pub fn start_with_latency(latency: Duration) -> Self {
+        Self::start_on("127.0.0.1:0", latency)
+    }
+
+    /// Starts the double listening on `address` (e.g. `0.0.0.0:0`, so that processes in other network
+    /// namespaces reach it).
+    pub fn start_on(address: &str, latency: Duration) -> Self {
+        let listener = std::net::TcpListener::bind(address).expect("bind the scripted server");
         let state = Arc::new(State { latency, ..State::default() });
         let (ready_tx, ready_rx) = std::sync::mpsc::channel();
         let (stop, stop_rx) = std::sync::mpsc::channel::<()>();
@@ -114,7 +121,7 @@ impl ScriptedLlm {
             let runtime =
                 tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build().expect("runtime");
             runtime.block_on(async move {
-                let server = MockServer::start().await;
+                let server = MockServer::builder().listener(listener).start().await;
                 Mock::given(method("POST")).and(path("/v1/chat/completions")).respond_with(openai).mount(&server).await;
                 Mock::given(method("POST")).and(path("/api/chat")).respond_with(ollama).mount(&server).await;
                 ready_tx.send((server.uri(), *server.address())).expect("the test is waiting");
