@@ -178,3 +178,40 @@ async fn every_participant_and_the_gm_killed_mid_step_leave_the_trace_unchanged(
         eprintln!("MEASURED: SIGKILL of {who} to acting again: {} ms", took.as_millis());
     }
 }
+
+#[tokio::test(flavor = "multi_thread")]
+async fn an_interrupted_run_resumes_under_its_run_id_with_the_same_trace() {
+    let llm = ScriptedLlm::start_with_latency(Duration::from_millis(60));
+    let reference_out = tempfile::tempdir().unwrap();
+    let reference = party(&llm, reference_out.path(), "whole", &free_endpoint()).output().unwrap();
+    assert!(reference.status.success(), "{}", String::from_utf8_lossy(&reference.stderr));
+    let expected = essentials(&reference_out.path().join("whole/trace.jsonl"));
+
+    let out = tempfile::tempdir().unwrap();
+    let endpoint = free_endpoint();
+    let mut first = KillOnDrop(party(&llm, out.path(), "cut", &endpoint).spawn().unwrap());
+    let session = bus_schema::open_client(std::slice::from_ref(&endpoint)).await.unwrap();
+    let events = session.declare_subscriber(RunKeys::new(RunId::new("cut").unwrap()).event()).await.unwrap();
+    loop {
+        let ev: StepEvents = decode_sample(&events.recv_async().await.unwrap()).unwrap();
+        if ev.step == 3 {
+            break;
+        }
+    }
+    // Ctrl-C on the launcher: every process stops, the journals stay.
+    // SAFETY: kill(2) on a pid this test spawned, with a valid signal number.
+    assert_eq!(unsafe { libc::kill(first.0.id() as i32, libc::SIGINT) }, 0);
+    let status = tokio::task::spawn_blocking(move || first.0.wait()).await.unwrap().unwrap();
+    assert!(!status.success(), "an interrupted run says so");
+    let _ = session.close().await;
+    let partial = std::fs::read_to_string(out.path().join("cut/trace.jsonl")).unwrap();
+    assert!(partial.lines().count() < expected.len(), "the run was cut short");
+
+    let again = party(&llm, out.path(), "cut", &free_endpoint()).output().unwrap();
+    assert!(again.status.success(), "{}", String::from_utf8_lossy(&again.stderr));
+    let actual = essentials(&out.path().join("cut/trace.jsonl"));
+    assert_eq!(actual.len(), expected.len(), "no step missing or duplicated");
+    for (key, want) in &expected {
+        assert_eq!(actual.get(key), Some(want), "{key:?} differs from the uninterrupted run");
+    }
+}
