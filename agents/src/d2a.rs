@@ -7,7 +7,7 @@
 use crate::error::AgentError;
 use crate::memory::Memory;
 use crate::prompts::render;
-use crate::schemas::{self, LETTERS};
+use crate::schemas::{self, NOBODY};
 use crate::values::{DesireState, ValueSystem};
 use crate::Decision;
 use bus_schema::{DesireReport, Outcome, Turn};
@@ -44,7 +44,29 @@ struct Feeling<'a> {
 
 #[derive(Deserialize)]
 struct Proposal {
-    activities: Vec<String>,
+    activities: Vec<Candidate>,
+}
+
+#[derive(Deserialize)]
+struct Candidate {
+    with: String,
+    activity: String,
+}
+
+impl Candidate {
+    /// The activity as the action text: a companion who is present is named, so the GM tells them. A
+    /// companion who is not present (a model that ignored the schema) is left out rather than invented.
+    fn text(&self, others: &[&str]) -> String {
+        let activity = self.activity.trim().trim_end_matches('.');
+        let with = self.with.trim();
+        let present = with != NOBODY && others.contains(&with);
+        let named = bus_schema::ParticipantName::new(with).is_ok_and(|n| n.is_named_in(activity));
+        if present && !named {
+            format!("{activity}, with {with}")
+        } else {
+            activity.to_owned()
+        }
+    }
 }
 
 #[derive(Deserialize)]
@@ -56,7 +78,7 @@ struct Selection {
 struct Rating {
     #[allow(dead_code)]
     reason: String,
-    answer: String,
+    value: i64,
 }
 
 #[derive(Deserialize)]
@@ -243,29 +265,30 @@ impl D2aMind {
         let width = self.scenario.d2a.width as usize;
         let memory = self.memory.recall(&self.name);
         let feelings = self.feelings();
+        let others: Vec<&str> = self.roster.iter().map(String::as_str).filter(|n| *n != self.name).collect();
         let base = context! { name => self.name, start => turn.start, end => turn.end, minutes => turn.step_minutes,
-        memory => memory, desires => feelings, width => width, plan => self.plan };
+        memory => memory, desires => feelings, width => width, plan => self.plan, others => others };
 
-        let schema = schemas::proposal(width);
+        let schema = schemas::proposal(width, &others);
         let proposal: Proposal = self
             .llm
             .json_checked(
                 Purpose::Proposal,
                 self.ask(render("propose", &base)?)?,
                 &schema,
-                60 * width as u32 + 30,
+                70 * width as u32 + 40,
                 |p: &Proposal| {
                     if p.activities.len() != width {
                         return Err(format!("expected {width} activities, got {}", p.activities.len()));
                     }
-                    if p.activities.iter().any(|a| a.trim().is_empty()) {
+                    if p.activities.iter().any(|a| a.activity.trim().is_empty()) {
                         return Err("an activity is empty".into());
                     }
                     Ok(())
                 },
             )
             .await?;
-        let candidates: Vec<String> = proposal.activities.into_iter().map(|a| a.trim().to_owned()).collect();
+        let candidates: Vec<String> = proposal.activities.iter().map(|c| c.text(&others)).collect();
         if width == 1 {
             return Ok(candidates.into_iter().next().expect("checked: exactly one"));
         }
@@ -342,19 +365,21 @@ impl D2aMind {
     }
 
     async fn rate(&self, d: &DesireState, outcome: &Outcome, reflections: &[String]) -> Result<i32, AgentError> {
-        let options: Vec<_> = LETTERS.iter().enumerate().map(|(v, l)| json!({"letter": l, "value": v})).collect();
         let prompt = render(
             "rate",
-            context! { ..self.event_context(d, outcome), ..context! { previous => d.value, reflections => reflections, options => options } },
+            context! { ..self.event_context(d, outcome), ..context! { previous => d.value, reflections => reflections } },
         )?;
         let schema = schemas::value_update();
         let rating: Rating = self
             .llm
             .json_checked(Purpose::ValueUpdate, self.ask(prompt)?, &schema, 90, |r: &Rating| {
-                letter_value(&r.answer).map(|_| ()).ok_or_else(|| format!("{:?} is not one of a to k", r.answer))
+                (0..=10)
+                    .contains(&r.value)
+                    .then_some(())
+                    .ok_or_else(|| format!("{} is not on the 0 to 10 scale", r.value))
             })
             .await?;
-        Ok(letter_value(&rating.answer).expect("checked above"))
+        Ok(rating.value as i32)
     }
 
     async fn reasonable(
@@ -395,12 +420,6 @@ impl D2aMind {
     }
 }
 
-/// The value a rating letter stands for; accepts `c`, `(c)` and `C`.
-pub fn letter_value(answer: &str) -> Option<i32> {
-    let letter = answer.trim().trim_matches(|c| c == '(' || c == ')').to_lowercase();
-    LETTERS.iter().position(|l| *l == letter).map(|v| v as i32)
-}
-
 /// Remembers what the turn tells: the outcome of my last action and what I perceived of the others.
 pub fn observe(memory: &mut Memory, turn: &Turn) {
     if let Some(o) = &turn.last_outcome {
@@ -426,9 +445,12 @@ mod tests {
     use super::*;
 
     #[test]
-    fn letters_map_to_values() {
-        assert_eq!(letter_value("a"), Some(0));
-        assert_eq!(letter_value("(K)"), Some(10));
-        assert_eq!(letter_value("z"), None);
+    fn the_companion_is_named_in_the_action_once() {
+        let others = ["Bob", "Charlie"];
+        let c = |with: &str, activity: &str| Candidate { with: with.into(), activity: activity.into() }.text(&others);
+        assert_eq!(c("Charlie", "Take photos at the photo booths."), "Take photos at the photo booths, with Charlie");
+        assert_eq!(c("Charlie", "Ask Charlie about his camera"), "Ask Charlie about his camera");
+        assert_eq!(c("nobody", "Rest on a bean bag"), "Rest on a bean bag");
+        assert_eq!(c("Zed", "Rest on a bean bag"), "Rest on a bean bag", "someone not present is not invented");
     }
 }

@@ -4,16 +4,21 @@
 use llm::Schema;
 use serde_json::json;
 
-/// Letters of the multiple-choice rating, one per value 0..=10.
-pub const LETTERS: [&str; 11] = ["a", "b", "c", "d", "e", "f", "g", "h", "i", "j", "k"];
+/// What a proposal's `with` says when an activity involves no one else.
+pub const NOBODY: &str = "nobody";
 
-/// Exactly `width` candidate activities.
-pub fn proposal(width: usize) -> Schema {
+/// Exactly `width` candidate activities, each naming who it is done with: one of `others` or [`NOBODY`].
+/// Naming the companion as a field (not only in prose) is what lets the GM tell that person reliably.
+pub fn proposal(width: usize, others: &[&str]) -> Schema {
+    let mut with: Vec<&str> = others.to_vec();
+    with.push(NOBODY);
     Schema::new(
         "proposal",
         json!({"type": "object", "additionalProperties": false, "required": ["activities"],
                "properties": {"activities": {"type": "array", "minItems": width, "maxItems": width,
-                              "items": {"type": "string", "minLength": 5, "maxLength": 200}}}}),
+                              "items": {"type": "object", "additionalProperties": false, "required": ["with", "activity"],
+                                        "properties": {"with": {"type": "string", "enum": with},
+                                                       "activity": {"type": "string", "minLength": 5, "maxLength": 200}}}}}}),
     )
 }
 
@@ -38,12 +43,13 @@ pub fn select(width: usize) -> Schema {
     )
 }
 
-/// A short reason, then the letter of the new value.
+/// A short reason, then the new value on the 0..=10 scale.
 pub fn value_update() -> Schema {
     Schema::new(
         "value_update",
-        json!({"type": "object", "additionalProperties": false, "required": ["reason", "answer"],
-               "properties": {"reason": {"type": "string", "maxLength": 160}, "answer": {"type": "string", "enum": LETTERS}}}),
+        json!({"type": "object", "additionalProperties": false, "required": ["reason", "value"],
+               "properties": {"reason": {"type": "string", "maxLength": 120},
+                              "value": {"type": "integer", "minimum": 0, "maximum": 10}}}),
     )
 }
 

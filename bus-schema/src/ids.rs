@@ -109,6 +109,15 @@ validated_id!(
     "instance id"
 );
 
+impl ParticipantName {
+    /// Whether `text` names this participant as a whole word (case-insensitive): how the GM tells who an
+    /// action is addressed to, and how an agent avoids naming a companion twice.
+    pub fn is_named_in(&self, text: &str) -> bool {
+        let name = self.0.to_lowercase();
+        text.to_lowercase().split(|c: char| !c.is_alphanumeric()).any(|w| w == name)
+    }
+}
+
 /// The kind of process behind a liveliness token.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
 pub enum Role {

@@ -9,19 +9,13 @@ pub fn perceptions(me: &ParticipantName, start: &str, outcomes: &[Outcome]) -> V
         .iter()
         .filter(|o| &o.agent != me && !o.action.is_empty())
         .map(|o| {
-            if mentions(&o.action, me.as_str()) || mentions(&o.text, me.as_str()) {
+            if me.is_named_in(&o.action) || me.is_named_in(&o.text) {
                 format!("[{start}] {} turned to you ({me}): \"{}\". {}", o.agent, o.action, o.text)
             } else {
                 format!("[{start}] {}", o.text)
             }
         })
         .collect()
-}
-
-/// True when `text` names `name` as a whole word (case-insensitive).
-pub fn mentions(text: &str, name: &str) -> bool {
-    let name = name.to_lowercase();
-    text.to_lowercase().split(|c: char| !c.is_alphanumeric()).any(|w| w == name)
 }
 
 #[cfg(test)]
@@ -50,6 +44,6 @@ mod tests {
         assert_eq!(p.len(), 2);
         assert!(p[0].contains("Alice turned to you (Charlie)"), "{}", p[0]);
         assert_eq!(p[1], "[09:00 AM] Bob greets guests.");
-        assert!(!mentions("Charlies", "Charlie"));
+        assert!(!charlie.is_named_in("Charlies"));
     }
 }

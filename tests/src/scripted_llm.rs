@@ -241,13 +241,29 @@ fn answer(body: &Value) -> String {
         "proposal" => {
             let n = schema["properties"]["activities"]["minItems"].as_u64().unwrap_or(3) as usize;
             let pool = [
-                "Walk over to Charlie at the photo booths and ask him to take a picture together",
-                "Get a fresh orange juice at the juice bars",
-                "Join the networking lounge and introduce herself to the guests",
-                "Dance on the dance floor near the live music stage",
-                "Rest on a bean bag in the chill-out zone",
+                ("Charlie", "Walk over to Charlie at the photo booths and ask him to take a picture together"),
+                ("nobody", "Get a fresh orange juice at the juice bars"),
+                ("nobody", "Join the networking lounge and introduce herself to the guests"),
+                ("nobody", "Dance on the dance floor near the live music stage"),
+                ("nobody", "Rest on a bean bag in the chill-out zone"),
             ];
-            json!({"activities": pool.iter().cycle().take(n).collect::<Vec<_>>()}).to_string()
+            // Like a constrained decoder, it names only someone the schema allows.
+            let allowed = &schema["properties"]["activities"]["items"]["properties"]["with"]["enum"];
+            let companion = |with: &str| {
+                let ok = allowed.as_array().is_some_and(|a| a.iter().any(|v| v == with));
+                if ok {
+                    with.to_owned()
+                } else {
+                    "nobody".to_owned()
+                }
+            };
+            let activities: Vec<Value> = pool
+                .iter()
+                .cycle()
+                .take(n)
+                .map(|(with, activity)| json!({"with": companion(with), "activity": activity}))
+                .collect();
+            json!({ "activities": activities }).to_string()
         }
         "imagine" => {
             // Imagining is where the double has an opinion: at 09:00 talking to Charlie would leave Alice
@@ -277,8 +293,7 @@ fn answer(body: &Value) -> String {
                 .and_then(|v| v.trim().parse().ok())
                 .unwrap_or(5);
             let step = if user.contains(REFLECTION) { 1 } else { 5 };
-            let letter = (b'a' + (previous + step).clamp(0, 10) as u8) as char;
-            json!({"reason": "the event touched this desire", "answer": letter.to_string()}).to_string()
+            json!({"reason": "the event touched this desire", "value": (previous + step).clamp(0, 10)}).to_string()
         }
         "check" => {
             // A change of more than three steps in one 20-minute activity is judged unreasonable.

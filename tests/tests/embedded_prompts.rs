@@ -53,11 +53,21 @@ async fn every_structured_prompt_kind_gets_a_schema_valid_answer() {
     let base = context! { name => "Alice", start => "09:00 AM", end => "09:20 AM", minutes => 20,
     memory => vec!["[09:00 AM] Bob greets the guests."], desires => desires, width => 3 };
 
-    let v =
-        ask(&backend, Purpose::Proposal, &system, render("propose", &base).unwrap(), schemas::proposal(3), 210).await;
+    let others = ["Bob", "Charlie"];
+    let base = context! { ..base, ..context! { others => others } };
+    let v = ask(
+        &backend,
+        Purpose::Proposal,
+        &system,
+        render("propose", &base).unwrap(),
+        schemas::proposal(3, &others),
+        240,
+    )
+    .await;
     let activities = v["activities"].as_array().expect("activities");
     assert_eq!(activities.len(), 3, "{v}");
-    assert!(activities.iter().all(|a| a.as_str().is_some_and(|s| s.len() >= 5)), "{v}");
+    assert!(activities.iter().all(|a| a["activity"].as_str().is_some_and(|s| s.len() >= 5)), "{v}");
+    assert!(activities.iter().all(|a| ["Bob", "Charlie", "nobody"].contains(&a["with"].as_str().unwrap_or(""))), "{v}");
 
     let keys = format!("{{{}}}", dims.iter().map(|d| format!("\"{d}\": \"...\"")).collect::<Vec<_>>().join(", "));
     let prompt = render(
@@ -78,13 +88,13 @@ async fn every_structured_prompt_kind_gets_a_schema_valid_answer() {
     let v = ask(&backend, Purpose::Select, &system, prompt, schemas::select(3), 16).await;
     assert!((1..=3).contains(&v["choice"].as_i64().expect("an integer choice")), "{v}");
 
-    let options: Vec<Value> =
-        schemas::LETTERS.iter().enumerate().map(|(v, l)| serde_json::json!({"letter": l, "value": v})).collect();
     let event = context! { anchor => scenario.dimensions[1].description, name => "Alice", dimension => "thirst",
     action => "Drink a juice at the juice bar", outcome => "Alice drinks a fresh orange juice." };
-    let prompt = render("rate", context! { ..event.clone(), ..context! { previous => 6, reflections => Vec::<String>::new(), options => options } }).unwrap();
+    let prompt =
+        render("rate", context! { ..event.clone(), ..context! { previous => 6, reflections => Vec::<String>::new() } })
+            .unwrap();
     let v = ask(&backend, Purpose::ValueUpdate, &system, prompt, schemas::value_update(), 90).await;
-    assert!(schemas::LETTERS.contains(&v["answer"].as_str().expect("a letter")), "{v}");
+    assert!((0..=10).contains(&v["value"].as_i64().expect("an integer value")), "{v}");
     assert!(v["reason"].is_string(), "{v}");
 
     let prompt = render("check", context! { ..event, ..context! { previous => 6, current => 2 } }).unwrap();
