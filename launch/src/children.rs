@@ -41,6 +41,9 @@ pub fn spawn(label: &str, binary: &str, args: &[String], log: &Path) -> anyhow::
         .stdout(file.try_clone()?)
         .stderr(file)
         .kill_on_drop(true)
+        // Its own process group: a Ctrl-C in the terminal reaches only `d2a`, which stops the GM before the
+        // agents, so an interrupted run journals no departures and resumes as it was.
+        .process_group(0)
         .spawn()
         .with_context(|| format!("starting {}", path.display()))?;
     Ok(Participant { label: label.to_owned(), child, log: log.to_owned() })
