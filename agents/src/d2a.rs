@@ -14,6 +14,7 @@ use bus_schema::{DesireReport, Outcome, Turn};
 use futures::future::try_join_all;
 use llm::{ChatMessage, LlmClient, Purpose};
 use minijinja::context;
+use rand::seq::SliceRandom;
 use scenario::{DescriptionMode, Participant, Scenario};
 use serde::{Deserialize, Serialize};
 use serde_json::json;
@@ -265,7 +266,10 @@ impl D2aMind {
         let width = self.scenario.d2a.width as usize;
         let memory = self.memory.recall(&self.name);
         let feelings = self.feelings();
-        let others: Vec<&str> = self.roster.iter().map(String::as_str).filter(|n| *n != self.name).collect();
+        // The people present, in an order drawn per step: a model's bias for the first option listed then
+        // favours no one in particular (a small model otherwise names the same person every step).
+        let mut others: Vec<&str> = self.roster.iter().map(String::as_str).filter(|n| *n != self.name).collect();
+        others.shuffle(&mut crate::random::rng_for(self.seed, &self.name, turn.step, "companions"));
         let base = context! { name => self.name, start => turn.start, end => turn.end, minutes => turn.step_minutes,
         memory => memory, desires => feelings, width => width, plan => self.plan, others => others };
 
