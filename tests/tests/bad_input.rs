@@ -57,7 +57,28 @@ async fn garbage_on_every_key_is_ignored_and_the_run_completes() {
         (keys.turn(&alice), b"not a turn".to_vec(), "text/plain".into()),
         (keys.turn(&alice), encode(&forged), bus_schema::Turn::encoding()),
         (keys.event(), vec![1, 2, 3], bus_schema::StepEvents::encoding()),
+        (keys.leave(&alice), vec![0xff; 16], bus_schema::Departure::encoding()),
+        // A departure in Bob's name from an incarnation that is not the live one: refused.
+        (
+            keys.leave(&ParticipantName::new("Bob").unwrap()),
+            encode(&bus_schema::Departure {
+                agent: ParticipantName::new("Bob").unwrap(),
+                instance: bus_schema::InstanceId::new("forged").unwrap(),
+                last_step: 0,
+            }),
+            bus_schema::Departure::encoding(),
+        ),
     ];
+    // A join request that is not one gets a refusal that says why (asked once the GM is up).
+    let gm_up =
+        session.liveliness().declare_subscriber(keys.alive_role(bus_schema::Role::Gm)).history(true).await.unwrap();
+    gm_up.recv_async().await.unwrap();
+    let replies = session.get(keys.gm_join()).payload(vec![7u8; 40]).await.unwrap();
+    let reply = replies.recv_async().await.expect("the GM answers gm/join");
+    let refusal: bus_schema::JoinReply =
+        bus_schema::decode(&reply.result().expect("a join reply").payload().to_bytes()).unwrap();
+    assert!(!refusal.accepted && refusal.reason.contains("unreadable join request"), "{refusal:?}");
+
     // Keep injecting (a bounded number of rounds) while the run goes on.
     let mut rounds = 0;
     let status = loop {
@@ -79,6 +100,8 @@ async fn garbage_on_every_key_is_ignored_and_the_run_completes() {
     let gm_log = std::fs::read_to_string(out.path().join("garbage/logs/gm.log")).unwrap();
     assert!(gm_log.contains("ignoring an unreadable action"), "the GM said what it ignored");
     assert!(gm_log.contains("does not belong here"), "the GM refused the impersonation");
+    assert!(gm_log.contains("ignoring an unreadable departure"), "the GM said what it ignored");
+    assert!(!gm_log.contains("a participant left the party"), "the forged departure was not taken");
     let alice_log = std::fs::read_to_string(out.path().join("garbage/logs/Alice.log")).unwrap();
     assert!(alice_log.contains("ignoring an unreadable turn"), "Alice said what she ignored");
     assert!(alice_log.contains("numbers make no sense"), "Alice ignored a well-formed turn with step 0");
