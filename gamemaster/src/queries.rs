@@ -6,7 +6,11 @@ use crate::state::{GmRecord, Phase};
 use bus_schema::{
     decode, encode, HistoryReply, JoinReply, JoinRequest, ParticipantName, RunKeys, WireMessage, MAX_MESSAGE_BYTES,
 };
-use zenoh::Session;
+use zenoh::handlers::FifoChannelHandler;
+use zenoh::query::{Query, Queryable};
+
+/// A declared queryable of the GM.
+pub type Served = Queryable<FifoChannelHandler<Query>>;
 
 /// What a join reply needs besides the state.
 #[derive(Debug, Clone)]
@@ -17,13 +21,9 @@ pub struct JoinInfo {
     pub seed: u64,
 }
 
-/// Serves `gm/status` until the session closes.
-pub async fn serve_status(session: Session, keys: RunKeys, shared: SharedRef) {
+/// Answers `gm/status` on `queryable` until the session closes.
+pub async fn serve_status(queryable: Served, keys: RunKeys, shared: SharedRef) {
     let key = keys.gm_status();
-    let Ok(queryable) = session.declare_queryable(&key).await else {
-        tracing::error!(%key, "cannot serve the status queryable");
-        return;
-    };
     while let Ok(query) = queryable.recv_async().await {
         let reply = encode(&lock(&shared).status());
         if let Err(e) = query.reply(&key, reply).encoding(bus_schema::StatusReply::encoding()).await {
@@ -32,13 +32,8 @@ pub async fn serve_status(session: Session, keys: RunKeys, shared: SharedRef) {
     }
 }
 
-/// Serves `gm/history/<agent>` until the session closes.
-pub async fn serve_history(session: Session, keys: RunKeys, shared: SharedRef) {
-    let key = keys.gm_history_all();
-    let Ok(queryable) = session.declare_queryable(&key).await else {
-        tracing::error!(%key, "cannot serve the history queryable");
-        return;
-    };
+/// Answers `gm/history/<agent>` on `queryable` until the session closes.
+pub async fn serve_history(queryable: Served, shared: SharedRef) {
     while let Ok(query) = queryable.recv_async().await {
         let asked = query.key_expr().to_string();
         let Some(agent) = RunKeys::last_chunk(&asked) else {
@@ -64,14 +59,10 @@ pub async fn serve_history(session: Session, keys: RunKeys, shared: SharedRef) {
     }
 }
 
-/// Serves `gm/join`: admits a new NPC (or a returning one) from the next step on, journaled before it is
-/// told so.
-pub async fn serve_join(session: Session, keys: RunKeys, shared: SharedRef, info: JoinInfo) {
+/// Answers `gm/join` on `queryable`: admits a new NPC (or a returning one) from the next step on, journaled
+/// before it is told so.
+pub async fn serve_join(queryable: Served, keys: RunKeys, shared: SharedRef, info: JoinInfo) {
     let key = keys.gm_join();
-    let Ok(queryable) = session.declare_queryable(&key).await else {
-        tracing::error!(%key, "cannot serve the join queryable");
-        return;
-    };
     while let Ok(query) = queryable.recv_async().await {
         let request = query.payload().map(|p| p.to_bytes().to_vec()).unwrap_or_default();
         let reply = match decode::<JoinRequest>(&request) {

@@ -17,6 +17,8 @@ pub struct Shared {
     pub alive: BTreeMap<ParticipantName, BTreeSet<InstanceId>>,
     /// Participants seen alive at least once by this GM.
     pub seen: BTreeSet<ParticipantName>,
+    /// Every incarnation seen alive by this GM (only those may announce a departure).
+    pub incarnations: BTreeSet<(ParticipantName, InstanceId)>,
     /// Whose action for the current step is in.
     pub acted: BTreeSet<ParticipantName>,
     /// Each participant's last published telemetry.
@@ -34,6 +36,7 @@ impl Shared {
             journal,
             alive: BTreeMap::new(),
             seen: BTreeSet::new(),
+            incarnations: BTreeSet::new(),
             acted: BTreeSet::new(),
             last_state: BTreeMap::new(),
         }))

@@ -123,10 +123,14 @@ pub async fn run(config: GmConfig, llm: LlmClient, shutdown: impl Future<Output 
         .map_err(GmError::zenoh)?;
     let states = session.declare_subscriber(keys.state_all()).await.map_err(GmError::zenoh)?;
     let info = JoinInfo { scenario_toml: config.scenario_toml.clone(), seed: config.seed };
+    // Declared before the liveliness token: a GM whose token is visible answers its queryables.
+    let status_q = session.declare_queryable(keys.gm_status()).await.map_err(GmError::zenoh)?;
+    let history_q = session.declare_queryable(keys.gm_history_all()).await.map_err(GmError::zenoh)?;
+    let join_q = session.declare_queryable(keys.gm_join()).await.map_err(GmError::zenoh)?;
     let tasks = [
-        tokio::spawn(serve_status(session.clone(), keys.clone(), shared.clone())),
-        tokio::spawn(serve_history(session.clone(), keys.clone(), shared.clone())),
-        tokio::spawn(serve_join(session.clone(), keys.clone(), shared.clone(), info)),
+        tokio::spawn(serve_status(status_q, keys.clone(), shared.clone())),
+        tokio::spawn(serve_history(history_q, shared.clone())),
+        tokio::spawn(serve_join(join_q, keys.clone(), shared.clone(), info)),
         tokio::spawn(keep_states(states, shared.clone())),
     ];
     let _token = session
@@ -358,7 +362,10 @@ impl Gm {
                         let mut s = lock(&self.shared);
                         let set = s.alive.entry(name.clone()).or_default();
                         if present { set.insert(instance.clone()); } else { set.remove(&instance); }
-                        if present { s.seen.insert(name.clone()); }
+                        if present {
+                            s.seen.insert(name.clone());
+                            s.incarnations.insert((name.clone(), instance.clone()));
+                        }
                         let known = s.state.roster_at(u32::MAX).contains(&name) || s.state.joined_profile(&name).is_some()
                             || self.config.scenario.participant(name.as_str()).is_some();
                         present && known && !s.state.is_member(&name)
@@ -385,8 +392,13 @@ impl Gm {
                         Err(e) => { tracing::warn!(error = %e, "ignoring an unreadable departure"); continue; }
                     };
                     let mut s = lock(&self.shared);
+                    // Only an incarnation the GM has seen can leave, and only while no newer one runs: a forged
+                    // departure, or an old incarnation's while a new one is up, is ignored.
+                    let known = s.incarnations.contains(&(departure.agent.clone(), departure.instance.clone()));
                     let newer = s.alive.get(&departure.agent).is_some_and(|set| set.iter().any(|i| i != &departure.instance));
-                    if !s.state.is_member(&departure.agent) || newer {
+                    if !s.state.is_member(&departure.agent) || !known || newer {
+                        tracing::warn!(agent = %departure.agent, instance = %departure.instance,
+                                       "ignoring a departure from an incarnation that is not live");
                         continue;
                     }
                     let from_step = if got.contains_key(&departure.agent) { step + 1 } else { step };
