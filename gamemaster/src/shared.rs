@@ -15,8 +15,6 @@ pub struct Shared {
     journal: Journal<GmRecord>,
     /// Live incarnations of each participant, by liveliness token.
     pub alive: BTreeMap<ParticipantName, BTreeSet<InstanceId>>,
-    /// Participants seen alive at least once by this GM.
-    pub seen: BTreeSet<ParticipantName>,
     /// Every incarnation seen alive by this GM (only those may announce a departure).
     pub incarnations: BTreeSet<(ParticipantName, InstanceId)>,
     /// Whose action for the current step is in.
@@ -35,7 +33,6 @@ impl Shared {
             state,
             journal,
             alive: BTreeMap::new(),
-            seen: BTreeSet::new(),
             incarnations: BTreeSet::new(),
             acted: BTreeSet::new(),
             last_state: BTreeMap::new(),
@@ -46,6 +43,11 @@ impl Shared {
     pub fn commit(&mut self, record: GmRecord) -> Result<(), GmError> {
         self.journal.append(&record)?;
         self.state.apply(&record).map_err(|e| GmError::Journal(e.to_string()))
+    }
+
+    /// Whether this GM has seen any incarnation of `name` alive.
+    pub fn was_seen(&self, name: &ParticipantName) -> bool {
+        self.incarnations.iter().any(|(n, _)| n == name)
     }
 
     /// Whether a live liveliness token of `name` exists.

@@ -71,7 +71,8 @@ struct Member {
     first_step: u32,
     left_from: Option<u32>,
     profile: Option<NpcProfile>,
-    arrived_at: Option<u32>,
+    /// Entered after the start (its arrival is announced at `first_step`).
+    joined: bool,
     left_noticed_at: Option<u32>,
 }
 
@@ -111,7 +112,7 @@ impl RunState {
             .map(|n| {
                 (
                     n.clone(),
-                    Member { first_step: 1, left_from: None, profile: None, arrived_at: None, left_noticed_at: None },
+                    Member { first_step: 1, left_from: None, profile: None, joined: false, left_noticed_at: None },
                 )
             })
             .collect();
@@ -210,6 +211,11 @@ impl RunState {
         self.finalized = self.trace.len();
     }
 
+    /// Whether `name` answered any turn so far.
+    pub fn took_part(&self, name: &ParticipantName) -> bool {
+        self.steps.values().any(|s| s.actions.contains_key(name))
+    }
+
     /// One participant's history: every turn it was given, its answer and the outcome.
     pub fn history(&self, name: &ParticipantName) -> Vec<HistoryEntry> {
         self.steps
@@ -239,32 +245,29 @@ impl RunState {
                 self.total = *steps;
                 self.begin(1);
             }
-            GmRecord::Joined { name, profile, first_step } => {
-                let noticed = *first_step;
-                match self.members.get_mut(name) {
-                    Some(m) => {
-                        m.first_step = *first_step;
-                        m.left_from = None;
-                        m.arrived_at = Some(noticed);
-                        if profile.is_some() {
-                            m.profile = profile.clone();
-                        }
-                    }
-                    None => {
-                        self.order.push(name.clone());
-                        self.members.insert(
-                            name.clone(),
-                            Member {
-                                first_step: *first_step,
-                                left_from: None,
-                                profile: profile.clone(),
-                                arrived_at: Some(noticed),
-                                left_noticed_at: None,
-                            },
-                        );
+            GmRecord::Joined { name, profile, first_step } => match self.members.get_mut(name) {
+                Some(m) => {
+                    m.first_step = *first_step;
+                    m.left_from = None;
+                    m.joined = true;
+                    if profile.is_some() {
+                        m.profile = profile.clone();
                     }
                 }
-            }
+                None => {
+                    self.order.push(name.clone());
+                    self.members.insert(
+                        name.clone(),
+                        Member {
+                            first_step: *first_step,
+                            left_from: None,
+                            profile: profile.clone(),
+                            joined: true,
+                            left_noticed_at: None,
+                        },
+                    );
+                }
+            },
             GmRecord::Left { name, from_step } => {
                 let next_turns = self.current_step() + 1;
                 let Some(m) = self.members.get_mut(name) else { return bad(format!("{name} left but never joined")) };
@@ -307,7 +310,7 @@ impl RunState {
         let mut notices = Vec::new();
         for n in &self.order {
             let m = &self.members[n];
-            if m.arrived_at == Some(step) && m.left_from.is_none() {
+            if m.joined && m.first_step == step && m.left_from.is_none() {
                 notices.push(format!("[{}] {n} arrived at the party.", start.label()));
             }
             if m.left_noticed_at == Some(step) && m.left_from.is_some() {
@@ -345,20 +348,18 @@ impl RunState {
         let closing = step == self.total;
         let Some(data) = self.steps.get(&step) else { return };
         let next = self.steps.get(&(step + 1));
-        let start = self.scenario.start.plus((step - 1) * self.scenario.step_minutes);
-        let end = start.plus(self.scenario.step_minutes);
         let mut records = Vec::new();
         for (name, turn) in &data.turns {
             let absent = data.absent.contains(name);
             let Some(action) = data.actions.get(name) else {
                 if absent {
-                    records.push(self.record(step, name, &start.label(), &end.label(), turn, None, None));
+                    records.push(self.record(step, name, turn, None, None));
                 }
                 continue;
             };
             let Some(outcome) = data.outcomes.get(name) else { continue };
             let settled = next.and_then(|n| n.actions.get(name));
-            let mut record = self.record(step, name, &start.label(), &end.label(), turn, Some(outcome), Some(action));
+            let mut record = self.record(step, name, turn, Some(outcome), Some(action));
             record.set_desires(settled.and_then(|a| a.settled.as_ref()), action.acted_on.as_ref());
             if closing {
                 if let Some(a) = settled {
@@ -373,13 +374,11 @@ impl RunState {
         self.trace.extend(records);
     }
 
-    #[allow(clippy::too_many_arguments)]
+    /// The trace record of `name` in `step`, its window and perceptions taken from the turn it was given.
     fn record(
         &self,
         step: u32,
         name: &ParticipantName,
-        start: &str,
-        end: &str,
         turn: &Turn,
         outcome: Option<&Outcome>,
         action: Option<&Action>,
@@ -392,8 +391,8 @@ impl RunState {
                 AgentKind::D2a => "d2a".into(),
                 AgentKind::Npc => "npc".into(),
             },
-            start: start.to_owned(),
-            end: end.to_owned(),
+            start: turn.start.clone(),
+            end: turn.end.clone(),
             action: outcome.map(|o| o.action.clone()).unwrap_or_default(),
             outcome: outcome.map_or_else(|| format!("{name} was away."), |o| o.text.clone()),
             failed: outcome.is_some_and(|o| o.failed),

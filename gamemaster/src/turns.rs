@@ -278,9 +278,8 @@ impl Gm {
         if step > 1 && s.state.absent(step - 1).contains(name) {
             return Some(started); // still away: no second grace period
         }
-        let took_part = s.state.history(name).iter().any(|e| e.action.is_some());
         // Never seen and never acted: still starting up (a first model download can take minutes).
-        (took_part || s.seen.contains(name)).then_some(started + self.config.grace)
+        (s.state.took_part(name) || s.was_seen(name)).then_some(started + self.config.grace)
     }
 
     /// Collects one action per roster member for `step`, re-sending turns until each is in, the member is
@@ -363,10 +362,9 @@ impl Gm {
                         let set = s.alive.entry(name.clone()).or_default();
                         if present { set.insert(instance.clone()); } else { set.remove(&instance); }
                         if present {
-                            s.seen.insert(name.clone());
                             s.incarnations.insert((name.clone(), instance.clone()));
                         }
-                        let known = s.state.roster_at(u32::MAX).contains(&name) || s.state.joined_profile(&name).is_some()
+                        let known = s.state.joined_profile(&name).is_some()
                             || self.config.scenario.participant(name.as_str()).is_some();
                         present && known && !s.state.is_member(&name)
                     };

@@ -188,17 +188,10 @@ pub async fn run_party(options: RunOptions, shutdown: impl Future<Output = ()>) 
     };
     progress.finish();
 
-    // Let the agents leave on their own (they exit when the GM announces the end), then make sure. When the run
-    // is cut short, the GM goes first, so that it journals no departures: the run resumes as it was.
-    if outcome.is_err() {
-        if let Some(p) = children[0].process.as_mut() {
-            terminate(&p.child);
-            if tokio::time::timeout(Duration::from_secs(10), p.child.wait()).await.is_err() {
-                let _ = p.child.kill().await;
-            }
-        }
-    }
-    for c in children.iter_mut().rev() {
+    // Let the agents leave on their own (they exit when the GM announces the end), then make sure. The GM is
+    // first in `children`: when the run is cut short it stops before the agents, so it journals no departures
+    // and the run resumes as it was.
+    for c in children.iter_mut() {
         let Some(p) = c.process.as_mut() else { continue };
         if outcome.is_err() {
             terminate(&p.child);

@@ -16,9 +16,15 @@ use std::path::Path;
 
 /// Reads, parses and validates a scenario file.
 pub fn load(path: &Path) -> Result<Scenario, ScenarioError> {
+    load_with_text(path).map(|(scenario, _)| scenario)
+}
+
+/// [`load`], also returning the file's text (the GM hands it to newcomers), so the file is read once.
+pub fn load_with_text(path: &Path) -> Result<(Scenario, String), ScenarioError> {
     let text = std::fs::read_to_string(path)
         .map_err(|source| ScenarioError::Read { path: path.display().to_string(), source })?;
-    parse(&text).map_err(|e| e.in_file(path))
+    let scenario = parse(&text).map_err(|e| e.in_file(path))?;
+    Ok((scenario, text))
 }
 
 /// Parses and validates scenario text (the file name is attached by [`load`]).

@@ -75,6 +75,24 @@ pub fn start_router(endpoint: &str) -> KillOnDrop {
     router
 }
 
+/// Spawns `command` with stdout and stderr going to the file `log` (read it when an assertion fails).
+pub fn spawn_logged(command: &mut Command, log: &std::path::Path) -> KillOnDrop {
+    let log = std::fs::File::create(log).expect("create the log file");
+    KillOnDrop(
+        command
+            .stdout(log.try_clone().expect("clone the log handle"))
+            .stderr(log)
+            .stdin(Stdio::null())
+            .spawn()
+            .expect("spawn"),
+    )
+}
+
+/// Starts one of the workspace's binaries (`d2a-gm`, `d2a-agent`) with `args`, logging to `log`.
+pub fn participant(bin: &str, args: &[&str], log: &std::path::Path) -> KillOnDrop {
+    spawn_logged(Command::new(bin_dir().join(bin)).args(args), log)
+}
+
 /// Spawns `command` with piped stdout and stderr.
 pub fn spawn_piped(mut command: Command) -> KillOnDrop {
     KillOnDrop(command.stdout(Stdio::piped()).stderr(Stdio::piped()).spawn().expect("spawn"))

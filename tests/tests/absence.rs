@@ -3,24 +3,11 @@
 //! it back when it returns.
 
 use bus_schema::{decode, decode_sample, Action, RunId, RunKeys, StatusReply, StepEvents};
-use std::path::Path;
-use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
-use test_support::procs::{bin_dir, free_endpoint, start_router, KillOnDrop};
+use test_support::procs::{free_endpoint, participant, start_router};
 use test_support::scripted_llm::ScriptedLlm;
 
 const SCENARIO: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../scenarios/outdoor-party.toml");
-
-fn participant(bin: &str, args: &[&str], log: &Path) -> Child {
-    let log = std::fs::File::create(log).unwrap();
-    Command::new(bin_dir().join(bin))
-        .args(args)
-        .stdout(log.try_clone().unwrap())
-        .stderr(log)
-        .stdin(Stdio::null())
-        .spawn()
-        .unwrap()
-}
 
 async fn status(session: &zenoh::Session, keys: &RunKeys) -> StatusReply {
     let replies = session.get(keys.gm_status()).await.unwrap();
@@ -56,15 +43,15 @@ async fn a_dead_member_is_absent_after_the_grace_period_and_taken_back_when_it_r
     ];
     let mut gm_args = common.to_vec();
     gm_args.extend(["--steps", "5", "--out", &out, "--resend-ms", "200", "--grace-ms", "800"]);
-    let mut gm = KillOnDrop(participant("d2a-gm", &gm_args, &dir.path().join("gm.log")));
+    let mut gm = participant("d2a-gm", &gm_args, &dir.path().join("gm.log"));
     let agent_args = |name: &'static str| {
         let mut a = common.to_vec();
         a.extend(["--name", name, "--state-dir", &state]);
         a
     };
-    let _alice = KillOnDrop(participant("d2a-agent", &agent_args("Alice"), &dir.path().join("alice.log")));
-    let _charlie = KillOnDrop(participant("d2a-agent", &agent_args("Charlie"), &dir.path().join("charlie.log")));
-    let mut bob = KillOnDrop(participant("d2a-agent", &agent_args("Bob"), &dir.path().join("bob-1.log")));
+    let _alice = participant("d2a-agent", &agent_args("Alice"), &dir.path().join("alice.log"));
+    let _charlie = participant("d2a-agent", &agent_args("Charlie"), &dir.path().join("charlie.log"));
+    let mut bob = participant("d2a-agent", &agent_args("Bob"), &dir.path().join("bob-1.log"));
 
     // Bob answered step 1; kill him and keep him down.
     loop {
@@ -92,7 +79,7 @@ async fn a_dead_member_is_absent_after_the_grace_period_and_taken_back_when_it_r
             break ev.step;
         }
     };
-    let _bob2 = KillOnDrop(participant("d2a-agent", &agent_args("Bob"), &dir.path().join("bob-2.log")));
+    let _bob2 = participant("d2a-agent", &agent_args("Bob"), &dir.path().join("bob-2.log"));
     let back_step = loop {
         let ev: StepEvents = decode_sample(&events.recv_async().await.unwrap()).unwrap();
         if ev.entries.iter().any(|e| e.agent.as_str() == "Bob" && !e.absent) {

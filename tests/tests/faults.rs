@@ -48,6 +48,14 @@ fn essentials(trace: &Path) -> BTreeMap<(String, u64), Value> {
     out
 }
 
+/// An uninterrupted run `run` in its own output directory (and so its own completion cache): the trace to match.
+fn reference(llm: &ScriptedLlm, run: &str) -> BTreeMap<(String, u64), Value> {
+    let out = tempfile::tempdir().unwrap();
+    let output = party(llm, out.path(), run, &free_endpoint()).output().unwrap();
+    assert!(output.status.success(), "{}", String::from_utf8_lossy(&output.stderr));
+    essentials(&out.path().join(run).join("trace.jsonl"))
+}
+
 fn pid_of(out: &Path, run: &str, label: &str) -> i32 {
     let meta: Value = serde_json::from_slice(&std::fs::read(out.join(run).join("meta.json")).unwrap()).unwrap();
     meta["processes"][label].as_i64().unwrap_or_else(|| panic!("no pid for {label}: {meta}")) as i32
@@ -72,11 +80,7 @@ enum Trigger {
 async fn every_participant_and_the_gm_killed_mid_step_leave_the_trace_unchanged() {
     let llm = ScriptedLlm::start_with_latency(Duration::from_millis(60));
 
-    // The uninterrupted reference, with its own output directory (and so its own completion cache).
-    let reference_out = tempfile::tempdir().unwrap();
-    let reference = party(&llm, reference_out.path(), "reference", &free_endpoint()).output().unwrap();
-    assert!(reference.status.success(), "{}", String::from_utf8_lossy(&reference.stderr));
-    let expected = essentials(&reference_out.path().join("reference/trace.jsonl"));
+    let expected = reference(&llm, "reference");
     assert_eq!(expected.len(), 3 * STEPS as usize);
 
     let out = tempfile::tempdir().unwrap();
@@ -182,10 +186,7 @@ async fn every_participant_and_the_gm_killed_mid_step_leave_the_trace_unchanged(
 #[tokio::test(flavor = "multi_thread")]
 async fn an_interrupted_run_resumes_under_its_run_id_with_the_same_trace() {
     let llm = ScriptedLlm::start_with_latency(Duration::from_millis(60));
-    let reference_out = tempfile::tempdir().unwrap();
-    let reference = party(&llm, reference_out.path(), "whole", &free_endpoint()).output().unwrap();
-    assert!(reference.status.success(), "{}", String::from_utf8_lossy(&reference.stderr));
-    let expected = essentials(&reference_out.path().join("whole/trace.jsonl"));
+    let expected = reference(&llm, "whole");
 
     let out = tempfile::tempdir().unwrap();
     let endpoint = free_endpoint();

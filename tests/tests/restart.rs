@@ -5,23 +5,10 @@
 //! The GM and agents are started by hand here, one process each, as a user would on separate hosts.
 
 use bus_schema::{decode_sample, Action, RunId, RunKeys, StatusReply, Turn};
-use std::path::Path;
-use std::process::{Child, Command, Stdio};
-use test_support::procs::{bin_dir, free_endpoint, start_router, KillOnDrop};
+use test_support::procs::{free_endpoint, participant, start_router};
 use test_support::scripted_llm::ScriptedLlm;
 
 const SCENARIO: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../scenarios/outdoor-party.toml");
-
-fn participant(bin: &str, args: &[&str], log: &Path) -> Child {
-    let log = std::fs::File::create(log).unwrap();
-    Command::new(bin_dir().join(bin))
-        .args(args)
-        .stdout(log.try_clone().unwrap())
-        .stderr(log)
-        .stdin(Stdio::null())
-        .spawn()
-        .unwrap()
-}
 
 #[tokio::test(flavor = "multi_thread")]
 async fn a_killed_agent_resumes_from_its_journal_with_its_memory_and_values() {
@@ -67,10 +54,10 @@ async fn killed_alice_resumes(keep_journal: bool) {
     };
     let mut gm_args = common.to_vec();
     gm_args.extend(["--steps", "3", "--out", &out, "--resend-ms", "200"]);
-    let mut gm = KillOnDrop(participant("d2a-gm", &gm_args, &dir.path().join("gm.log")));
-    let _bob = KillOnDrop(participant("d2a-agent", &agent_args("Bob"), &dir.path().join("bob.log")));
-    let _charlie = KillOnDrop(participant("d2a-agent", &agent_args("Charlie"), &dir.path().join("charlie.log")));
-    let mut alice = KillOnDrop(participant("d2a-agent", &agent_args("Alice"), &dir.path().join("alice-1.log")));
+    let mut gm = participant("d2a-gm", &gm_args, &dir.path().join("gm.log"));
+    let _bob = participant("d2a-agent", &agent_args("Bob"), &dir.path().join("bob.log"));
+    let _charlie = participant("d2a-agent", &agent_args("Charlie"), &dir.path().join("charlie.log"));
+    let mut alice = participant("d2a-agent", &agent_args("Alice"), &dir.path().join("alice-1.log"));
 
     // Alice's first answer is on the bus: kill her (SIGKILL), then start her again.
     loop {
@@ -95,7 +82,7 @@ async fn killed_alice_resumes(keep_journal: bool) {
         let last = alice2_args.len() - 1;
         alice2_args[last] = &elsewhere;
     }
-    let _alice2 = KillOnDrop(participant("d2a-agent", &alice2_args, &dir.path().join("alice-2.log")));
+    let _alice2 = participant("d2a-agent", &alice2_args, &dir.path().join("alice-2.log"));
 
     let status = tokio::task::spawn_blocking(move || gm.0.wait()).await.unwrap().unwrap();
     assert!(status.success(), "{}", std::fs::read_to_string(dir.path().join("gm.log")).unwrap());
@@ -164,12 +151,12 @@ async fn the_gm_killed_while_the_agents_wait_is_restarted_and_the_run_completes(
     ];
     let mut gm_args = common.to_vec();
     gm_args.extend(["--steps", "3", "--out", &out, "--resend-ms", "200"]);
-    let mut gm = KillOnDrop(participant("d2a-gm", &gm_args, &dir.path().join("gm-1.log")));
+    let mut gm = participant("d2a-gm", &gm_args, &dir.path().join("gm-1.log"));
     let mut agents = Vec::new();
     for name in ["Alice", "Bob", "Charlie"] {
         let mut a = common.to_vec();
         a.extend(["--name", name, "--state-dir", &state]);
-        agents.push(KillOnDrop(participant("d2a-agent", &a, &dir.path().join(format!("{name}.log")))));
+        agents.push(participant("d2a-agent", &a, &dir.path().join(format!("{name}.log"))));
     }
 
     // Every step-1 action is in: the agents now wait while the GM resolves. Kill the GM.
@@ -193,7 +180,7 @@ async fn the_gm_killed_while_the_agents_wait_is_restarted_and_the_run_completes(
     while turns.try_recv().ok().flatten().is_some() {}
 
     let restarted = std::time::Instant::now();
-    let mut gm2 = KillOnDrop(participant("d2a-gm", &gm_args, &dir.path().join("gm-2.log")));
+    let mut gm2 = participant("d2a-gm", &gm_args, &dir.path().join("gm-2.log"));
     let first_turn: Turn = decode_sample(&turns.recv_async().await.unwrap()).unwrap();
     let to_first_turn = restarted.elapsed();
     assert!(first_turn.step <= 2, "the new GM carries on where the old one was: {first_turn:?}");

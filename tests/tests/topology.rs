@@ -7,7 +7,7 @@
 use std::path::Path;
 use std::process::{Command, Stdio};
 use std::time::Duration;
-use test_support::procs::{bin_dir, free_endpoint, stderr_lines, wait_for_line, KillOnDrop};
+use test_support::procs::{bin_dir, free_endpoint, spawn_logged, stderr_lines, wait_for_line, KillOnDrop};
 use test_support::scripted_llm::ScriptedLlm;
 
 const SCENARIO: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../scenarios/outdoor-party.toml");
@@ -37,8 +37,7 @@ fn router(prefix: &[&str], listen: &str, connect: Option<&str>) -> KillOnDrop {
 }
 
 fn participant(prefix: &[&str], bin: &str, args: &[&str], log: &Path) -> KillOnDrop {
-    let log = std::fs::File::create(log).unwrap();
-    KillOnDrop(command(prefix, bin).args(args).stdout(log.try_clone().unwrap()).stderr(log).spawn().unwrap())
+    spawn_logged(command(prefix, bin).args(args), log)
 }
 
 /// Runs a 2-step party: the GM on router `gm_at` of host `gm_host`, the agents on `agents_at` of `agents_host`.

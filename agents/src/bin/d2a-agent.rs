@@ -3,7 +3,7 @@
 use anyhow::Context;
 use bus_schema::{ParticipantName, RunId};
 use clap::Parser;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 use std::sync::Arc;
 
@@ -62,30 +62,41 @@ async fn main() -> ExitCode {
 }
 
 async fn run(cli: Cli) -> anyhow::Result<()> {
-    if let Some(file) = &cli.join {
-        let npc = scenario::load_npc(file)?;
-        let admission = tokio::select! {
-            a = agents::join::enter(&cli.connect, &cli.run, &npc) => a.with_context(|| format!("joining run {}", cli.run))?,
-            _ = bus_schema::process::shutdown_signal() => anyhow::bail!("interrupted while waiting to join"),
-        };
-        let llm = cli.llm.build(admission.seed).context("setting up the language model")?;
-        let name = npc.name.clone();
-        let config = agents::AgentConfig {
-            run: cli.run,
-            scenario: Arc::new(admission.scenario),
-            me: npc,
-            seed: admission.seed,
-            connect: cli.connect,
-            state_dir: cli.state_dir,
-        };
-        return agents::run(config, llm, bus_schema::process::shutdown_signal())
-            .await
-            .with_context(|| format!("participant {name}"));
-    }
-    let (Some(scenario_file), Some(name)) = (cli.scenario.clone(), cli.name.clone()) else {
+    let (scenario, me, seed) = match &cli.join {
+        Some(file) => admitted(&cli, file).await?,
+        None => from_scenario(&cli)?,
+    };
+    let llm = cli.llm.build(seed).context("setting up the language model")?;
+    let name = me.name.clone();
+    let config = agents::AgentConfig {
+        run: cli.run,
+        scenario: Arc::new(scenario),
+        me,
+        seed,
+        connect: cli.connect,
+        state_dir: cli.state_dir,
+    };
+    agents::run(config, llm, bus_schema::process::shutdown_signal())
+        .await
+        .with_context(|| format!("participant {name}"))
+}
+
+/// A newcomer: its own NPC file, and the scenario and seed the GM sends when it admits it.
+async fn admitted(cli: &Cli, file: &Path) -> anyhow::Result<(scenario::Scenario, scenario::Participant, u64)> {
+    let npc = scenario::load_npc(file)?;
+    let admission = tokio::select! {
+        a = agents::join::enter(&cli.connect, &cli.run, &npc) => a.with_context(|| format!("joining run {}", cli.run))?,
+        _ = bus_schema::process::shutdown_signal() => anyhow::bail!("interrupted while waiting to join"),
+    };
+    Ok((admission.scenario, npc, admission.seed))
+}
+
+/// A participant of the scenario file, with the ablation flags applied.
+fn from_scenario(cli: &Cli) -> anyhow::Result<(scenario::Scenario, scenario::Participant, u64)> {
+    let (Some(scenario_file), Some(name)) = (&cli.scenario, &cli.name) else {
         anyhow::bail!("--scenario and --name are required without --join");
     };
-    let mut scenario = scenario::load(&scenario_file)?;
+    let mut scenario = scenario::load(scenario_file)?;
     if let Some(width) = cli.width {
         anyhow::ensure!((1..=10).contains(&width), "--width must be between 1 and 10");
         scenario.d2a.width = width;
@@ -103,17 +114,5 @@ async fn run(cli: Cli) -> anyhow::Result<()> {
         .participant(name.as_str())
         .cloned()
         .with_context(|| format!("{} has no participant named {name}", scenario_file.display()))?;
-    let me = cli.initial.apply(me, &dimensions);
-    let llm = cli.llm.build(cli.seed).context("setting up the language model")?;
-    let config = agents::AgentConfig {
-        run: cli.run,
-        scenario: Arc::new(scenario),
-        me,
-        seed: cli.seed,
-        connect: cli.connect,
-        state_dir: cli.state_dir,
-    };
-    agents::run(config, llm, bus_schema::process::shutdown_signal())
-        .await
-        .with_context(|| format!("participant {name}"))
+    Ok((scenario, cli.initial.apply(me, &dimensions), cli.seed))
 }

@@ -51,9 +51,7 @@ async fn main() -> ExitCode {
 
 async fn run(cli: Cli) -> anyhow::Result<()> {
     anyhow::ensure!((1..=MAX_STEPS).contains(&cli.steps), "--steps must be between 1 and {MAX_STEPS}");
-    let scenario = scenario::load(&cli.scenario)?;
-    let scenario_toml =
-        std::fs::read_to_string(&cli.scenario).with_context(|| format!("reading {}", cli.scenario.display()))?;
+    let (scenario, scenario_toml) = scenario::load_with_text(&cli.scenario)?;
     let llm = cli.llm.build(cli.seed).context("setting up the language model")?;
     let config = gamemaster::GmConfig {
         run_dir: cli.out.join(cli.run.as_str()),
