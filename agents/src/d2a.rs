@@ -7,7 +7,8 @@
 use crate::error::AgentError;
 use crate::memory::Memory;
 use crate::prompts::render;
-use crate::schemas::{self, NOBODY};
+use crate::proposal::{self, Proposal};
+use crate::schemas;
 use crate::values::{DesireState, ValueSystem};
 use crate::Decision;
 use bus_schema::{DesireReport, Outcome, Turn};
@@ -15,6 +16,7 @@ use futures::future::try_join_all;
 use llm::{ChatMessage, LlmClient, Purpose};
 use minijinja::context;
 use rand::seq::SliceRandom;
+use rand::Rng;
 use scenario::{DescriptionMode, Participant, Scenario};
 use serde::{Deserialize, Serialize};
 use serde_json::json;
@@ -41,33 +43,6 @@ pub struct D2aMind {
 struct Feeling<'a> {
     dimension: &'a str,
     text: &'a str,
-}
-
-#[derive(Deserialize)]
-struct Proposal {
-    activities: Vec<Candidate>,
-}
-
-#[derive(Deserialize)]
-struct Candidate {
-    with: String,
-    activity: String,
-}
-
-impl Candidate {
-    /// The activity as the action text: a companion who is present is named, so the GM tells them. A
-    /// companion who is not present (a model that ignored the schema) is left out rather than invented.
-    fn text(&self, others: &[&str]) -> String {
-        let activity = self.activity.trim().trim_end_matches('.');
-        let with = self.with.trim();
-        let present = with != NOBODY && others.contains(&with);
-        let named = bus_schema::ParticipantName::new(with).is_ok_and(|n| n.is_named_in(activity));
-        if present && !named {
-            format!("{activity}, with {with}")
-        } else {
-            activity.to_owned()
-        }
-    }
 }
 
 #[derive(Deserialize)]
@@ -266,35 +241,30 @@ impl D2aMind {
         let width = self.scenario.d2a.width as usize;
         let memory = self.memory.recall(&self.name);
         let feelings = self.feelings();
-        // The people present, in an order drawn per step: a model's bias for the first option listed then
-        // favours no one in particular (a small model otherwise names the same person every step).
+        // The people present and "alone", in an order drawn per step: a model's bias for the first option
+        // listed then favours no one in particular (a small model otherwise names the same person every step).
         let mut others: Vec<&str> = self.roster.iter().map(String::as_str).filter(|n| *n != self.name).collect();
-        others.shuffle(&mut crate::random::rng_for(self.seed, &self.name, turn.step, "companions"));
+        let mut rng = crate::random::rng_for(self.seed, &self.name, turn.step, "companions");
+        others.shuffle(&mut rng);
+        let slots = proposal::slots(width, &others, rng.random_range(0..=others.len()));
+        let labels: Vec<&str> = slots.iter().map(|s| s.key.as_str()).collect();
         let base = context! { name => self.name, start => turn.start, end => turn.end, minutes => turn.step_minutes,
-        memory => memory, desires => feelings, width => width, plan => self.plan, others => others };
+        memory => memory, desires => feelings, width => width, plan => self.plan, others => others,
+        labels => labels, example => proposal::example(&slots) };
 
-        let schema = schemas::proposal(width, &others);
         let proposal: Proposal = self
             .llm
             .json_checked(
                 Purpose::Proposal,
                 self.ask(render("propose", &base)?)?,
-                &schema,
+                &proposal::schema(&slots),
                 70 * width as u32 + 40,
-                |p: &Proposal| {
-                    if p.activities.len() != width {
-                        return Err(format!("expected {width} activities, got {}", p.activities.len()));
-                    }
-                    if p.activities.iter().any(|a| a.activity.trim().is_empty()) {
-                        return Err("an activity is empty".into());
-                    }
-                    Ok(())
-                },
+                |p: &Proposal| p.candidates(&slots).map(drop),
             )
             .await?;
-        let candidates: Vec<String> = proposal.activities.iter().map(|c| c.text(&others)).collect();
+        let candidates = proposal.candidates(&slots).expect("checked above");
         if width == 1 {
-            return Ok(candidates.into_iter().next().expect("checked: exactly one"));
+            return Ok(candidates.into_iter().next().expect("one slot, checked above"));
         }
 
         let dims: Vec<&str> = self.values.desires.iter().map(|d| d.dimension.name.as_str()).collect();
@@ -442,19 +412,4 @@ fn first_sentence(text: &str) -> String {
 fn lowercase_first(s: &str) -> String {
     let mut c = s.chars();
     c.next().map(|f| f.to_lowercase().chain(c).collect()).unwrap_or_default()
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn the_companion_is_named_in_the_action_once() {
-        let others = ["Bob", "Charlie"];
-        let c = |with: &str, activity: &str| Candidate { with: with.into(), activity: activity.into() }.text(&others);
-        assert_eq!(c("Charlie", "Take photos at the photo booths."), "Take photos at the photo booths, with Charlie");
-        assert_eq!(c("Charlie", "Ask Charlie about his camera"), "Ask Charlie about his camera");
-        assert_eq!(c("nobody", "Rest on a bean bag"), "Rest on a bean bag");
-        assert_eq!(c("Zed", "Rest on a bean bag"), "Rest on a bean bag", "someone not present is not invented");
-    }
 }

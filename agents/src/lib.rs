@@ -10,6 +10,7 @@ pub mod join;
 pub mod memory;
 pub mod npc;
 pub mod prompts;
+pub mod proposal;
 pub mod random;
 pub mod runner;
 pub mod schemas;

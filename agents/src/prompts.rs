@@ -54,7 +54,8 @@ mod tests {
             memory => Vec::<String>::new(), desires => Vec::<String>::new(), width => 3, activity => "x",
             keys => "{}", candidates => Vec::<String>::new(), anchor => "a", dimension => "hunger", value => 3,
             previous => 2, current => 3, action => "eat", outcome => "ate", reflections => vec!["r"],
-            options => Vec::<String>::new(), backstory => vec!["b"], plan => "",
+            options => Vec::<String>::new(), backstory => vec!["b"], plan => "", labels => vec!["1. alone"],
+            example => "{}",
         };
         for (name, _) in TEMPLATES {
             let text = render(name, &ctx).unwrap();

@@ -4,24 +4,6 @@
 use llm::Schema;
 use serde_json::json;
 
-/// What a proposal's `with` says when an activity involves no one else.
-pub const NOBODY: &str = "nobody";
-
-/// Exactly `width` candidate activities, each naming who it is done with: one of `others` or [`NOBODY`].
-/// Naming the companion as a field (not only in prose) is what lets the GM tell that person reliably.
-pub fn proposal(width: usize, others: &[&str]) -> Schema {
-    let mut with: Vec<&str> = others.to_vec();
-    with.push(NOBODY);
-    Schema::new(
-        "proposal",
-        json!({"type": "object", "additionalProperties": false, "required": ["activities"],
-               "properties": {"activities": {"type": "array", "minItems": width, "maxItems": width,
-                              "items": {"type": "object", "additionalProperties": false, "required": ["with", "activity"],
-                                        "properties": {"with": {"type": "string", "enum": with},
-                                                       "activity": {"type": "string", "minLength": 5, "maxLength": 200}}}}}}),
-    )
-}
-
 /// One imagined state sentence per desire dimension.
 pub fn imagine(dimensions: &[&str]) -> Schema {
     let properties: serde_json::Map<String, serde_json::Value> = dimensions

@@ -3,7 +3,7 @@
 use crate::error::GmError;
 use crate::prompts::render;
 use bus_schema::{Outcome, ParticipantName};
-use llm::{ChatMessage, LlmClient, Purpose, Schema};
+use llm::{is_placeholder, ChatMessage, LlmClient, LlmError, Purpose, Schema};
 use minijinja::context;
 use scenario::Scenario;
 use serde::{Deserialize, Serialize};
@@ -72,18 +72,44 @@ pub async fn resolve(
         agent => agent.as_str(), action => action },
     )?;
     let schema = schema();
-    let judgement: Judgement = llm
+    let answer = llm
         .json_checked(
             Purpose::Resolve,
             vec![ChatMessage::system(system), ChatMessage::user(prompt)],
             &schema,
             160,
-            |j: &Judgement| {
-                (!j.outcome.trim().is_empty()).then_some(()).ok_or_else(|| "the outcome is empty".to_owned())
-            },
+            check,
         )
-        .await?;
+        .await;
+    let judgement = match answer {
+        Ok(judgement) => judgement,
+        // An answer the model got wrong twice must not stop the run (with a completion cache, a restarted GM
+        // would get the same answer again): the action goes ahead as attempted, and the log says why.
+        Err(LlmError::Malformed { reason, answer, .. }) => {
+            tracing::warn!(agent = agent.as_str(), %reason, %answer, "no usable resolution; the action goes ahead as attempted");
+            as_attempted(agent, action)
+        }
+        Err(e) => return Err(e.into()),
+    };
     Ok(to_outcome(window.step, agent, action, judgement))
+}
+
+/// A usable judgement narrates something: not empty, not the prompt's placeholder.
+fn check(j: &Judgement) -> Result<(), String> {
+    let outcome = j.outcome.trim();
+    if outcome.is_empty() {
+        return Err("the outcome is empty".into());
+    }
+    if is_placeholder(outcome) {
+        return Err(format!("the outcome is a placeholder ({outcome:?}); narrate what happens"));
+    }
+    Ok(())
+}
+
+/// The judgement the GM falls back on when the model gave none it could use.
+fn as_attempted(agent: &ParticipantName, action: &str) -> Judgement {
+    let action = action.trim().trim_end_matches('.');
+    Judgement { feasible: true, missing: String::new(), outcome: format!("{agent} goes ahead: {action}.") }
 }
 
 /// The resolver's answer: feasible with the scenario's facilities? what was missing? what happens?
@@ -127,5 +153,16 @@ mod tests {
         );
         assert!(!ok.failed);
         assert_eq!(ok.text, "Bob dances.");
+    }
+
+    #[test]
+    fn placeholders_are_refused_and_the_fallback_keeps_the_action() {
+        let j = |outcome: &str| Judgement { feasible: true, missing: String::new(), outcome: outcome.into() };
+        assert!(check(&j("<what happens>")).unwrap_err().contains("placeholder"));
+        assert!(check(&j("  ")).is_err());
+        assert!(check(&j("Bob dances by the stage.")).is_ok());
+        let bob = ParticipantName::new("Bob").unwrap();
+        let o = to_outcome(3, &bob, "Dance by the stage.", as_attempted(&bob, "Dance by the stage."));
+        assert_eq!((o.text.as_str(), o.failed), ("Bob goes ahead: Dance by the stage.", false));
     }
 }

@@ -1,5 +1,12 @@
 //! Getting JSON out of an answer: strictly when the server honoured the schema, leniently when it did not.
 
+/// Whether an answer is a template's placeholder rather than content (`<what happens>`, `...`): small
+/// models copy the slots of the example answer a prompt shows.
+pub fn is_placeholder(text: &str) -> bool {
+    let t = text.trim();
+    (t.starts_with('<') && t.ends_with('>')) || t.chars().all(|c| c.is_ascii_punctuation() || c.is_whitespace())
+}
+
 /// Finds the JSON object in an answer that may wrap it in prose or a code fence, or that has raw control
 /// characters (newlines, tabs) inside its strings, as some servers' grammars let through.
 ///

@@ -23,6 +23,8 @@ pub enum Fault {
     Truncated,
     /// Answer 200 with content that violates the schema.
     BadContent,
+    /// Answer 200 with this content instead of the script's answer.
+    Content(String),
 }
 
 /// One request as the double saw it.
@@ -83,6 +85,7 @@ impl Respond for Script {
                 ResponseTemplate::new(200).set_body_raw(full.as_bytes()[..full.len() / 2].to_vec(), "application/json")
             }
             Some(Fault::BadContent) => ResponseTemplate::new(200).set_body_json(wrap("this is not json at all")),
+            Some(Fault::Content(content)) => ResponseTemplate::new(200).set_body_json(wrap(&content)),
         }
     }
 }
@@ -239,29 +242,30 @@ fn answer(body: &Value) -> String {
     let user = message(body, "user");
     match schema_name {
         "proposal" => {
-            let n = schema["properties"]["activities"]["minItems"].as_u64().unwrap_or(3) as usize;
-            let pool = [
-                ("Charlie", "Walk over to Charlie at the photo booths and ask him to take a picture together"),
-                ("nobody", "Get a fresh orange juice at the juice bars"),
-                ("nobody", "Join the networking lounge and introduce herself to the guests"),
-                ("nobody", "Dance on the dance floor near the live music stage"),
-                ("nobody", "Rest on a bean bag in the chill-out zone"),
+            // One activity per slot the schema asks for, in that slot's company; the first slot on one's own
+            // (or of the model's choosing) is the juice, so each step offers Charlie and the juice.
+            let alone = [
+                "Get a fresh orange juice at the juice bars",
+                "Join the networking lounge and introduce herself to the guests",
+                "Dance on the dance floor near the live music stage",
+                "Rest on a bean bag in the chill-out zone",
             ];
-            // Like a constrained decoder, it names only someone the schema allows.
-            let allowed = &schema["properties"]["activities"]["items"]["properties"]["with"]["enum"];
-            let companion = |with: &str| {
-                let ok = allowed.as_array().is_some_and(|a| a.iter().any(|v| v == with));
-                if ok {
-                    with.to_owned()
-                } else {
-                    "nobody".to_owned()
-                }
-            };
-            let activities: Vec<Value> = pool
-                .iter()
-                .cycle()
-                .take(n)
-                .map(|(with, activity)| json!({"with": companion(with), "activity": activity}))
+            let slots = schema["properties"]["activities"]["properties"].as_object().cloned().unwrap_or_default();
+            let mut alone = alone.iter().cycle();
+            let activities: serde_json::Map<String, Value> = slots
+                .keys()
+                .map(|key| {
+                    let activity = if key.ends_with("with Charlie") {
+                        "Walk over to Charlie at the photo booths and ask him to take a picture together"
+                    } else if key.ends_with("with Bob") {
+                        "Find Bob by the live music stage and talk about the band"
+                    } else if key.contains("with ") && !key.contains("anyone") {
+                        "Say hello at the networking lounge"
+                    } else {
+                        alone.next().expect("cycled")
+                    };
+                    (key.clone(), json!(activity))
+                })
                 .collect();
             json!({ "activities": activities }).to_string()
         }

@@ -1,9 +1,10 @@
 //! Garbage on the bus during a live run: wrong encodings, random bytes, a wrong schema version, an
-//! impersonating action. Every participant ignores it with a warning and the run completes.
+//! impersonating action. Every participant ignores it with a warning and the run completes. And unusable
+//! answers from the model (over real HTTP): the GM's resolution falls back rather than stopping the run.
 
 use bus_schema::{encode, Action, ActionId, InstanceId, ParticipantName, RunId, RunKeys, WireMessage};
 use test_support::procs::{free_endpoint, start_router};
-use test_support::scripted_llm::ScriptedLlm;
+use test_support::scripted_llm::{Fault, ScriptedLlm};
 
 #[tokio::test(flavor = "multi_thread")]
 async fn garbage_on_every_key_is_ignored_and_the_run_completes() {
@@ -107,4 +108,31 @@ async fn garbage_on_every_key_is_ignored_and_the_run_completes() {
     assert!(alice_log.contains("numbers make no sense"), "Alice ignored a well-formed turn with step 0");
     assert!(!gm_log.contains("panicked") && !alice_log.contains("panicked"));
     drop(router);
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn a_resolution_unusable_twice_lets_the_action_go_ahead_and_a_usable_one_is_kept() {
+    use gamemaster::resolve::{resolve, StepAction, Window};
+    let llm = ScriptedLlm::start();
+    let scenario =
+        scenario::load(&std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../scenarios/outdoor-party.toml"))
+            .unwrap();
+    let backend = llm::OpenAiBackend::new(llm.url(), "scripted", None, std::time::Duration::from_secs(5)).unwrap();
+    let client = llm::LlmClient::new(std::sync::Arc::new(backend), llm::client::ClientOptions::default());
+    let roster: Vec<ParticipantName> = ["Alice", "Bob"].iter().map(|n| ParticipantName::new(*n).unwrap()).collect();
+    let window = Window { step: 2, start: "09:20 AM".into(), end: "09:40 AM".into(), minutes: 20 };
+    let action = "Dance on the dance floor";
+    let everyone = vec![StepAction { agent: "Bob".into(), text: action.into() }];
+    let placeholder = r#"{"feasible": true, "missing": "", "outcome": "<what happens>"}"#;
+    let resolve_bob = || resolve(&client, &scenario, &roster, &window, &everyone, &roster[1], action);
+
+    llm.inject([Fault::Content(placeholder.into()), Fault::BadContent]);
+    let fallback = resolve_bob().await.expect("two unusable answers are not an error");
+    assert_eq!((fallback.text.as_str(), fallback.failed), ("Bob goes ahead: Dance on the dance floor.", false));
+    let reask = &llm.seen()[1].body["messages"];
+    assert!(reask.to_string().contains("placeholder"), "the re-ask says what was wrong: {reask}");
+
+    llm.inject([Fault::Content(placeholder.into())]);
+    let narrated = resolve_bob().await.unwrap();
+    assert_eq!(narrated.text, "Bob does it: Dance on the dance floor.", "the re-asked answer is used");
 }

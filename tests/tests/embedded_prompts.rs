@@ -2,7 +2,7 @@
 //! structured prompt kind the agents and the GM use with JSON that follows the schema, parsed strictly.
 
 use agents::prompts::render;
-use agents::schemas;
+use agents::{proposal, schemas};
 use llm::embedded::EmbeddedBackend;
 use llm::{Backend, ChatMessage, ChatRequest, Purpose, Schema};
 use minijinja::context;
@@ -54,20 +54,16 @@ async fn every_structured_prompt_kind_gets_a_schema_valid_answer() {
     memory => vec!["[09:00 AM] Bob greets the guests."], desires => desires, width => 3 };
 
     let others = ["Bob", "Charlie"];
-    let base = context! { ..base, ..context! { others => others } };
-    let v = ask(
-        &backend,
-        Purpose::Proposal,
-        &system,
-        render("propose", &base).unwrap(),
-        schemas::proposal(3, &others),
-        240,
-    )
-    .await;
-    let activities = v["activities"].as_array().expect("activities");
-    assert_eq!(activities.len(), 3, "{v}");
-    assert!(activities.iter().all(|a| a["activity"].as_str().is_some_and(|s| s.len() >= 5)), "{v}");
-    assert!(activities.iter().all(|a| ["Bob", "Charlie", "nobody"].contains(&a["with"].as_str().unwrap_or(""))), "{v}");
+    let slots = proposal::slots(3, &others, 1);
+    let labels: Vec<&str> = slots.iter().map(|s| s.key.as_str()).collect();
+    let base =
+        context! { ..base, ..context! { others => others, labels => labels, example => proposal::example(&slots) } };
+    let v = ask(&backend, Purpose::Proposal, &system, render("propose", &base).unwrap(), proposal::schema(&slots), 240)
+        .await;
+    let parsed: proposal::Proposal = serde_json::from_value(v.clone()).expect("the proposal's shape");
+    let candidates = parsed.candidates(&slots).unwrap_or_else(|e| panic!("{e}: {v}"));
+    assert_eq!(candidates.len(), 3, "{v}");
+    assert!(candidates[0].contains("Bob") && candidates[2].contains("Charlie"), "companions named: {candidates:?}");
 
     let keys = format!("{{{}}}", dims.iter().map(|d| format!("\"{d}\": \"...\"")).collect::<Vec<_>>().join(", "));
     let prompt = render(

@@ -1,0 +1,171 @@
+//! The planner's proposal: one candidate activity per labelled slot, each slot done in a given company.
+//!
+//! With two or more candidates, the candidates differ in company by construction (each person present and
+//! "alone" in turn), so selection chooses between socially different activities. Measured on the embedded
+//! 135M model: asked for three candidates each naming a companion, it named the same person in all three at
+//! every step and seed tried, so the imagined states had nothing to tell apart. One candidate (width 1) is the
+//! model's own choice of company.
+
+use bus_schema::ParticipantName;
+use llm::{is_placeholder, Schema};
+use serde::Deserialize;
+use serde_json::json;
+use std::collections::BTreeMap;
+
+/// Who a slot's activity is done with.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum Company {
+    /// With this person, who is present.
+    With(String),
+    /// On one's own.
+    Alone,
+    /// Whoever the model chooses (the activity's text says who, if anyone).
+    Chosen,
+}
+
+/// One candidate to propose: its label (the JSON key the model fills) and its company.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Slot {
+    /// The key in the answer, numbered so that every JSON library keeps the slots in order.
+    pub key: String,
+    /// Who the activity is done with.
+    pub company: Company,
+}
+
+/// The slots for `width` candidates; `others` are the people present, in the order to offer them (the
+/// caller draws it per step, so that a model's bias for the first option favours no one in particular).
+/// `alone_at` is where "alone" goes among the options (0..=others.len()), drawn the same way.
+pub fn slots(width: usize, others: &[&str], alone_at: usize) -> Vec<Slot> {
+    if width <= 1 {
+        return vec![Slot { key: "1. with anyone or alone".into(), company: Company::Chosen }];
+    }
+    let mut options: Vec<Company> = others.iter().map(|o| Company::With((*o).to_owned())).collect();
+    options.insert(alone_at.min(options.len()), Company::Alone);
+    (0..width)
+        .map(|i| {
+            let company = options[i % options.len()].clone();
+            let label = match &company {
+                Company::With(name) => format!("with {name}"),
+                Company::Alone => "alone".into(),
+                Company::Chosen => unreachable!("only a single slot is chosen"),
+            };
+            Slot { key: format!("{}. {label}", i + 1), company }
+        })
+        .collect()
+}
+
+/// The answer's shape: `{"activities": {"<slot key>": "<activity>", ...}}`, every slot required.
+pub fn schema(slots: &[Slot]) -> Schema {
+    let properties: serde_json::Map<String, serde_json::Value> =
+        slots.iter().map(|s| (s.key.clone(), json!({"type": "string", "minLength": 5, "maxLength": 200}))).collect();
+    let keys: Vec<&str> = slots.iter().map(|s| s.key.as_str()).collect();
+    Schema::new(
+        "proposal",
+        json!({"type": "object", "additionalProperties": false, "required": ["activities"],
+               "properties": {"activities": {"type": "object", "additionalProperties": false,
+                                             "required": keys, "properties": properties}}}),
+    )
+}
+
+/// The answer as the prompt shows it, with `...` where each activity goes.
+pub fn example(slots: &[Slot]) -> String {
+    let fields: Vec<String> = slots.iter().map(|s| format!("\"{}\": \"...\"", s.key)).collect();
+    format!("{{\"activities\": {{{}}}}}", fields.join(", "))
+}
+
+/// A proposal as the model answered it.
+#[derive(Debug, Deserialize)]
+pub struct Proposal {
+    /// Slot key to activity.
+    pub activities: BTreeMap<String, String>,
+}
+
+impl Proposal {
+    /// The candidates as action texts, in slot order, or what is wrong with the answer: a slot missing or
+    /// empty, or a template placeholder copied from the prompt.
+    pub fn candidates(&self, slots: &[Slot]) -> Result<Vec<String>, String> {
+        slots
+            .iter()
+            .map(|slot| {
+                let activity = self.activities.get(&slot.key).map(|a| a.trim()).unwrap_or("");
+                if activity.is_empty() {
+                    return Err(format!("the activity \"{}\" is missing or empty", slot.key));
+                }
+                if is_placeholder(activity) {
+                    return Err(format!("the activity \"{}\" is a placeholder ({activity:?})", slot.key));
+                }
+                Ok(action_text(activity, &slot.company))
+            })
+            .collect()
+    }
+}
+
+/// The activity as the action text: a companion is named, so the GM tells them.
+fn action_text(activity: &str, company: &Company) -> String {
+    let activity = activity.trim_end_matches('.');
+    match company {
+        Company::With(name) if !ParticipantName::new(name).is_ok_and(|n| n.is_named_in(activity)) => {
+            format!("{activity}, with {name}")
+        }
+        _ => activity.to_owned(),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn keys(slots: &[Slot]) -> Vec<&str> {
+        slots.iter().map(|s| s.key.as_str()).collect()
+    }
+
+    #[test]
+    fn candidates_cover_every_company_before_repeating_one() {
+        let three = slots(3, &["Charlie", "Bob"], 1);
+        assert_eq!(keys(&three), ["1. with Charlie", "2. alone", "3. with Bob"]);
+        let five = slots(5, &["Bob", "Charlie"], 2);
+        assert_eq!(keys(&five), ["1. with Bob", "2. with Charlie", "3. alone", "4. with Bob", "5. with Charlie"]);
+        assert_eq!(keys(&slots(3, &[], 0)), ["1. alone", "2. alone", "3. alone"], "nobody else is present");
+        assert_eq!(slots(1, &["Bob"], 0)[0].company, Company::Chosen, "one candidate: the model chooses");
+    }
+
+    #[test]
+    fn the_companion_is_named_in_the_action_once() {
+        let s = slots(3, &["Charlie", "Bob"], 2);
+        let answer = |texts: [&str; 3]| Proposal {
+            activities: s.iter().zip(texts).map(|(s, t)| (s.key.clone(), t.to_owned())).collect(),
+        };
+        let got = answer(["Take photos at the photo booths.", "Ask Bob about the band", "Rest on a bean bag"])
+            .candidates(&s)
+            .unwrap();
+        assert_eq!(
+            got,
+            ["Take photos at the photo booths, with Charlie", "Ask Bob about the band", "Rest on a bean bag"]
+        );
+    }
+
+    #[test]
+    fn missing_empty_and_placeholder_activities_are_refused_by_name() {
+        let s = slots(2, &["Bob"], 1);
+        let p = |a: &str, b: &str| Proposal {
+            activities: [(s[0].key.clone(), a.to_owned()), (s[1].key.clone(), b.to_owned())].into_iter().collect(),
+        };
+        assert!(p("<what, where>", "Rest on a bean bag").candidates(&s).unwrap_err().contains("placeholder"));
+        assert!(p("Dance", "  ").candidates(&s).unwrap_err().contains("\"2. alone\""));
+        assert!(p("Dance", ".....").candidates(&s).is_err());
+        let only_one = Proposal { activities: [(s[0].key.clone(), "Dance".to_owned())].into_iter().collect() };
+        assert!(only_one.candidates(&s).unwrap_err().contains("missing"));
+    }
+
+    #[test]
+    fn the_schema_requires_exactly_the_slots_and_the_example_shows_them() {
+        let s = slots(3, &["Bob", "Charlie"], 0);
+        let schema = schema(&s).schema;
+        assert_eq!(
+            schema["properties"]["activities"]["required"],
+            json!(["1. alone", "2. with Bob", "3. with Charlie"])
+        );
+        let example: serde_json::Value = serde_json::from_str(&example(&s)).unwrap();
+        assert_eq!(example["activities"].as_object().unwrap().len(), 3);
+    }
+}
