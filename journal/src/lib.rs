@@ -30,6 +30,13 @@ pub enum JournalError {
         /// The OS error.
         source: std::io::Error,
     },
+    /// Another process has the journal open: two writers would interleave their records, so the second is
+    /// refused (a second GM on the same run directory, or an agent started twice on one state directory).
+    #[error("journal {path} is in use by another process (is this participant already running?); stop it first")]
+    Busy {
+        /// The journal file.
+        path: PathBuf,
+    },
     /// A record could not be encoded, or is too big to frame.
     #[error("journal {path}: cannot write a record: {reason}")]
     Encode {
@@ -66,6 +73,12 @@ impl<T: Serialize + DeserializeOwned> Journal<T> {
             std::fs::create_dir_all(dir).map_err(io)?;
         }
         let mut file = OpenOptions::new().read(true).append(true).create(true).open(&path).map_err(io)?;
+        // Held until this journal is dropped or the process dies, whatever way it dies.
+        match file.try_lock() {
+            Ok(()) => {}
+            Err(std::fs::TryLockError::WouldBlock) => return Err(JournalError::Busy { path }),
+            Err(std::fs::TryLockError::Error(e)) => return Err(io(e)),
+        }
         let mut bytes = Vec::new();
         file.read_to_end(&mut bytes).map_err(io)?;
         let (records, good, reason) = scan::<T>(&bytes);

@@ -34,8 +34,24 @@ fn intact_journal_replays_everything_and_appends_after_it() {
     assert_eq!(records, vec![step(0), step(1), step(2)]);
     assert_eq!(recovery.cut_bytes, 0);
     j.append(&step(3)).unwrap();
+    drop(j);
     let (_, records, _) = Journal::<Step>::open(&path).unwrap();
     assert_eq!(records.len(), 4);
+}
+
+#[test]
+fn a_journal_open_elsewhere_is_refused_until_it_is_closed() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("gm.journal");
+    let (mut first, _, _) = Journal::<Step>::open(&path).unwrap();
+    first.append(&step(0)).unwrap();
+    let err = Journal::<Step>::open(&path).err().expect("a second writer is refused");
+    assert!(matches!(err, journal::JournalError::Busy { .. }), "{err}");
+    assert!(err.to_string().contains("in use by another process"), "{err}");
+    first.append(&step(1)).unwrap();
+    drop(first);
+    let (_, records, _) = Journal::<Step>::open(&path).unwrap();
+    assert_eq!(records, vec![step(0), step(1)], "the refused open wrote nothing");
 }
 
 #[test]
@@ -75,6 +91,7 @@ proptest! {
         // Garbage after a whole-frame boundary can never pass the marker and checksum.
         prop_assert_eq!(records, (0..whole).map(step).collect::<Vec<_>>());
         j.append(&step(99)).unwrap();
+        drop(j);
         let (_, again, recovery) = Journal::<Step>::open(&path).unwrap();
         prop_assert_eq!(again.len() as u32, whole + 1);
         prop_assert_eq!(recovery.cut_bytes, 0);

@@ -167,6 +167,12 @@ async fn the_gm_killed_while_the_agents_wait_is_restarted_and_the_run_completes(
             step1.insert(a.id.agent.to_string());
         }
     }
+    // A second GM on the same run directory (e.g. `d2a run --run-id` while an orphaned GM lives) is refused
+    // before it touches the journal or the bus.
+    let mut twin = participant("d2a-gm", &gm_args, &dir.path().join("gm-twin.log"));
+    let twin_status = tokio::task::spawn_blocking(move || twin.0.wait()).await.unwrap().unwrap();
+    let twin_log = std::fs::read_to_string(dir.path().join("gm-twin.log")).unwrap();
+    assert!(!twin_status.success() && twin_log.contains("in use by another process"), "{twin_log}");
     gm.0.kill().unwrap();
     gm.0.wait().unwrap();
 
