@@ -259,12 +259,15 @@ impl D2aMind {
                 self.ask(render("propose", &base)?)?,
                 &proposal::schema(&slots),
                 70 * width as u32 + 40,
-                |p: &Proposal| p.candidates(&slots).map(drop),
+                |p: &Proposal| p.candidates(&slots).check(),
             )
             .await?;
-        let candidates = proposal.candidates(&slots).expect("checked above");
-        if width == 1 {
-            return Ok(candidates.into_iter().next().expect("one slot, checked above"));
+        let proposal::Candidates { usable: candidates, problems } = proposal.candidates(&slots);
+        if !problems.is_empty() {
+            tracing::warn!(?problems, kept = candidates.len(), "some proposed activities were unusable and left out");
+        }
+        if let [only] = candidates.as_slice() {
+            return Ok(only.clone());
         }
 
         let dims: Vec<&str> = self.values.desires.iter().map(|d| d.dimension.name.as_str()).collect();
@@ -294,12 +297,15 @@ impl D2aMind {
                 json!({"activity": activity, "states": states})
             })
             .collect();
-        let select_schema = schemas::select(width);
+        let select_schema = schemas::select(candidates.len());
         let prompt = render("select", context! { ..base, ..context! { candidates => candidates_ctx } })?;
         let selection: Selection = self
             .llm
             .json_checked(Purpose::Select, self.ask(prompt)?, &select_schema, 16, |s: &Selection| {
-                (1..=width).contains(&s.choice).then_some(()).ok_or_else(|| format!("choice must be 1 to {width}"))
+                (1..=candidates.len())
+                    .contains(&s.choice)
+                    .then_some(())
+                    .ok_or_else(|| format!("choice must be 1 to {}", candidates.len()))
             })
             .await?;
         Ok(candidates[selection.choice - 1].clone())

@@ -7,7 +7,7 @@ use crate::memory::Memory;
 use crate::prompts::render;
 use crate::Decision;
 use bus_schema::Turn;
-use llm::{ChatMessage, LlmClient, Purpose};
+use llm::{is_placeholder, ChatMessage, LlmClient, LlmError, Purpose};
 use minijinja::context;
 use scenario::{Participant, Scenario};
 use serde::Deserialize;
@@ -70,20 +70,51 @@ impl NpcMind {
             memory => self.memory.recall(name) },
         )?;
         let schema = crate::schemas::npc_act();
-        let answer: NpcAction = self
+        let answer = self
             .llm
             .json_checked(
                 Purpose::NpcAct,
                 vec![ChatMessage::system(system), ChatMessage::user(prompt)],
                 &schema,
                 90,
-                |a: &NpcAction| {
-                    (!a.action.trim().is_empty()).then_some(()).ok_or_else(|| "the action is empty".to_owned())
-                },
+                |a: &NpcAction| usable_action(&a.action),
             )
-            .await?;
-        let text = answer.action.trim().to_owned();
+            .await;
+        let text = match answer {
+            Ok(a) => a.action.trim().to_owned(),
+            // An answer unusable twice must not end the NPC (a restart would get the same cached answer):
+            // it stays in the scene, and the log says why.
+            Err(LlmError::Malformed { reason, answer, .. }) => {
+                tracing::warn!(%reason, %answer, "no usable action from the model; staying put this step");
+                format!("{name} stays put and watches the party")
+            }
+            Err(e) => return Err(e.into()),
+        };
         self.memory.remember(format!("[{}] {} chose to: {}", turn.start, name, text));
         Ok(Decision { text, settled: None, acted_on: None })
+    }
+}
+
+/// A usable action says something: not empty, not the prompt's placeholder.
+fn usable_action(action: &str) -> Result<(), String> {
+    let action = action.trim();
+    if action.is_empty() {
+        Err("the action is empty".into())
+    } else if is_placeholder(action) {
+        Err(format!("the action is a placeholder ({action:?}); say what the character does"))
+    } else {
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::usable_action;
+
+    #[test]
+    fn empty_and_placeholder_actions_are_refused() {
+        assert!(usable_action(" ").is_err());
+        assert!(usable_action("<one sentence>").unwrap_err().contains("placeholder"));
+        assert!(usable_action("Bob tunes his guitar by the stage").is_ok());
     }
 }

@@ -81,22 +81,41 @@ pub struct Proposal {
 }
 
 impl Proposal {
-    /// The candidates as action texts, in slot order, or what is wrong with the answer: a slot missing or
-    /// empty, or a template placeholder copied from the prompt.
-    pub fn candidates(&self, slots: &[Slot]) -> Result<Vec<String>, String> {
-        slots
-            .iter()
-            .map(|slot| {
-                let activity = self.activities.get(&slot.key).map(|a| a.trim()).unwrap_or("");
-                if activity.is_empty() {
-                    return Err(format!("the activity \"{}\" is missing or empty", slot.key));
-                }
-                if is_placeholder(activity) {
-                    return Err(format!("the activity \"{}\" is a placeholder ({activity:?})", slot.key));
-                }
-                Ok(action_text(activity, &slot.company))
-            })
-            .collect()
+    /// The usable candidates as action texts, in slot order, and what was wrong with the others (a slot
+    /// missing or empty, or a template placeholder copied from the prompt).
+    pub fn candidates(&self, slots: &[Slot]) -> Candidates {
+        let mut found = Candidates::default();
+        for slot in slots {
+            let activity = self.activities.get(&slot.key).map(|a| a.trim()).unwrap_or("");
+            if activity.is_empty() {
+                found.problems.push(format!("the activity \"{}\" is missing or empty", slot.key));
+            } else if is_placeholder(activity) {
+                found.problems.push(format!("the activity \"{}\" is a placeholder ({activity:?})", slot.key));
+            } else {
+                found.usable.push(action_text(activity, &slot.company));
+            }
+        }
+        found
+    }
+}
+
+/// What a proposal offers to choose from.
+#[derive(Debug, Default, PartialEq, Eq)]
+pub struct Candidates {
+    /// The usable activities as action texts, in slot order.
+    pub usable: Vec<String>,
+    /// Why the other slots were left out.
+    pub problems: Vec<String>,
+}
+
+impl Candidates {
+    /// A proposal is worth keeping when at least one activity is usable (the rest are left out, logged).
+    pub fn check(&self) -> Result<(), String> {
+        if self.usable.is_empty() {
+            Err(self.problems.join("; "))
+        } else {
+            Ok(())
+        }
     }
 }
 
@@ -135,26 +154,32 @@ mod tests {
         let answer = |texts: [&str; 3]| Proposal {
             activities: s.iter().zip(texts).map(|(s, t)| (s.key.clone(), t.to_owned())).collect(),
         };
-        let got = answer(["Take photos at the photo booths.", "Ask Bob about the band", "Rest on a bean bag"])
-            .candidates(&s)
-            .unwrap();
+        let got =
+            answer(["Take photos at the photo booths.", "Ask Bob about the band", "Rest on a bean bag"]).candidates(&s);
         assert_eq!(
-            got,
+            got.usable,
             ["Take photos at the photo booths, with Charlie", "Ask Bob about the band", "Rest on a bean bag"]
         );
+        assert!(got.problems.is_empty() && got.check().is_ok());
     }
 
     #[test]
-    fn missing_empty_and_placeholder_activities_are_refused_by_name() {
+    fn missing_empty_and_placeholder_activities_are_left_out_by_name() {
         let s = slots(2, &["Bob"], 1);
         let p = |a: &str, b: &str| Proposal {
             activities: [(s[0].key.clone(), a.to_owned()), (s[1].key.clone(), b.to_owned())].into_iter().collect(),
         };
-        assert!(p("<what, where>", "Rest on a bean bag").candidates(&s).unwrap_err().contains("placeholder"));
-        assert!(p("Dance", "  ").candidates(&s).unwrap_err().contains("\"2. alone\""));
-        assert!(p("Dance", ".....").candidates(&s).is_err());
+        let one_left = p("<what, where>", "Rest on a bean bag").candidates(&s);
+        assert_eq!(one_left.usable, ["Rest on a bean bag"]);
+        assert!(one_left.problems[0].contains("placeholder") && one_left.check().is_ok());
+        let none = p(".....", "  ").candidates(&s);
+        let reason = none.check().unwrap_err();
+        assert!(
+            reason.contains("\"1. with Bob\" is a placeholder") && reason.contains("\"2. alone\" is missing"),
+            "{reason}"
+        );
         let only_one = Proposal { activities: [(s[0].key.clone(), "Dance".to_owned())].into_iter().collect() };
-        assert!(only_one.candidates(&s).unwrap_err().contains("missing"));
+        assert_eq!(only_one.candidates(&s).problems.len(), 1);
     }
 
     #[test]

@@ -61,8 +61,9 @@ async fn every_structured_prompt_kind_gets_a_schema_valid_answer() {
     let v = ask(&backend, Purpose::Proposal, &system, render("propose", &base).unwrap(), proposal::schema(&slots), 240)
         .await;
     let parsed: proposal::Proposal = serde_json::from_value(v.clone()).expect("the proposal's shape");
-    let candidates = parsed.candidates(&slots).unwrap_or_else(|e| panic!("{e}: {v}"));
-    assert_eq!(candidates.len(), 3, "{v}");
+    let found = parsed.candidates(&slots);
+    assert!(found.problems.is_empty(), "{:?}: {v}", found.problems);
+    let candidates = found.usable;
     assert!(candidates[0].contains("Bob") && candidates[2].contains("Charlie"), "companions named: {candidates:?}");
 
     let keys = format!("{{{}}}", dims.iter().map(|d| format!("\"{d}\": \"...\"")).collect::<Vec<_>>().join(", "));
