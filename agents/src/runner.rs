@@ -87,7 +87,7 @@ pub async fn run(config: AgentConfig, llm: LlmClient, shutdown: impl Future<Outp
         desires: mind.desires(),
         usage: llm.usage(),
     };
-    publish(&session, &keys.state(&name), &state(0, "idle", &mind)).await?;
+    publish(&session, &keys.state(&name), &state(0, AgentState::IDLE, &mind)).await?;
 
     tokio::pin!(shutdown);
     let leave = |answered: &Option<Action>| Departure {
@@ -126,7 +126,7 @@ pub async fn run(config: AgentConfig, llm: LlmClient, shutdown: impl Future<Outp
                 if turn.step > known + 1 {
                     catch_up(&session, &keys, &name, &mut mind, known, turn.step).await;
                 }
-                publish(&session, &keys.state(&name), &state(turn.step, "thinking", &mind)).await?;
+                publish(&session, &keys.state(&name), &state(turn.step, AgentState::THINKING, &mind)).await?;
                 let before = llm.usage();
                 let decision = tokio::select! {
                     d = mind.answer(&turn) => d?,
@@ -150,7 +150,7 @@ pub async fn run(config: AgentConfig, llm: LlmClient, shutdown: impl Future<Outp
                     file.save(&Snapshot { answered: Some(action.clone()), mind: mind.state() })?;
                 }
                 publish(&session, &keys.act(&name), &action).await?;
-                publish(&session, &keys.state(&name), &state(turn.step, "idle", &mind)).await?;
+                publish(&session, &keys.state(&name), &state(turn.step, AgentState::IDLE, &mind)).await?;
                 answered = Some(action);
             }
             sample = events.recv_async() => {

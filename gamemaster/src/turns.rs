@@ -164,12 +164,16 @@ pub async fn run(config: GmConfig, llm: LlmClient, shutdown: impl Future<Output 
     result
 }
 
-/// Keeps each participant's last telemetry, for `gm/history`.
+/// Keeps each participant's last telemetry, for `gm/history` and for holding back re-sent turns.
 async fn keep_states(states: Sub, shared: SharedRef) {
     while let Ok(sample) = states.recv_async().await {
         match decode_sample::<AgentState>(&sample) {
-            Ok(s) => {
+            // Only a participant's own key speaks for it (a "thinking" report holds back re-sent turns).
+            Ok(s) if RunKeys::last_chunk(sample.key_expr().as_str()).as_ref() == Some(&s.agent) => {
                 lock(&shared).last_state.insert(s.agent.clone(), s);
+            }
+            Ok(s) => {
+                tracing::warn!(key = %sample.key_expr(), agent = %s.agent, "ignoring telemetry sent under another's key")
             }
             Err(e) => tracing::debug!(error = %e, "ignoring unreadable telemetry"),
         }
@@ -330,7 +334,13 @@ impl Gm {
             };
             tokio::select! {
                 _ = resend.tick() => {
-                    for name in &pending {
+                    // Not to a member that said it is working on this turn (a model may take minutes): a
+                    // restarted member says "idle" first, and its new liveliness token gets the turn at once.
+                    let lost: Vec<&ParticipantName> = {
+                        let s = lock(&self.shared);
+                        pending.iter().filter(|n| !s.last_state.get(*n).is_some_and(|st| st.is_working_on(step))).collect()
+                    };
+                    for name in lost {
                         publish(&self.session, &self.keys.turn(name), &turns[name]).await?;
                     }
                 }

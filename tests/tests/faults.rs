@@ -119,7 +119,7 @@ async fn every_participant_and_the_gm_killed_mid_step_leave_the_trace_unchanged(
                 let mut fired = None;
                 if key.contains("/state/") {
                     if let Ok(s) = decode_sample::<bus_schema::AgentState>(&sample) {
-                        if s.phase == "thinking" {
+                        if s.phase == bus_schema::AgentState::THINKING {
                             fired = Some(Trigger::Thinking(match s.agent.as_str() { "Alice" => "Alice", "Bob" => "Bob", _ => "Charlie" }, s.step));
                         }
                     }

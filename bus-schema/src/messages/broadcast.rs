@@ -43,10 +43,22 @@ pub struct AgentState {
     pub agent: ParticipantName,
     /// The step being worked on.
     pub step: u32,
-    /// What the participant is doing right now, e.g. `proposal` or `idle`.
+    /// What the participant is doing right now: [`AgentState::THINKING`] or [`AgentState::IDLE`].
     pub phase: String,
     /// Current desires, for desire-driven agents.
     pub desires: Option<DesireReport>,
     /// Language-model use since the process started, per purpose.
     pub usage: Vec<PurposeUsage>,
+}
+
+impl AgentState {
+    /// The phase while a participant works on its turn: the GM does not re-send that turn to it.
+    pub const THINKING: &'static str = "thinking";
+    /// The phase between turns.
+    pub const IDLE: &'static str = "idle";
+
+    /// Whether this report says the participant has the turn of `step` and is working on it.
+    pub fn is_working_on(&self, step: u32) -> bool {
+        self.step == step && self.phase == Self::THINKING
+    }
 }
