@@ -7,7 +7,7 @@ use crate::memory::Memory;
 use crate::prompts::render;
 use crate::Decision;
 use bus_schema::Turn;
-use llm::{is_placeholder, ChatMessage, LlmClient, LlmError, Purpose};
+use llm::{content_problem, ChatMessage, LlmClient, LlmError, Purpose};
 use minijinja::context;
 use scenario::{Participant, Scenario};
 use serde::Deserialize;
@@ -97,14 +97,7 @@ impl NpcMind {
 
 /// A usable action says something: not empty, not the prompt's placeholder.
 fn usable_action(action: &str) -> Result<(), String> {
-    let action = action.trim();
-    if action.is_empty() {
-        Err("the action is empty".into())
-    } else if is_placeholder(action) {
-        Err(format!("the action is a placeholder ({action:?}); say what the character does"))
-    } else {
-        Ok(())
-    }
+    content_problem("the action", action).map_or(Ok(()), Err)
 }
 
 #[cfg(test)]

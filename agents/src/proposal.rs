@@ -7,7 +7,7 @@
 //! model's own choice of company.
 
 use bus_schema::ParticipantName;
-use llm::{is_placeholder, Schema};
+use llm::{content_problem, Schema};
 use serde::Deserialize;
 use serde_json::json;
 use std::collections::BTreeMap;
@@ -87,12 +87,9 @@ impl Proposal {
         let mut found = Candidates::default();
         for slot in slots {
             let activity = self.activities.get(&slot.key).map(|a| a.trim()).unwrap_or("");
-            if activity.is_empty() {
-                found.problems.push(format!("the activity \"{}\" is missing or empty", slot.key));
-            } else if is_placeholder(activity) {
-                found.problems.push(format!("the activity \"{}\" is a placeholder ({activity:?})", slot.key));
-            } else {
-                found.usable.push(action_text(activity, &slot.company));
+            match content_problem(&format!("the activity \"{}\"", slot.key), activity) {
+                Some(problem) => found.problems.push(problem),
+                None => found.usable.push(action_text(activity, &slot.company)),
             }
         }
         found

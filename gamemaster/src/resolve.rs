@@ -3,7 +3,7 @@
 use crate::error::GmError;
 use crate::prompts::render;
 use bus_schema::{Outcome, ParticipantName};
-use llm::{is_placeholder, ChatMessage, LlmClient, LlmError, Purpose, Schema};
+use llm::{content_problem, ChatMessage, LlmClient, LlmError, Purpose, Schema};
 use minijinja::context;
 use scenario::Scenario;
 use serde::{Deserialize, Serialize};
@@ -96,14 +96,7 @@ pub async fn resolve(
 
 /// A usable judgement narrates something: not empty, not the prompt's placeholder.
 fn check(j: &Judgement) -> Result<(), String> {
-    let outcome = j.outcome.trim();
-    if outcome.is_empty() {
-        return Err("the outcome is empty".into());
-    }
-    if is_placeholder(outcome) {
-        return Err(format!("the outcome is a placeholder ({outcome:?}); narrate what happens"));
-    }
-    Ok(())
+    content_problem("the outcome", &j.outcome).map_or(Ok(()), Err)
 }
 
 /// The judgement the GM falls back on when the model gave none it could use.

@@ -7,6 +7,19 @@ pub fn is_placeholder(text: &str) -> bool {
     (t.starts_with('<') && t.ends_with('>')) || t.chars().all(|c| c.is_ascii_punctuation() || c.is_whitespace())
 }
 
+/// What is wrong with a text field of an answer, if anything: empty, or a copied placeholder. `what` names the
+/// field in the reason, which the re-ask shows the model.
+pub fn content_problem(what: &str, text: &str) -> Option<String> {
+    let t = text.trim();
+    if t.is_empty() {
+        Some(format!("{what} is missing or empty"))
+    } else if is_placeholder(t) {
+        Some(format!("{what} is a placeholder ({t:?})"))
+    } else {
+        None
+    }
+}
+
 /// Finds the JSON object in an answer that may wrap it in prose or a code fence, or that has raw control
 /// characters (newlines, tabs) inside its strings, as some servers' grammars let through.
 ///
