@@ -20,7 +20,7 @@ pub mod values;
 pub use error::AgentError;
 pub use runner::{run, AgentConfig};
 
-use bus_schema::{DesireReport, Turn};
+use bus_schema::{DesireReport, Reasoning, Turn};
 
 /// Where a desire-driven agent's initial values come from (the paper's Random-8 and Fixed-12 settings).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -70,6 +70,8 @@ pub struct Decision {
     pub settled: Option<DesireReport>,
     /// Desires the decision was made on (desire-driven agents only).
     pub acted_on: Option<DesireReport>,
+    /// How the decision was reached (desire-driven agents only).
+    pub reasoning: Option<Reasoning>,
 }
 
 /// The thinking part of a participant.
@@ -101,7 +103,11 @@ impl Mind {
     pub fn state(&self) -> snapshot::MindState {
         match self {
             Mind::D2a(m) => m.state(),
-            Mind::Npc(m) => snapshot::MindState { memory: m.memory().all().cloned().collect(), ..Default::default() },
+            Mind::Npc(m) => snapshot::MindState {
+                memory: m.memory().recent().cloned().collect(),
+                summary: m.memory().summary().to_owned(),
+                ..Default::default()
+            },
         }
     }
 
@@ -109,7 +115,7 @@ impl Mind {
     pub fn restore(&mut self, state: &snapshot::MindState) {
         match self {
             Mind::D2a(m) => m.restore(state),
-            Mind::Npc(m) => m.restore_memory(&state.memory),
+            Mind::Npc(m) => m.restore_memory(&state.memory, &state.summary),
         }
     }
 

@@ -29,7 +29,8 @@ struct NpcAction {
 impl NpcMind {
     /// An NPC playing `me`.
     pub fn new(scenario: Arc<Scenario>, me: Participant, llm: LlmClient) -> Self {
-        Self { me, scenario, llm, memory: Memory::default() }
+        let memory = Memory::new(scenario.d2a.memory_chars);
+        Self { me, scenario, llm, memory }
     }
 
     /// The NPC's memory.
@@ -38,23 +39,27 @@ impl NpcMind {
     }
 
     /// Restores the memory after a restart.
-    pub fn restore_memory(&mut self, items: &[String]) {
-        self.memory.replace(items);
+    pub fn restore_memory(&mut self, recent: &[String], summary: &str) {
+        self.memory.restore(recent, summary);
     }
 
     /// Replays a turn answered in an earlier life (from the GM's history), as answering it did.
     pub fn catch_up(&mut self, turn: &Turn, action: Option<&bus_schema::Action>) {
-        observe(&mut self.memory, turn);
+        observe(&mut self.memory, &self.scenario, turn);
         if let Some(a) = action.filter(|a| !turn.closing && !a.text.is_empty()) {
             self.memory.remember(format!("[{}] {} chose to: {}", turn.start, self.me.name, a.text));
         }
+        self.memory.forget_overflow();
     }
 
     /// Answers one turn in character.
     pub async fn answer(&mut self, turn: &Turn) -> Result<Decision, AgentError> {
-        observe(&mut self.memory, turn);
+        observe(&mut self.memory, &self.scenario, turn);
+        // A background agent keeps the most recent lines within the budget and lets older ones go (no
+        // summary: that would cost every NPC a model call every few steps).
+        self.memory.forget_overflow();
         if turn.closing {
-            return Ok(Decision { text: String::new(), settled: None, acted_on: None });
+            return Ok(Decision { text: String::new(), settled: None, acted_on: None, reasoning: None });
         }
         let name = self.me.name.as_str();
         let roster: Vec<&str> = turn.roster.iter().map(|n| n.as_str()).collect();
@@ -67,7 +72,7 @@ impl NpcMind {
         let prompt = render(
             "npc_act",
             context! { name => name, start => turn.start, end => turn.end, minutes => turn.step_minutes,
-            memory => self.memory.recall(name) },
+            memory => self.memory.recent().collect::<Vec<_>>() },
         )?;
         let schema = crate::schemas::npc_act();
         let answer = self
@@ -91,7 +96,7 @@ impl NpcMind {
             Err(e) => return Err(e.into()),
         };
         self.memory.remember(format!("[{}] {} chose to: {}", turn.start, name, text));
-        Ok(Decision { text, settled: None, acted_on: None })
+        Ok(Decision { text, settled: None, acted_on: None, reasoning: None })
     }
 }
 

@@ -18,6 +18,7 @@ const TEMPLATES: &[(&str, &str)] = &[
     ("npc_system", include_str!("../prompts/npc_system.j2")),
     ("npc_act", include_str!("../prompts/npc_act.j2")),
     ("plan", include_str!("../prompts/plan.j2")),
+    ("summarize", include_str!("../prompts/summarize.j2")),
 ];
 
 fn env() -> &'static Environment<'static> {
@@ -55,7 +56,8 @@ mod tests {
             keys => "{}", candidates => Vec::<String>::new(), anchor => "a", dimension => "hunger", value => 3,
             previous => 2, current => 3, action => "eat", outcome => "ate", reflections => vec!["r"],
             options => Vec::<String>::new(), backstory => vec!["b"], plan => "", labels => vec!["1. alone"],
-            example => "{}",
+            example => "{}", traits => vec!["Alice is extremely sociable"], summary => "s", lines => vec!["l"],
+            max_chars => 100, slotted => false,
         };
         for (name, _) in TEMPLATES {
             let text = render(name, &ctx).unwrap();

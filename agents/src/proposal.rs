@@ -1,10 +1,10 @@
-//! The planner's proposal: one candidate activity per labelled slot, each slot done in a given company.
+//! The planner's proposal (the paper's equation 3): N candidate activities, each filling one numbered slot.
 //!
-//! With two or more candidates, the candidates differ in company by construction (each person present and
+//! By default ([`free`]) every slot is the model's own choice, as in the paper. As an aid for small models
+//! ([`slots`], `--proposal slots`) the candidates differ in company by construction (each person present and
 //! "alone" in turn), so selection chooses between socially different activities. Measured on the embedded
 //! 135M model: asked for three candidates each naming a companion, it named the same person in all three at
-//! every step and seed tried, so the imagined states had nothing to tell apart. One candidate (width 1) is the
-//! model's own choice of company.
+//! every step and seed tried, so the imagined states had nothing to tell apart.
 
 use bus_schema::ParticipantName;
 use llm::{content_problem, Schema};
@@ -32,7 +32,15 @@ pub struct Slot {
     pub company: Company,
 }
 
-/// The slots for `width` candidates; `others` are the people present, in the order to offer them (the
+/// `width` slots of the model's own choosing (the paper's free proposal).
+pub fn free(width: usize) -> Vec<Slot> {
+    if width <= 1 {
+        return slots(1, &[], 0);
+    }
+    (1..=width).map(|i| Slot { key: format!("{i}. activity"), company: Company::Chosen }).collect()
+}
+
+/// The company slots for `width` candidates; `others` are the people present, in the order to offer them (the
 /// caller draws it per step, so that a model's bias for the first option favours no one in particular).
 /// `alone_at` is where "alone" goes among the options (0..=others.len()), drawn the same way.
 pub fn slots(width: usize, others: &[&str], alone_at: usize) -> Vec<Slot> {
@@ -143,6 +151,14 @@ mod tests {
         assert_eq!(keys(&five), ["1. with Bob", "2. with Charlie", "3. alone", "4. with Bob", "5. with Charlie"]);
         assert_eq!(keys(&slots(3, &[], 0)), ["1. alone", "2. alone", "3. alone"], "nobody else is present");
         assert_eq!(slots(1, &["Bob"], 0)[0].company, Company::Chosen, "one candidate: the model chooses");
+    }
+
+    #[test]
+    fn free_slots_leave_company_to_the_model() {
+        let three = free(3);
+        assert_eq!(keys(&three), ["1. activity", "2. activity", "3. activity"]);
+        assert!(three.iter().all(|s| s.company == Company::Chosen));
+        assert_eq!(keys(&free(1)), ["1. with anyone or alone"]);
     }
 
     #[test]

@@ -32,6 +32,9 @@ pub struct AgentConfig {
     pub me: Participant,
     /// The run seed.
     pub seed: u64,
+    /// The seed of what the scenario leaves open in the agent (traits, initial values): the run seed, or an
+    /// experiment's initialisation seed, so that its trials share one initialisation.
+    pub init_seed: u64,
     /// Router endpoints.
     pub connect: Vec<String>,
     /// Where the participant's snapshot is kept, so a restart resumes (none: nothing is saved).
@@ -48,9 +51,13 @@ pub async fn run(config: AgentConfig, llm: LlmClient, shutdown: impl Future<Outp
     let keys = RunKeys::new(config.run.clone());
     let instance = new_instance_id();
     let mut mind = match config.me.kind {
-        AgentKind::D2a => {
-            Mind::D2a(Box::new(D2aMind::new(config.scenario.clone(), &config.me, llm.clone(), config.seed)))
-        }
+        AgentKind::D2a => Mind::D2a(Box::new(D2aMind::new(
+            config.scenario.clone(),
+            &config.me,
+            llm.clone(),
+            config.seed,
+            config.init_seed,
+        ))),
         AgentKind::Npc => Mind::Npc(Box::new(NpcMind::new(config.scenario.clone(), config.me.clone(), llm.clone()))),
     };
 
@@ -143,6 +150,7 @@ pub async fn run(config: AgentConfig, llm: LlmClient, shutdown: impl Future<Outp
                     settled: decision.settled,
                     acted_on: decision.acted_on,
                     usage: llm::usage_delta(&before, &llm.usage()),
+                    reasoning: decision.reasoning,
                 };
                 tracing::info!(step = turn.step, action = %action.text, "acting");
                 if let Some(file) = &mut snapshots {

@@ -15,8 +15,10 @@ use std::path::Path;
 /// What a mind needs to resume.
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 pub struct MindState {
-    /// Memories, oldest first.
+    /// The verbatim memories, oldest first.
     pub memory: Vec<String>,
+    /// The summary of older memories.
+    pub summary: String,
     /// Desire values by dimension (desire-driven agents).
     pub values: BTreeMap<String, i32>,
     /// The descriptions last shown to the planner, in dimension order.

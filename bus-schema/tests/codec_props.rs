@@ -72,15 +72,29 @@ fn action() -> impl Strategy<Value = Action> {
         prop::option::of(report()),
         prop::option::of(report()),
         prop::collection::vec(usage(), 0..3),
+        prop::option::of(reasoning()),
     )
-        .prop_map(|(run, agent, step, instance, text, settled, acted_on, usage)| Action {
+        .prop_map(|(run, agent, step, instance, text, settled, acted_on, usage, reasoning)| Action {
             id: ActionId { run, agent, step },
             instance,
             text,
             settled,
             acted_on,
             usage,
+            reasoning,
         })
+}
+fn reasoning() -> impl Strategy<Value = Reasoning> {
+    let candidate = (text(), prop::collection::vec((text(), text()), 0..3))
+        .prop_map(|(activity, imagined)| CandidateRecord { activity, imagined });
+    let plan = (prop::collection::vec(candidate, 0..3), prop::option::of(any::<u32>()))
+        .prop_map(|(candidates, choice)| PlanRecord { candidates, choice });
+    let attempt = (any::<i32>(), text(), any::<bool>(), prop::option::of(text()))
+        .prop_map(|(value, reason, reasonable, reflection)| RatingAttempt { value, reason, reasonable, reflection });
+    let update = (text(), any::<i32>(), any::<i32>(), prop::collection::vec(attempt, 0..3))
+        .prop_map(|(dimension, previous, value, attempts)| ValueUpdateRecord { dimension, previous, value, attempts });
+    (prop::option::of(plan), prop::collection::vec(update, 0..3))
+        .prop_map(|(plan, updates)| Reasoning { plan, updates })
 }
 fn state() -> impl Strategy<Value = AgentState> {
     (name(), any::<u32>(), text(), prop::option::of(report()), prop::collection::vec(usage(), 0..3))

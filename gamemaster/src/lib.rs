@@ -10,6 +10,7 @@ mod shared;
 pub mod state;
 pub mod trace;
 mod turns;
+pub mod world;
 
 pub use error::GmError;
 pub use turns::{journal_path, run, GmConfig, RunSummary};

@@ -1,9 +1,11 @@
-//! Resolving one action into an outcome that uses only what the scenario provides.
+//! Resolving one action into an outcome that uses only what the scenario provides and agrees with the world
+//! record and with the outcomes already settled in the same step.
 
 use crate::error::GmError;
 use crate::prompts::render;
+use crate::world::{WorldNote, WorldView};
 use bus_schema::{Outcome, ParticipantName};
-use llm::{content_problem, ChatMessage, LlmClient, LlmError, Purpose, Schema};
+use llm::{content_problem, is_placeholder, ChatMessage, LlmClient, LlmError, Purpose, Schema};
 use minijinja::context;
 use scenario::Scenario;
 use serde::{Deserialize, Serialize};
@@ -37,39 +39,69 @@ struct Judgement {
     #[serde(default)]
     missing: String,
     outcome: String,
+    #[serde(default)]
+    place: String,
+    #[serde(default)]
+    holding: String,
+    #[serde(default)]
+    change: String,
 }
 
-/// Asks the model what happens when `agent` attempts `action`, given everyone's simultaneous actions.
+/// The step being resolved: the same for every action of it.
+#[derive(Debug, Clone, Copy)]
+pub struct StepContext<'a> {
+    /// The world's facilities and environment.
+    pub scenario: &'a Scenario,
+    /// Who takes part in the step.
+    pub roster: &'a [ParticipantName],
+    /// The step's time window.
+    pub window: &'a Window,
+    /// Everyone's action of the step (they act at the same time).
+    pub everyone: &'a [StepAction],
+}
+
+/// What a resolution sees besides the action: the world record and this step's earlier outcomes.
+#[derive(Debug, Clone, Default)]
+pub struct Situation {
+    /// The world as of the end of the last step, as it matters to this action.
+    pub world: WorldView,
+    /// Outcomes already resolved in this step (earlier in its initiative order).
+    pub settled: Vec<Outcome>,
+}
+
+/// Asks the model what happens when `agent` attempts `action`, given everyone's simultaneous actions, the
+/// world record and the outcomes already settled this step; returns the outcome and what it changes.
 ///
 /// The model must say whether the action is feasible with the scenario's facilities; an infeasible action
 /// becomes a failed outcome that names what was missing, whatever the narration says.
 pub async fn resolve(
     llm: &LlmClient,
-    scenario: &Scenario,
-    roster: &[ParticipantName],
-    window: &Window,
-    everyone: &[StepAction],
+    step: &StepContext<'_>,
+    situation: &Situation,
     agent: &ParticipantName,
     action: &str,
-) -> Result<Outcome, GmError> {
+) -> Result<(Outcome, WorldNote), GmError> {
+    let StepContext { scenario, roster, window, everyone } = *step;
     if action.trim().is_empty() {
-        return Ok(Outcome {
+        let outcome = Outcome {
             step: window.step,
             agent: agent.clone(),
             action: String::new(),
             text: format!("{agent} did nothing in particular."),
             failed: false,
-        });
+        };
+        return Ok((outcome, WorldNote::unchanged(agent.clone())));
     }
     let roster: Vec<&str> = roster.iter().map(|n| n.as_str()).collect();
     let system = render(
         "resolve_system",
         context! { environment => scenario.environment, facilities => scenario.facilities, roster => roster },
     )?;
+    let settled: Vec<String> = situation.settled.iter().map(|o| format!("{}: {}", o.agent, o.text)).collect();
     let prompt = render(
         "resolve",
         context! { start => window.start, end => window.end, minutes => window.minutes, actions => everyone,
-        agent => agent.as_str(), action => action },
+        agent => agent.as_str(), action => action, world => situation.world, settled => settled },
     )?;
     let schema = schema();
     let answer = llm
@@ -77,7 +109,7 @@ pub async fn resolve(
             Purpose::Resolve,
             vec![ChatMessage::system(system), ChatMessage::user(prompt)],
             &schema,
-            160,
+            280,
             check,
         )
         .await;
@@ -91,7 +123,24 @@ pub async fn resolve(
         }
         Err(e) => return Err(e.into()),
     };
-    Ok(to_outcome(window.step, agent, action, judgement))
+    let note = WorldNote {
+        agent: agent.clone(),
+        place: fact(&judgement.place),
+        holding: fact(&judgement.holding),
+        change: fact(&judgement.change),
+    };
+    Ok((to_outcome(window.step, agent, action, judgement), note))
+}
+
+/// A world fact as the model stated it; a copied placeholder or "none" says nothing.
+fn fact(text: &str) -> String {
+    let t = text.trim();
+    let nothing = ["none", "nothing", "empty", "n/a", "unknown", "unchanged"];
+    if is_placeholder(t) || nothing.contains(&t.trim_end_matches('.').to_lowercase().as_str()) {
+        String::new()
+    } else {
+        t.to_owned()
+    }
 }
 
 /// A usable judgement narrates something: not empty, not the prompt's placeholder.
@@ -102,16 +151,27 @@ fn check(j: &Judgement) -> Result<(), String> {
 /// The judgement the GM falls back on when the model gave none it could use.
 fn as_attempted(agent: &ParticipantName, action: &str) -> Judgement {
     let action = action.trim().trim_end_matches('.');
-    Judgement { feasible: true, missing: String::new(), outcome: format!("{agent} goes ahead: {action}.") }
+    Judgement {
+        feasible: true,
+        missing: String::new(),
+        outcome: format!("{agent} goes ahead: {action}."),
+        place: String::new(),
+        holding: String::new(),
+        change: String::new(),
+    }
 }
 
 /// The resolver's answer: feasible with the scenario's facilities? what was missing? what happens?
 pub fn schema() -> Schema {
     Schema::new(
         "resolve",
-        json!({"type": "object", "additionalProperties": false, "required": ["feasible", "missing", "outcome"],
+        json!({"type": "object", "additionalProperties": false,
+               "required": ["feasible", "missing", "outcome", "place", "holding", "change"],
                "properties": {"feasible": {"type": "boolean"}, "missing": {"type": "string", "maxLength": 80},
-                              "outcome": {"type": "string", "minLength": 5, "maxLength": 300}}}),
+                              "outcome": {"type": "string", "minLength": 5, "maxLength": 300},
+                              "place": {"type": "string", "maxLength": 80},
+                              "holding": {"type": "string", "maxLength": 80},
+                              "change": {"type": "string", "maxLength": 120}}}),
     )
 }
 
@@ -131,26 +191,32 @@ fn to_outcome(step: u32, agent: &ParticipantName, action: &str, j: Judgement) ->
 mod tests {
     use super::*;
 
+    fn judgement(outcome: &str) -> Judgement {
+        Judgement { outcome: outcome.into(), ..as_attempted(&ParticipantName::new("Bob").unwrap(), "") }
+    }
+
+    #[test]
+    fn world_facts_that_say_nothing_are_dropped() {
+        assert_eq!(fact(" the dance floor "), "the dance floor");
+        assert_eq!(fact("None."), "");
+        assert_eq!(fact("<where Bob is>"), "");
+    }
+
     #[test]
     fn infeasible_judgement_becomes_a_failed_outcome_naming_what_was_missing() {
         let bob = ParticipantName::new("Bob").unwrap();
-        let j = Judgement { feasible: false, missing: "a swimming pool".into(), outcome: "Bob looks around.".into() };
+        let j = Judgement { feasible: false, missing: "a swimming pool".into(), ..judgement("Bob looks around.") };
         let o = to_outcome(2, &bob, "swim in the pool", j);
         assert!(o.failed);
         assert!(o.text.contains("a swimming pool is not available"), "{}", o.text);
-        let ok = to_outcome(
-            2,
-            &bob,
-            "dance",
-            Judgement { feasible: true, missing: String::new(), outcome: "Bob dances.".into() },
-        );
+        let ok = to_outcome(2, &bob, "dance", judgement("Bob dances."));
         assert!(!ok.failed);
         assert_eq!(ok.text, "Bob dances.");
     }
 
     #[test]
     fn placeholders_are_refused_and_the_fallback_keeps_the_action() {
-        let j = |outcome: &str| Judgement { feasible: true, missing: String::new(), outcome: outcome.into() };
+        let j = judgement;
         assert!(check(&j("<what happens>")).unwrap_err().contains("placeholder"));
         assert!(check(&j("  ")).is_err());
         assert!(check(&j("Bob dances by the stage.")).is_ok());

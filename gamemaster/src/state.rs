@@ -6,6 +6,7 @@
 
 use crate::perceive::perceptions;
 use crate::trace::{TraceRecord, UsageSummary};
+use crate::world::{World, WorldNote};
 use bus_schema::{Action, HistoryEntry, NpcProfile, Outcome, ParticipantName, PurposeUsage, RunId, Turn};
 use scenario::{AgentKind, Scenario};
 use serde::{Deserialize, Serialize};
@@ -46,12 +47,14 @@ pub enum GmRecord {
         /// Participants that were down past their grace period.
         absent: Vec<ParticipantName>,
     },
-    /// A step's actions were resolved.
+    /// A step's actions were resolved, one after another in the step's initiative order.
     Resolved {
         /// The step.
         step: u32,
-        /// One outcome per action.
+        /// One outcome per action, in the order they were resolved.
         outcomes: Vec<Outcome>,
+        /// What each resolution added to the world record (where the actor is, what it holds, what changed).
+        notes: Vec<WorldNote>,
     },
 }
 
@@ -96,6 +99,7 @@ pub struct RunState {
     phase: Phase,
     trace: Vec<TraceRecord>,
     finalized: usize,
+    world: World,
 }
 
 /// Why a record does not fit the state (a journal of another run, or a bug).
@@ -118,7 +122,6 @@ impl RunState {
             .collect();
         Self {
             run,
-            scenario,
             total: 0,
             order,
             members,
@@ -126,6 +129,8 @@ impl RunState {
             phase: Phase::Collect(0),
             trace: Vec::new(),
             finalized: 0,
+            world: World::new(&scenario),
+            scenario,
         }
     }
 
@@ -192,6 +197,11 @@ impl RunState {
     /// Who was absent in `step`.
     pub fn absent(&self, step: u32) -> Vec<ParticipantName> {
         self.steps.get(&step).map(|s| s.absent.clone()).unwrap_or_default()
+    }
+
+    /// The world as of the last resolved step.
+    pub fn world(&self) -> &World {
+        &self.world
     }
 
     /// Every trace record completed so far.
@@ -286,10 +296,12 @@ impl RunState {
                 }
                 self.phase = if *step > self.total { Phase::Done } else { Phase::Resolve(*step) };
             }
-            GmRecord::Resolved { step, outcomes } => {
+            GmRecord::Resolved { step, outcomes, notes } => {
                 if self.phase != Phase::Resolve(*step) {
                     return bad(format!("step {step} resolved while the run is at {:?}", self.phase));
                 }
+                let at = self.scenario.start.plus((*step - 1) * self.scenario.step_minutes).label();
+                self.world.apply(&at, outcomes, notes);
                 let data = self.steps.entry(*step).or_default();
                 data.outcomes = outcomes.iter().map(|o| (o.agent.clone(), o.clone())).collect();
                 self.begin(*step + 1);
@@ -323,7 +335,12 @@ impl RunState {
         let turns = roster
             .iter()
             .map(|n| {
-                let mut seen = perceptions(n, &previous_start, &outcomes);
+                let mut seen = Vec::new();
+                // The first turn tells a participant where it is and that the day begins.
+                if self.members[n].first_step == step && (step == 1 || self.members[n].joined) {
+                    seen.push(format!("[{}] {}", start.label(), self.scenario.arrival_of(n.as_str())));
+                }
+                seen.extend(perceptions(n, &previous_start, &outcomes));
                 seen.extend(notices.iter().filter(|t| !t.contains(&format!("] {n} "))).cloned());
                 let turn = Turn {
                     step,
@@ -361,6 +378,10 @@ impl RunState {
             let settled = next.and_then(|n| n.actions.get(name));
             let mut record = self.record(step, name, turn, Some(outcome), Some(action));
             record.set_desires(settled.and_then(|a| a.settled.as_ref()), action.acted_on.as_ref());
+            if step == 1 {
+                record.set_initial(action.settled.as_ref());
+            }
+            record.set_reasoning(action.reasoning.as_ref(), settled.and_then(|a| a.reasoning.as_ref()));
             if closing {
                 if let Some(a) = settled {
                     record.llm = merge_usage(&record.llm, &a.usage);
@@ -404,6 +425,10 @@ impl RunState {
             dissatisfaction_by_dimension: None,
             desires_before: None,
             descriptions: None,
+            initial_desires: None,
+            initial_dissatisfaction: None,
+            candidates: None,
+            value_updates: None,
             llm: action.map(|a| UsageSummary::from_usage(&a.usage)).unwrap_or_default(),
         }
     }

@@ -2,7 +2,7 @@
 //! every step boundary so a crash loses at most the step in progress.
 
 use crate::error::GmError;
-use bus_schema::{DesireReport, PurposeUsage};
+use bus_schema::{DesireReport, PurposeUsage, Reasoning, ValueUpdateRecord};
 use serde::Serialize;
 use std::collections::BTreeMap;
 use std::fs::{File, OpenOptions};
@@ -82,11 +82,64 @@ pub struct TraceRecord {
     /// The descriptions the action was chosen on.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub descriptions: Option<BTreeMap<String, String>>,
+    /// Step 1 only: the initial desire values, before any decay (the paper's delta^0 is their shortfall).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub initial_desires: Option<BTreeMap<String, i32>>,
+    /// Step 1 only: the dissatisfaction of the initial values (delta^0).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub initial_dissatisfaction: Option<f64>,
+    /// The activities the planner proposed, what it imagined after each, and which it chose.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub candidates: Option<Vec<CandidateTrace>>,
+    /// How each desire was rated after this step's outcome: every rating, its reason, the check's answer
+    /// and the reflection when the check said no.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub value_updates: Option<Vec<ValueUpdateRecord>>,
     /// Language-model use of this participant for this step.
     pub llm: UsageSummary,
 }
 
+/// One proposed activity as the trace shows it.
+#[derive(Debug, Clone, Serialize)]
+pub struct CandidateTrace {
+    /// The activity.
+    pub activity: String,
+    /// The imagined feeling per desire dimension after it (empty when nothing was imagined).
+    pub imagined: BTreeMap<String, String>,
+    /// Whether the planner chose it.
+    pub chosen: bool,
+}
+
 impl TraceRecord {
+    /// Fills the step-1 fields from the initial state the agent reported.
+    pub fn set_initial(&mut self, initial: Option<&DesireReport>) {
+        if let Some(r) = initial {
+            self.initial_desires = Some(r.readings.iter().map(|d| (d.dimension.clone(), d.value)).collect());
+            self.initial_dissatisfaction = Some(r.dissatisfaction);
+        }
+    }
+
+    /// Fills the reasoning fields: this step's plan, and the value updates made when its outcome was settled.
+    pub fn set_reasoning(&mut self, this_step: Option<&Reasoning>, settled_by: Option<&Reasoning>) {
+        if let Some(plan) = this_step.and_then(|r| r.plan.as_ref()) {
+            let chosen = plan.choice.map_or(0, |c| c as usize);
+            self.candidates = Some(
+                plan.candidates
+                    .iter()
+                    .enumerate()
+                    .map(|(i, c)| CandidateTrace {
+                        activity: c.activity.clone(),
+                        imagined: c.imagined.iter().cloned().collect(),
+                        chosen: plan.candidates.len() == 1 || i + 1 == chosen,
+                    })
+                    .collect(),
+            );
+        }
+        if let Some(r) = settled_by.filter(|r| !r.updates.is_empty()) {
+            self.value_updates = Some(r.updates.clone());
+        }
+    }
+
     /// Fills the desire fields from the state after settling (`settled`) and the one acted on.
     pub fn set_desires(&mut self, settled: Option<&DesireReport>, acted_on: Option<&DesireReport>) {
         if let Some(r) = settled {

@@ -9,18 +9,19 @@
 
 use crate::error::GmError;
 use crate::queries::{serve_history, serve_join, serve_status, JoinInfo};
-use crate::resolve::{resolve, StepAction, Window};
+use crate::resolve::{resolve, Situation, StepAction, StepContext, Window};
 use crate::shared::{lock, Shared, SharedRef};
 use crate::state::{GmRecord, Phase, RunState};
 use crate::trace::TraceWriter;
+use crate::world::WorldNote;
 use bus_schema::process::new_instance_id;
 use bus_schema::{
     decode_sample, open_client, publish, Action, AgentState, Departure, EventEntry, Outcome, ParticipantName, Role,
     RunId, RunKeys, StepEvents, Turn,
 };
-use futures::future::try_join_all;
 use journal::Journal;
 use llm::LlmClient;
+use rand::seq::SliceRandom;
 use scenario::Scenario;
 use std::collections::{BTreeMap, BTreeSet};
 use std::future::Future;
@@ -215,8 +216,8 @@ impl Gm {
                     self.trace.append(&new_records)?;
                 }
                 Phase::Resolve(step) => {
-                    let outcomes = self.resolve_step(step).await?;
-                    lock(&self.shared).commit(GmRecord::Resolved { step, outcomes })?;
+                    let (outcomes, notes) = self.resolve_step(step).await?;
+                    lock(&self.shared).commit(GmRecord::Resolved { step, outcomes, notes })?;
                     self.publish_events(step, false).await?;
                     tracing::info!(step, "step resolved");
                 }
@@ -228,19 +229,29 @@ impl Gm {
         Ok(RunSummary { trace: self.trace.path().to_owned(), steps: total })
     }
 
-    async fn resolve_step(&self, step: u32) -> Result<Vec<Outcome>, GmError> {
-        let (actions, roster) = {
+    /// Resolves a step's actions one after another in an initiative order drawn from (seed, step), each
+    /// seeing the world record and the outcomes resolved before it (as Concordia's randomised initiative
+    /// does): two actions that touch each other get outcomes that agree, and a restarted GM draws the same order.
+    async fn resolve_step(&self, step: u32) -> Result<(Vec<Outcome>, Vec<WorldNote>), GmError> {
+        let (actions, roster, world) = {
             let s = lock(&self.shared);
-            (s.state.actions(step), s.state.roster_at(step))
+            (s.state.actions(step), s.state.roster_at(step), s.state.world().clone())
         };
         let window = self.window(step);
         let everyone: Vec<StepAction> =
             actions.iter().map(|a| StepAction { agent: a.id.agent.to_string(), text: a.text.clone() }).collect();
-        let (everyone, window, roster) = (&everyone, &window, &roster);
-        try_join_all(actions.iter().map(|a| async move {
-            resolve(&self.llm, &self.config.scenario, roster, window, everyone, &a.id.agent, &a.text).await
-        }))
-        .await
+        let mut order = actions;
+        order.shuffle(&mut scenario::draw::rng_for(self.config.seed, "gm", step, "initiative"));
+        let context =
+            StepContext { scenario: &self.config.scenario, roster: &roster, window: &window, everyone: &everyone };
+        let (mut outcomes, mut notes) = (Vec::new(), Vec::new());
+        for a in &order {
+            let situation = Situation { world: world.view(&a.id.agent, &a.text, &roster), settled: outcomes.clone() };
+            let (outcome, note) = resolve(&self.llm, &context, &situation, &a.id.agent, &a.text).await?;
+            outcomes.push(outcome);
+            notes.push(note);
+        }
+        Ok((outcomes, notes))
     }
 
     async fn publish_events(&self, step: u32, finished: bool) -> Result<(), GmError> {

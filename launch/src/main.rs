@@ -18,16 +18,19 @@ enum Command {
     /// Run a scenario: a router, the GM and one process per participant.
     Run(RunArgs),
     /// Run one of the paper's experiments: N trials with different seeds under one directory.
+    ///
+    /// `--steps` overrides the setting's step count, `--seed` is the first trial's seed minus one (trial k
+    /// runs with seed + k; default 0), and `--run-id` names the experiment's directory.
     Experiment {
-        /// random-8 (random initial values, 8 steps) or fixed-12 (all values 5, 12 steps).
+        /// random-8 (one random initialisation shared by the trials, 8 steps) or fixed-12 (all values 5, 12 steps).
         #[arg(value_enum)]
         setting: launch::experiment::Setting,
         /// Trials (one run each).
         #[arg(long, default_value_t = 3)]
         trials: u32,
-        /// Seed of trial k is this plus k.
-        #[arg(long, default_value_t = 0)]
-        first_seed: u64,
+        /// Seed of the initialisation the trials share (random when not given; kept in experiment.json).
+        #[arg(long)]
+        init_seed: Option<u64>,
         #[command(flatten)]
         run: RunArgs,
     },
@@ -81,11 +84,11 @@ enum Command {
 struct RunArgs {
     /// The scenario file, e.g. scenarios/outdoor-party.toml.
     scenario: PathBuf,
-    /// Steps to simulate.
-    #[arg(long, default_value_t = 3)]
-    steps: u32,
-    /// Run seed (random when not given; printed and kept in meta.json).
+    /// Steps to simulate (default 3; for experiments, the setting's).
     #[arg(long)]
+    steps: Option<u32>,
+    /// Run seed (random when not given; printed and kept in meta.json).
+    #[arg(long, alias = "first-seed")]
     seed: Option<u64>,
     /// Run id (made up when not given). The id of an interrupted run resumes it from its journals.
     #[arg(long)]
@@ -122,6 +125,16 @@ struct RunArgs {
     /// Initial desire values: scenario, random, or fixed:V.
     #[arg(long)]
     initial: Option<String>,
+    /// Trait degrees: scenario, or random (each trait paired with a random degree).
+    #[arg(long, value_parser = ["scenario", "random"])]
+    traits: Option<String>,
+    /// How the planner asks for candidates: free (the paper's, default) or slots (one per company; an aid
+    /// for small models).
+    #[arg(long, value_parser = ["free", "slots"])]
+    proposal: Option<String>,
+    /// Characters of memory a prompt carries: recent lines plus a model-written summary (default 3000).
+    #[arg(long)]
+    memory_chars: Option<usize>,
     /// Ablation: add the hourly multi-step plan component.
     #[arg(long)]
     plan: bool,
@@ -185,6 +198,9 @@ impl RunArgs {
             ("--width", self.width.map(|w| w.to_string())),
             ("--description", self.description.clone()),
             ("--initial", self.initial.clone()),
+            ("--traits", self.traits.clone()),
+            ("--proposal", self.proposal.clone()),
+            ("--memory-chars", self.memory_chars.map(|c| c.to_string())),
         ] {
             if let Some(v) = value {
                 args.push(flag.to_owned());
@@ -206,7 +222,7 @@ impl RunArgs {
             },
             grace_ms: self.grace_ms,
             scenario: self.scenario,
-            steps: self.steps,
+            steps: self.steps.unwrap_or(3),
             seed: self.seed,
             run_id: self.run_id,
             out: self.out,
@@ -224,10 +240,18 @@ async fn main() -> ExitCode {
         Command::Run(args) => {
             launch::run::run_party(args.options(), shutdown).await.map(|trace| println!("{}", trace.display()))
         }
-        Command::Experiment { setting, trials, first_seed, run } => {
+        Command::Experiment { setting, trials, init_seed, run } => {
+            let experiment = launch::experiment::ExperimentOptions {
+                setting,
+                trials,
+                first_seed: run.seed.unwrap_or(0),
+                init_seed,
+                steps: run.steps,
+                id: run.run_id.as_ref().map(|r| r.to_string()),
+            };
             let options = run.options();
             tokio::select! {
-                r = launch::experiment::run_experiment(setting, trials, first_seed, options) => r.map(|dir| println!("{}", dir.join("experiment.json").display())),
+                r = launch::experiment::run_experiment(experiment, options) => r.map(|dir| println!("{}", dir.join("experiment.json").display())),
                 _ = shutdown => Err(anyhow::anyhow!("interrupted")),
             }
         }

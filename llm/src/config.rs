@@ -45,9 +45,10 @@ pub struct LlmArgs {
     /// Model calls in flight at once from this process.
     #[arg(long, default_value_t = 4)]
     pub llm_concurrency: usize,
-    /// Sampling temperature; 0 is greedy.
-    #[arg(long, default_value_t = 0.0)]
-    pub temperature: f32,
+    /// Sampling temperature; 0 is greedy. Default: 0.5 for servers (the reference's), 0 for the embedded
+    /// model (greedy decoding is what keeps the 135M model's answers usable).
+    #[arg(long)]
+    pub temperature: Option<f32>,
     /// Directory of the persistent completion cache.
     #[arg(long)]
     pub cache_dir: Option<PathBuf>,
@@ -58,6 +59,19 @@ pub struct LlmArgs {
     #[arg(long, env = "D2A_MODEL_DIR")]
     pub model_dir: Option<PathBuf>,
 }
+
+impl BackendKind {
+    /// The sampling temperature used unless `--temperature` says otherwise.
+    pub fn default_temperature(self) -> f32 {
+        match self {
+            Self::Embedded => 0.0,
+            Self::Openai | Self::Ollama => SERVER_TEMPERATURE,
+        }
+    }
+}
+
+/// The reference implementation's sampling temperature, the default for model servers.
+pub const SERVER_TEMPERATURE: f32 = 0.5;
 
 impl LlmArgs {
     /// Builds the client these options describe; `seed` makes sampling reproducible.
@@ -87,7 +101,7 @@ impl LlmArgs {
             // The embedded model serves one call at a time: queue on the client's semaphore, where waiting is
             // not timed, rather than on the model's lock, where a queued call would time out and be re-sent.
             concurrency: if self.backend == BackendKind::Embedded { 1 } else { self.llm_concurrency },
-            temperature: self.temperature,
+            temperature: self.temperature.unwrap_or(self.backend.default_temperature()),
             seed: Some(seed),
             cache: self.cache_dir.clone().map(CompletionCache::new),
             replay: self.replay,

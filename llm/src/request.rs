@@ -28,6 +28,8 @@ pub enum Purpose {
     Judge,
     /// The optional multi-step (hourly) plan of the planning ablation.
     Plan,
+    /// Folding older memories into the running summary.
+    Summarize,
 }
 
 impl Purpose {
@@ -45,6 +47,7 @@ impl Purpose {
             Self::NpcAct => "npc-act",
             Self::Judge => "judge",
             Self::Plan => "plan",
+            Self::Summarize => "summarize",
         }
     }
 }

@@ -4,6 +4,7 @@
 //! clock. The launcher, the GM and every agent load the same file, so they agree without talking.
 
 pub mod clock;
+pub mod draw;
 mod error;
 mod model;
 mod validate;

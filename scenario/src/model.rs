@@ -22,6 +22,10 @@ pub struct Scenario {
     pub start: ClockTime,
     /// Simulated minutes per step (the paper: 20).
     pub step_minutes: u32,
+    /// What every participant observes on its first turn, with `{name}` for the participant (the reference's
+    /// "Alice is at the party, she has just arrived"); a participant's own `arrival` replaces it.
+    #[serde(default = "default_arrival")]
+    pub arrival: String,
     /// Options of the desire-driven agents.
     #[serde(default)]
     pub d2a: D2aOptions,
@@ -31,7 +35,17 @@ pub struct Scenario {
     pub participants: Vec<Participant>,
 }
 
+fn default_arrival() -> String {
+    "{name} has just arrived.".into()
+}
+
 impl Scenario {
+    /// The first observation of `name`: its own `arrival` if it has one, else the scenario's.
+    pub fn arrival_of(&self, name: &str) -> String {
+        let own = self.participant(name).map(|p| p.arrival.as_str()).filter(|a| !a.trim().is_empty());
+        own.unwrap_or(&self.arrival).replace("{name}", name)
+    }
+
     /// The participant of that name.
     pub fn participant(&self, name: &str) -> Option<&Participant> {
         self.participants.iter().find(|p| p.name.as_str() == name)
@@ -52,6 +66,22 @@ pub struct D2aOptions {
     pub value_update_retries: u32,
     /// Ablation: keep an hourly plan, rewritten from the desire states at the top of each hour.
     pub hourly_plan: bool,
+    /// How the candidates are asked for: free (the paper's equation 3) or one per company slot.
+    pub proposal: ProposalMode,
+    /// Characters of memory a prompt may carry: the recent steps verbatim plus a model-written summary of
+    /// the older ones, together at most this long.
+    pub memory_chars: usize,
+}
+
+/// How the planner asks for its N candidates.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum ProposalMode {
+    /// N activities of the model's choosing (the paper's equation 3).
+    Free,
+    /// One activity per labelled slot: with each person present in turn, and alone. An aid for small models,
+    /// which otherwise propose the same company N times.
+    Slots,
 }
 
 impl Default for D2aOptions {
@@ -64,6 +94,8 @@ impl Default for D2aOptions {
             description: DescriptionMode::Llm,
             value_update_retries: 1,
             hourly_plan: false,
+            proposal: ProposalMode::Free,
+            memory_chars: 3000,
         }
     }
 }
@@ -74,9 +106,11 @@ impl Default for D2aOptions {
 pub enum DescriptionMode {
     /// The language model turns each value into a state sentence (the paper's method).
     Llm,
-    /// A fixed sentence per value band, from the dimension's anchor text (no model call).
+    /// A fixed sentence per dimension and value, from the dimension's `feeling` and an intensity word for
+    /// the value (no model call).
     Table,
-    /// Numbers only (the paper's "no qualitative description" ablation).
+    /// Numbers only, with each dimension's scale and direction (the paper's "no qualitative description"
+    /// ablation).
     Numbers,
 }
 
@@ -96,6 +130,21 @@ pub struct Dimension {
     pub expected: ExpectedRule,
     /// What 0 and 10 mean (the paper's value description), the anchor of every state sentence.
     pub description: String,
+    /// The feeling that a value of 10 means, as an adjective ("hungry", "socially connected"): the table
+    /// descriptions and the numbers' scale say it. Defaults to the dimension's name.
+    #[serde(default)]
+    pub feeling: String,
+}
+
+impl Dimension {
+    /// The feeling a high value means.
+    pub fn feeling(&self) -> &str {
+        if self.feeling.trim().is_empty() {
+            &self.name
+        } else {
+            &self.feeling
+        }
+    }
 }
 
 /// The paper's expected-value table (appendix "Algorithm to calculate expected value").
@@ -193,4 +242,10 @@ pub struct Participant {
     /// Initial value of each dimension; dimensions left out are drawn from the run seed in 0..=10.
     #[serde(default)]
     pub initial: BTreeMap<String, i32>,
+    /// What this participant observes on its first turn, with `{name}`; empty: the scenario's `arrival`.
+    #[serde(default)]
+    pub arrival: String,
+    /// Where this participant is at the start, as the GM's world record has it; empty: not known yet.
+    #[serde(default)]
+    pub location: String,
 }

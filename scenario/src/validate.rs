@@ -23,6 +23,9 @@ pub(crate) fn scenario(s: &Scenario) -> Result<(), ScenarioError> {
     if s.d2a.value_update_retries > 5 {
         return Err(ScenarioError::invalid("d2a.value_update_retries", "must be at most 5"));
     }
+    if !(400..=200_000).contains(&s.d2a.memory_chars) {
+        return Err(ScenarioError::invalid("d2a.memory_chars", "must be between 400 and 200000"));
+    }
     if s.dimensions.is_empty() {
         return Err(ScenarioError::invalid("dimensions", "list at least one desire dimension"));
     }

@@ -2,5 +2,6 @@
 //! stands in for a real language-model server so runs are fast and their content predictable.
 
 pub mod llama_server;
+pub mod party;
 pub mod procs;
 pub mod scripted_llm;

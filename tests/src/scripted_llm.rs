@@ -229,6 +229,19 @@ fn between<'a>(text: &'a str, before: &str, after: &str) -> Option<&'a str> {
 pub const FAVOURED: &str = "completely refreshed and satisfied";
 /// The double's hourly plan (the planning ablation).
 pub const PLAN: &str = "PLAN: dance first, then lunch at the food trucks.";
+/// How the double's memory summaries start, so tests can find them in later prompts.
+pub const SUMMARY: &str = "SUMMARY:";
+/// The activity with Charlie the double proposes (and imagines best at 09:00).
+pub const CHARLIE_ACTIVITY: &str = "Walk over to Charlie at the photo booths and ask him to take a picture together";
+/// Where the double's resolutions put someone whose action mentions a place.
+const PLACES: [(&str, &str); 6] = [
+    ("juice", "the juice bars"),
+    ("beverage", "the beverage stands"),
+    ("bar", "the beverage stands"),
+    ("dance floor", "the dance floor"),
+    ("networking lounge", "the networking lounge"),
+    ("photo booth", "the photo booths"),
+];
 /// How the double's reflections start, so tests can find them in later prompts.
 pub const REFLECTION: &str = "REFLECTION:";
 
@@ -242,21 +255,30 @@ fn answer(body: &Value) -> String {
     let user = message(body, "user");
     match schema_name {
         "proposal" => {
-            // One activity per slot the schema asks for, in that slot's company; the first slot on one's own
-            // (or of the model's choosing) is the juice, so each step offers Charlie and the juice.
+            // One activity per slot the schema asks for. Free slots ("1. activity") offer Charlie, the juice,
+            // then others; company slots get an activity in that company, "alone" ones the juice first.
             let alone = [
                 "Get a fresh orange juice at the juice bars",
                 "Join the networking lounge and introduce herself to the guests",
                 "Dance on the dance floor near the live music stage",
                 "Rest on a bean bag in the chill-out zone",
             ];
+            let free = [
+                CHARLIE_ACTIVITY,
+                "Get a fresh orange juice at the juice bars",
+                "Dance on the dance floor near the live music stage",
+                "Rest on a bean bag in the chill-out zone",
+            ];
             let slots = schema["properties"]["activities"]["properties"].as_object().cloned().unwrap_or_default();
             let mut alone = alone.iter().cycle();
+            let mut free = free.iter().cycle();
             let activities: serde_json::Map<String, Value> = slots
                 .keys()
                 .map(|key| {
-                    let activity = if key.ends_with("with Charlie") {
-                        "Walk over to Charlie at the photo booths and ask him to take a picture together"
+                    let activity = if key.ends_with(". activity") {
+                        free.next().expect("cycled")
+                    } else if key.ends_with("with Charlie") {
+                        CHARLIE_ACTIVITY
                     } else if key.ends_with("with Bob") {
                         "Find Bob by the live music stage and talk about the band"
                     } else if key.contains("with ") && !key.contains("anyone") {
@@ -301,15 +323,16 @@ fn answer(body: &Value) -> String {
         }
         "check" => {
             // A change of more than three steps in one 20-minute activity is judged unreasonable.
-            let from: i64 = between(&user, " from ", " to ").and_then(|v| v.trim().parse().ok()).unwrap_or(0);
-            let to: i64 = between(&user, " to ", ".").and_then(|v| v.trim().parse().ok()).unwrap_or(0);
+            let rating = between(&user, "A rating set ", "\n").unwrap_or("");
+            let from: i64 = between(rating, " from ", " to ").and_then(|v| v.trim().parse().ok()).unwrap_or(0);
+            let to: i64 = between(rating, " to ", ".").and_then(|v| v.trim().parse().ok()).unwrap_or(0);
             json!({"answer": if (to - from).abs() > 3 { "b" } else { "a" }}).to_string()
         }
         "npc_act" => {
             let name = between(&system, "You play ", " at").unwrap_or("Someone");
             let action = if user.contains("turned to you") {
                 format!("{name} smiles and answers the guest who spoke to {name}, then keeps chatting")
-            } else if name == "Bob" && !user.contains("[09:00 AM]") {
+            } else if name == "Bob" && user.contains("It is 09:00 AM") {
                 format!("{name} goes for a swim in the swimming pool")
             } else {
                 format!("{name} greets the guests in the networking lounge")
@@ -323,13 +346,41 @@ fn answer(body: &Value) -> String {
             let absent = ABSENT_THINGS
                 .iter()
                 .find(|thing| action.contains(*thing) && !facilities.iter().any(|f| f.to_lowercase().contains(*thing)));
+            let place = PLACES.iter().find(|(word, _)| action.contains(word)).map_or("", |(_, place)| place);
+            // Someone the action involves: the double reads where the world record says they are, and
+            // whether their outcome is already settled this step, and makes its outcome agree with it.
+            let people =
+                format!("{}\n", between(&user, "Where people are as these minutes begin:\n", "\n\n").unwrap_or(""));
+            let settled =
+                format!("{}\n", between(&user, "Already settled for these minutes", "\n\nResolve what").unwrap_or(""));
+            let involved = ["Alice", "Bob", "Charlie"].into_iter().find(|n| *n != agent && action.contains(n));
+            let mut outcome = format!("{agent} does it: {action}.");
+            if let Some(other) = involved {
+                if let Some(theirs) = between(&settled, &format!("- {other}: "), "\n") {
+                    outcome = format!("{agent} looks for {other}, but {other} is busy: {theirs}");
+                }
+                if let Some(at) = between(&people, &format!("- {other}: at "), "\n") {
+                    outcome.push_str(&format!(" ({other} was at {at}.)"));
+                }
+            }
             match absent {
-                Some(thing) => json!({"feasible": false, "missing": format!("a {thing}"), "outcome": format!("{agent} looks around in vain.")}),
-                None => json!({"feasible": true, "missing": "", "outcome": format!("{agent} does it: {action}.")}),
+                Some(thing) => json!({"feasible": false, "missing": format!("a {thing}"), "outcome": format!("{agent} looks around in vain."),
+                                      "place": "", "holding": "", "change": ""}),
+                None => json!({"feasible": true, "missing": "", "outcome": outcome, "place": place, "holding": "", "change": ""}),
             }
             .to_string()
         }
         "" if user.contains("plan for the next few hours") => PLAN.to_owned(),
+        "" if user.contains("memory of the day") => {
+            // Keeps the oldest thing it knows (the summary's start, or the first folded line) and adds the newest.
+            let older = between(&user, "Older moments of the day:\n", "\nWrite ").unwrap_or("").trim();
+            let first = between(&user, "remembers of earlier today: ", "\n")
+                .map(|s| s.trim_start_matches(SUMMARY).split(" Later: ").next().unwrap_or("").trim().to_owned())
+                .or_else(|| older.lines().next().map(|l| l.trim_start_matches("- ").to_owned()))
+                .unwrap_or_default();
+            let last = older.lines().last().unwrap_or("").trim_start_matches("- ");
+            format!("{SUMMARY} {first} Later: {last}")
+        }
         "" if user.contains("judged unreasonable") => format!("{REFLECTION} one activity cannot change it that much."),
         "" => "feels steady and calm".to_owned(),
         other => json!({"error": format!("the scripted server has no answer for schema {other}")}).to_string(),

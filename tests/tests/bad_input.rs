@@ -36,6 +36,7 @@ async fn garbage_on_every_key_is_ignored_and_the_run_completes() {
         settled: None,
         acted_on: None,
         usage: vec![],
+        reasoning: None,
     };
     let mut wrong_version = encode(&forged);
     wrong_version[0] = 9;
@@ -112,7 +113,7 @@ async fn garbage_on_every_key_is_ignored_and_the_run_completes() {
 
 #[tokio::test(flavor = "multi_thread")]
 async fn a_resolution_unusable_twice_lets_the_action_go_ahead_and_a_usable_one_is_kept() {
-    use gamemaster::resolve::{resolve, StepAction, Window};
+    use gamemaster::resolve::{resolve, Situation, StepAction, StepContext, Window};
     let llm = ScriptedLlm::start();
     let scenario =
         scenario::load(&std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../scenarios/outdoor-party.toml"))
@@ -124,7 +125,9 @@ async fn a_resolution_unusable_twice_lets_the_action_go_ahead_and_a_usable_one_i
     let action = "Dance on the dance floor";
     let everyone = vec![StepAction { agent: "Bob".into(), text: action.into() }];
     let placeholder = r#"{"feasible": true, "missing": "", "outcome": "<what happens>"}"#;
-    let resolve_bob = || resolve(&client, &scenario, &roster, &window, &everyone, &roster[1], action);
+    let step = StepContext { scenario: &scenario, roster: &roster, window: &window, everyone: &everyone };
+    let situation = Situation::default();
+    let resolve_bob = || async { resolve(&client, &step, &situation, &roster[1], action).await.map(|(o, _)| o) };
 
     llm.inject([Fault::Content(placeholder.into()), Fault::BadContent]);
     let fallback = resolve_bob().await.expect("two unusable answers are not an error");

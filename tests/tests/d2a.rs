@@ -1,18 +1,25 @@
-//! The D2A procedure inside a real run (four processes, scripted test double): selection follows the
-//! imagined desire states, and a value update judged unreasonable is reflected on and retried.
+//! The D2A procedure inside a real run (four processes, scripted test double): every call sees Alice's
+//! traits, selection follows the imagined desire states, every rating is checked (an unchanged one too), a
+//! rating judged unreasonable is reflected on and retried, the trace shows the reasoning, and a whole day's
+//! memory stays within its budget with the morning kept in the summary.
 
 use serde_json::Value;
 use std::path::Path;
 use test_support::procs::{d2a, free_endpoint};
-use test_support::scripted_llm::{ScriptedLlm, REFLECTION};
+use test_support::scripted_llm::{ScriptedLlm, CHARLIE_ACTIVITY, REFLECTION, SUMMARY};
 
 fn run(llm: &ScriptedLlm, out: &Path, steps: u32) -> Vec<Value> {
+    run_with(llm, out, steps, &[])
+}
+
+fn run_with(llm: &ScriptedLlm, out: &Path, steps: u32, extra: &[&str]) -> Vec<Value> {
     let output = d2a()
         .arg("run")
         .arg(Path::new(env!("CARGO_MANIFEST_DIR")).join("../scenarios/outdoor-party.toml"))
         .args(["--steps", &steps.to_string(), "--seed", "3", "--run-id", "d2a-proc", "--out"])
         .arg(out)
         .args(["--llm", "openai", "--base-url", llm.url(), "--listen", &free_endpoint()])
+        .args(extra)
         .output()
         .unwrap();
     assert!(output.status.success(), "{}", String::from_utf8_lossy(&output.stderr));
@@ -29,7 +36,7 @@ fn selection_picks_the_candidate_whose_imagined_states_are_best_and_unreasonable
     assert_eq!(alice.len(), 2);
     // The double proposes Charlie first and the juice second, and imagines the best states for Charlie at
     // 09:00 and for the juice later: selection must follow the imagined states, not the order.
-    assert_eq!(alice[0]["action"], "Walk over to Charlie at the photo booths and ask him to take a picture together");
+    assert_eq!(alice[0]["action"], CHARLIE_ACTIVITY);
     assert_eq!(alice[1]["action"], "Get a fresh orange juice at the juice bars");
 
     let seen = llm.seen();
@@ -42,10 +49,89 @@ fn selection_picks_the_candidate_whose_imagined_states_are_best_and_unreasonable
         seen.iter().filter(|s| s.schema.is_empty() && s.body.to_string().contains("judged unreasonable")).count();
     assert_eq!(reflections, reflected.len(), "one reflection per retried rating");
 
-    // Step 1 settled in step 2: each value moved by the retried one-step rating, never by the rejected jump.
+    // Step 1 settled in step 2: the double's first rating jumps five steps, and its check refuses jumps of
+    // more than three; such a value moved by the retried one-step rating, never by the rejected jump.
     let (before, after) = (&alice[0]["desires_before"], &alice[0]["desires"]);
     for (dim, v) in after.as_object().unwrap() {
         let (b, a) = (before[dim].as_i64().unwrap(), v.as_i64().unwrap());
-        assert!(a == (b + 1).min(10), "{dim}: {b} -> {a} (the rejected rating would have been {})", (b + 5).min(10));
+        let jump = (b + 5).min(10);
+        let expected = if jump - b > 3 { (b + 1).min(10) } else { jump };
+        assert_eq!(a, expected, "{dim}: {b} -> {a}");
     }
+
+    // Every rating is checked, an unchanged one too (a value already at 10 stays there).
+    let count = |schema: &str| seen.iter().filter(|s| s.schema == schema).count();
+    assert_eq!(count("check"), count("value_update"), "one check per rating");
+    let unchanged = alice
+        .iter()
+        .flat_map(|r| r["value_updates"].as_array().cloned().unwrap_or_default())
+        .find(|u| u["attempts"][0]["value"] == u["previous"])
+        .expect("a value at 10 is rated unchanged");
+    assert_eq!(unchanged["attempts"][0]["reasonable"], true, "and still checked: {unchanged}");
+
+    // Every call of Alice's sees her traits, one line per dimension.
+    let alice_calls: Vec<_> = seen.iter().filter(|s| s.body.to_string().contains("You are simulating Alice")).collect();
+    for schema in ["proposal", "imagine", "select", "value_update", "check"] {
+        assert!(alice_calls.iter().any(|s| s.schema == schema), "Alice made {schema} calls");
+    }
+    for call in &alice_calls {
+        let system = call.body["messages"][0]["content"].as_str().unwrap();
+        for line in ["Alice is extremely sociable", "Alice is slightly gluttonous", "Alice is extremely competitive"] {
+            assert!(system.contains(line), "{} call without {line:?}:\n{system}", call.schema);
+        }
+    }
+
+    // The trace holds the reasoning: the candidates, what was imagined after each, the choice, and each
+    // value update's ratings with their reasons, checks and reflections.
+    let candidates = alice[0]["candidates"].as_array().expect("step 1's candidates");
+    assert_eq!(candidates.len(), 3);
+    let chosen: Vec<&Value> = candidates.iter().filter(|c| c["chosen"] == true).collect();
+    assert_eq!(chosen.len(), 1);
+    assert_eq!(chosen[0]["activity"], alice[0]["action"]);
+    assert_eq!(chosen[0]["imagined"]["hunger"], test_support::scripted_llm::FAVOURED);
+    let updates = alice[0]["value_updates"].as_array().expect("step 1's value updates (made at step 2)");
+    assert_eq!(updates.len(), 10, "one per dimension");
+    let retried = updates.iter().find(|u| u["attempts"].as_array().unwrap().len() == 2).expect("a retried update");
+    let first = &retried["attempts"][0];
+    assert_eq!(
+        (first["reasonable"].as_bool(), first["reason"].as_str()),
+        (Some(false), Some("the event touched this desire"))
+    );
+    assert!(first["reflection"].as_str().unwrap().starts_with(REFLECTION));
+    assert_eq!(retried["attempts"][1]["reasonable"], true);
+    assert_eq!(retried["value"], retried["attempts"][1]["value"]);
+    assert_eq!(alice[0]["initial_desires"]["social connectivity"], 1, "step 1 records the initial state");
+    assert_eq!(alice[0]["initial_dissatisfaction"], 32.0, "delta^0 of the case study's initial values");
+}
+
+#[test]
+fn a_whole_day_keeps_memory_within_its_budget_with_the_morning_in_the_summary() {
+    let llm = ScriptedLlm::start();
+    let out = tempfile::tempdir().unwrap();
+    let budget = 900;
+    let trace = run_with(&llm, out.path(), 24, &["--width", "1", "--description", "numbers", "--memory-chars", "900"]);
+    assert_eq!(trace.iter().filter(|r| r["agent"] == "Alice").count(), 24);
+    let proposals: Vec<String> = llm
+        .seen()
+        .into_iter()
+        .filter(|s| s.schema == "proposal" && s.body.to_string().contains("You are simulating Alice"))
+        .map(|s| s.body["messages"][1]["content"].as_str().unwrap().to_owned())
+        .collect();
+    assert_eq!(proposals.len(), 24);
+    for (i, p) in proposals.iter().enumerate() {
+        let summary = p.split_once("remembers of earlier today: ").map_or("", |(_, rest)| rest.lines().next().unwrap());
+        let lines: usize = p
+            .split_once("did and noticed recently:\n")
+            .map(|(_, rest)| rest.split("How Alice feels").next().unwrap())
+            .unwrap_or("")
+            .lines()
+            .map(|l| l.trim_start_matches("- ").chars().count())
+            .sum();
+        assert!(summary.chars().count() + lines <= budget, "step {}: {} + {lines} characters", i + 1, summary.len());
+    }
+    let last = proposals.last().unwrap();
+    let summary = last.split_once("remembers of earlier today: ").expect("a summary by step 24").1;
+    assert!(summary.starts_with(SUMMARY), "the model wrote it: {summary}");
+    assert!(summary.contains("[09:00 AM]"), "the first step is still in the summary: {summary}");
+    assert!(llm.seen().iter().any(|s| s.body.to_string().contains("memory of the day")), "summaries were asked for");
 }

@@ -46,6 +46,7 @@ async fn every_structured_prompt_kind_gets_a_schema_valid_answer() {
     let system = render(
         "d2a_system",
         context! { name => "Alice", environment => scenario.environment, profile => "A guest.", goal => scenario.d2a.goal,
+                   traits => vec!["Alice is extremely sociable", "Alice is slightly gluttonous"],
                    facilities => scenario.facilities, roster => roster },
     )
     .unwrap();
@@ -54,10 +55,21 @@ async fn every_structured_prompt_kind_gets_a_schema_valid_answer() {
     memory => vec!["[09:00 AM] Bob greets the guests."], desires => desires, width => 3 };
 
     let others = ["Bob", "Charlie"];
+    // The paper's free proposal (the default) and the company slots (the aid for small models).
+    let free = proposal::free(3);
+    let free_labels: Vec<&str> = free.iter().map(|s| s.key.as_str()).collect();
+    let free_base = context! { ..base.clone(), ..context! { others => others, labels => free_labels, slotted => false,
+    example => proposal::example(&free) } };
+    let v =
+        ask(&backend, Purpose::Proposal, &system, render("propose", &free_base).unwrap(), proposal::schema(&free), 240)
+            .await;
+    let parsed: proposal::Proposal = serde_json::from_value(v.clone()).expect("the free proposal's shape");
+    let found = parsed.candidates(&free);
+    assert!(found.problems.is_empty() && found.usable.len() == 3, "{:?}: {v}", found.problems);
+
     let slots = proposal::slots(3, &others, 1);
     let labels: Vec<&str> = slots.iter().map(|s| s.key.as_str()).collect();
-    let base =
-        context! { ..base, ..context! { others => others, labels => labels, example => proposal::example(&slots) } };
+    let base = context! { ..base, ..context! { others => others, labels => labels, slotted => true, example => proposal::example(&slots) } };
     let v = ask(&backend, Purpose::Proposal, &system, render("propose", &base).unwrap(), proposal::schema(&slots), 240)
         .await;
     let parsed: proposal::Proposal = serde_json::from_value(v.clone()).expect("the proposal's shape");
@@ -115,11 +127,29 @@ async fn every_structured_prompt_kind_gets_a_schema_valid_answer() {
         "You are the Game Master. Only these exist: food trucks, a dance floor.",
         "Resolve what Bob attempted: \"swim in the pool\". Answer as JSON.".into(),
         gamemaster::resolve::schema(),
-        120,
+        280,
     )
     .await;
     assert!(
         v["feasible"].is_boolean() && v["missing"].is_string() && v["outcome"].as_str().is_some_and(|o| o.len() >= 5),
         "{v}"
     );
+    assert!(["place", "holding", "change"].iter().all(|k| v[*k].is_string()), "the world facts: {v}");
+
+    let prompt = render(
+        "summarize",
+        context! { name => "Alice", summary => "", lines => vec!["[09:00 AM] Alice chose to: get a juice", "[09:00 AM] Bob greets the guests."],
+        max_chars => 300 },
+    )
+    .unwrap();
+    let request = ChatRequest {
+        purpose: Purpose::Summarize,
+        messages: vec![ChatMessage::system(&system), ChatMessage::user(prompt)],
+        schema: None,
+        max_tokens: 100,
+        temperature: 0.0,
+        seed: Some(5),
+    };
+    let summary = backend.chat(&request).await.unwrap().text;
+    assert!(!summary.trim().is_empty(), "a summary in prose");
 }

@@ -58,9 +58,70 @@ fn fixed_12_runs_every_trial_under_one_directory_with_a_dissatisfaction_curve() 
         }
     }
     let curve = summary["dissatisfaction"]["Alice"].as_array().expect("Alice's curve");
-    assert_eq!(curve.len(), 12);
+    assert_eq!(curve.len(), 13, "delta^0 and 12 steps");
     assert!(curve.iter().all(|p| p["trials"] == 2 && p["mean"].is_number() && p["std"].is_number()));
+    // delta^0: every value 5 against Alice's expected values: hunger and thirst 2.5 above 2.5, sleepiness 2
+    // above 3, the four extremely-held desires 4 below 9, the other three 2.5 below 7.5.
+    assert_eq!(
+        (curve[0]["step"].as_u64(), curve[0]["mean"].as_f64(), curve[0]["std"].as_f64()),
+        (Some(0), Some(30.5), Some(0.0))
+    );
     assert!(summary["dissatisfaction"].get("Bob").is_none(), "NPCs have no dissatisfaction");
+}
+
+#[test]
+fn random_8_trials_share_one_random_initialisation_and_differ_in_seed() {
+    let llm = ScriptedLlm::start();
+    let out = tempfile::tempdir().unwrap();
+    let output = d2a()
+        .args(["experiment", "random-8", "--trials", "2", "--steps", "2", "--seed", "10", "--init-seed", "77"])
+        .args(["--run-id", "r8"])
+        .arg(SCENARIO)
+        .arg("--out")
+        .arg(out.path())
+        .args(["--llm", "openai", "--base-url", llm.url(), "--listen", &free_endpoint()])
+        .output()
+        .unwrap();
+    assert!(output.status.success(), "{}", String::from_utf8_lossy(&output.stderr));
+    let dir = out.path().join("r8");
+    let summary: Value = serde_json::from_slice(&std::fs::read(dir.join("experiment.json")).unwrap()).unwrap();
+    assert_eq!((summary["init_seed"].as_u64(), summary["steps"].as_u64()), (Some(77), Some(2)));
+    let first = |k: u32| -> Value {
+        let trace = jsonl(&dir.join(format!("trial-{k}/trace.jsonl")));
+        assert_eq!(trace.len(), 2 * 3, "--steps 2 honoured");
+        trace.into_iter().find(|r| r["agent"] == "Alice" && r["step"] == 1).unwrap()
+    };
+    let (one, two) = (first(1), first(2));
+    assert_eq!(one["initial_desires"], two["initial_desires"], "one initialisation for every trial");
+    assert_eq!(one["expected"], two["expected"], "the same trait degrees for every trial");
+    // Drawn, not the scenario's case-study values (Alice starts at hunger 1, thirst 1, comfort 9, ...).
+    let case_study: Vec<i64> = vec![1, 1, 9, 1, 9, 9, 1, 1, 1, 1];
+    let drawn: Vec<i64> = [
+        "hunger",
+        "thirst",
+        "comfort",
+        "sleepiness",
+        "joyfulness",
+        "spiritual satisfaction",
+        "social connectivity",
+        "sense of control",
+        "recognition",
+        "sense of superiority",
+    ]
+    .iter()
+    .map(|d| one["initial_desires"][d].as_i64().unwrap())
+    .collect();
+    assert_ne!(drawn, case_study);
+    let seed = |k: u32| -> Value {
+        serde_json::from_slice::<Value>(&std::fs::read(dir.join(format!("trial-{k}/meta.json"))).unwrap()).unwrap()
+            ["seed"]
+            .clone()
+    };
+    assert_eq!((seed(1), seed(2)), (Value::from(11), Value::from(12)), "each trial its own seed");
+    let curve = summary["dissatisfaction"]["Alice"].as_array().unwrap();
+    assert_eq!(curve.len(), 3, "delta^0 and two steps");
+    assert_eq!(curve[0]["mean"], one["initial_dissatisfaction"], "the curve starts at delta^0");
+    assert_eq!(curve[0]["std"], 0.0, "the trials share delta^0");
 }
 
 #[test]
@@ -84,7 +145,54 @@ fn width_one_skips_evaluation_and_numbers_only_skips_descriptions() {
     assert!(proposal.body.to_string().contains("out of 10"), "the planner saw the bare numbers");
     let trace = jsonl(&out.path().join("ablation/trace.jsonl"));
     let alice = trace.iter().find(|r| r["agent"] == "Alice" && r["step"] == 1).unwrap();
-    assert!(alice["descriptions"]["hunger"].as_str().unwrap().ends_with("out of 10"));
+    let hunger = alice["desires_before"]["hunger"].as_i64().unwrap();
+    let social = alice["desires_before"]["social connectivity"].as_i64().unwrap();
+    // The numbers keep each dimension's scale and direction.
+    assert_eq!(
+        alice["descriptions"]["hunger"],
+        format!("{hunger} out of 10 (10 = completely hungry; lower is better)")
+    );
+    assert_eq!(
+        alice["descriptions"]["social connectivity"],
+        format!("{social} out of 10 (10 = completely socially connected; higher is better)")
+    );
+}
+
+#[test]
+fn the_table_ablation_uses_fixed_sentences_and_no_model_calls_for_them() {
+    let llm = ScriptedLlm::start();
+    let out = tempfile::tempdir().unwrap();
+    run_scripted(
+        &llm,
+        SCENARIO,
+        out.path(),
+        &["--steps", "1", "--seed", "2", "--run-id", "table", "--description", "table"],
+    );
+    let describe = llm
+        .seen()
+        .iter()
+        .filter(|s| s.schema.is_empty() && s.body.to_string().contains("do not mention the number"))
+        .count();
+    assert_eq!(describe, 0, "table: no description calls");
+    let trace = jsonl(&out.path().join("table/trace.jsonl"));
+    let alice = trace.iter().find(|r| r["agent"] == "Alice").unwrap();
+    let level = [
+        "not at all",
+        "hardly",
+        "barely",
+        "a little",
+        "somewhat",
+        "moderately",
+        "fairly",
+        "quite",
+        "very",
+        "extremely",
+        "completely",
+    ];
+    for (dim, feeling) in [("hunger", "hungry"), ("recognition", "recognised")] {
+        let v = alice["desires_before"][dim].as_i64().unwrap() as usize;
+        assert_eq!(alice["descriptions"][dim], format!("Alice feels {} {feeling}.", level[v]));
+    }
 }
 
 #[test]

@@ -44,8 +44,33 @@ struct Cli {
     /// Initial desire values: as the scenario says, drawn from the seed, or all fixed (e.g. `fixed:5`).
     #[arg(long, default_value = "scenario")]
     initial: agents::InitialValues,
+    /// Trait degrees: as the scenario says, or each drawn at random (the paper's random initialisation).
+    #[arg(long, value_enum, default_value = "scenario")]
+    traits: Traits,
+    /// Seed of the traits and initial values drawn (default: the run seed); experiments share one across
+    /// their trials.
+    #[arg(long)]
+    init_seed: Option<u64>,
+    /// How candidates are proposed: free (the paper's) or slots (one per company; an aid for small models).
+    #[arg(long, value_enum)]
+    proposal: Option<Proposal>,
+    /// Characters of memory a prompt carries (recent lines plus a summary); overrides d2a.memory_chars.
+    #[arg(long)]
+    memory_chars: Option<usize>,
     #[command(flatten)]
     llm: llm::LlmArgs,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+enum Traits {
+    Scenario,
+    Random,
+}
+
+#[derive(Debug, Clone, Copy, clap::ValueEnum)]
+enum Proposal {
+    Free,
+    Slots,
 }
 
 #[derive(Debug, Clone, Copy, clap::ValueEnum)]
@@ -73,6 +98,7 @@ async fn run(cli: Cli) -> anyhow::Result<()> {
         scenario: Arc::new(scenario),
         me,
         seed,
+        init_seed: cli.init_seed.unwrap_or(seed),
         connect: cli.connect,
         state_dir: cli.state_dir,
     };
@@ -109,10 +135,23 @@ fn from_scenario(cli: &Cli) -> anyhow::Result<(scenario::Scenario, scenario::Par
         };
     }
     scenario.d2a.hourly_plan |= cli.plan;
+    if let Some(p) = cli.proposal {
+        scenario.d2a.proposal = match p {
+            Proposal::Free => scenario::ProposalMode::Free,
+            Proposal::Slots => scenario::ProposalMode::Slots,
+        };
+    }
+    if let Some(chars) = cli.memory_chars {
+        anyhow::ensure!((400..=200_000).contains(&chars), "--memory-chars must be between 400 and 200000");
+        scenario.d2a.memory_chars = chars;
+    }
     let dimensions: Vec<String> = scenario.dimensions.iter().map(|d| d.name.clone()).collect();
-    let me = scenario
+    let mut me = scenario
         .participant(name.as_str())
         .cloned()
         .with_context(|| format!("{} has no participant named {name}", scenario_file.display()))?;
+    if cli.traits == Traits::Random {
+        me.traits.clear();
+    }
     Ok((scenario, cli.initial.apply(me, &dimensions), cli.seed))
 }

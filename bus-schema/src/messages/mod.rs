@@ -3,12 +3,14 @@
 
 mod broadcast;
 mod common;
+mod reasoning;
 mod replies;
 mod to_agent;
 mod to_gm;
 
 pub use broadcast::{AgentState, EventEntry, StepEvents};
 pub use common::{DesireReading, DesireReport, Outcome, PurposeUsage};
+pub use reasoning::{CandidateRecord, PlanRecord, RatingAttempt, Reasoning, ValueUpdateRecord};
 pub use replies::{HistoryEntry, HistoryReply, JoinReply, JoinRequest, MemberStatus, NpcProfile, StatusReply};
 pub use to_agent::Turn;
 pub use to_gm::{Action, Departure};

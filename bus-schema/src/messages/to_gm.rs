@@ -1,6 +1,7 @@
 //! Agent -> GM (`d2a/<run>/act/<agent>`, `d2a/<run>/leave/<agent>`).
 
 use super::common::{DesireReport, PurposeUsage};
+use super::reasoning::Reasoning;
 use crate::ids::{ActionId, InstanceId, ParticipantName};
 use serde::{Deserialize, Serialize};
 
@@ -14,12 +15,15 @@ pub struct Action {
     /// What the participant does for the step; empty for the closing turn.
     pub text: String,
     /// Desire state after settling the previous step's outcome: the record of step `id.step - 1`.
-    /// None for participants without desires, and on step 1.
+    /// On step 1 the initial state (the paper's delta^0). None for participants without desires.
     pub settled: Option<DesireReport>,
     /// Desire state the participant acted on in this step (after decay). None without desires.
     pub acted_on: Option<DesireReport>,
     /// Language-model use spent producing this answer, per purpose.
     pub usage: Vec<PurposeUsage>,
+    /// Why the participant did it (desire-driven agents): this step's candidates and choice, and the
+    /// value updates that settled the previous step's outcome. None for participants that do not say.
+    pub reasoning: Option<Reasoning>,
 }
 
 /// A participant leaving the party on purpose (Ctrl-C, `d2a join` stopped): the GM drops it from the roster
