@@ -73,7 +73,7 @@ impl D2aMind {
     /// initialisation seed shared by its trials.
     pub fn new(scenario: Arc<Scenario>, me: &Participant, llm: LlmClient, seed: u64, draws: u64) -> Self {
         let values = ValueSystem::new(&scenario, me, draws);
-        Self {
+        let mind = Self {
             name: me.name.to_string(),
             profile: me.profile.clone(),
             roster: scenario.participants.iter().map(|p| p.name.to_string()).collect(),
@@ -86,7 +86,9 @@ impl D2aMind {
             description_cache: HashMap::new(),
             last_action: None,
             plan: String::new(),
-        }
+        };
+        tracing::info!(traits = %mind.trait_lines().join("; "), "the traits every call of mine shows");
+        mind
     }
 
     /// The value system (for inspection and tests).

@@ -25,6 +25,14 @@ fn run_scripted(llm: &ScriptedLlm, scenario: &str, out: &Path, args: &[&str]) {
     assert!(output.status.success(), "{}", String::from_utf8_lossy(&output.stderr));
 }
 
+/// Calls that asked the model to put a desire value into words.
+fn description_calls(llm: &ScriptedLlm) -> usize {
+    llm.seen()
+        .iter()
+        .filter(|s| s.schema.is_empty() && s.body.to_string().contains("do not mention the number"))
+        .count()
+}
+
 #[test]
 fn fixed_12_runs_every_trial_under_one_directory_with_a_dissatisfaction_curve() {
     let llm = ScriptedLlm::start();
@@ -138,9 +146,7 @@ fn width_one_skips_evaluation_and_numbers_only_skips_descriptions() {
     let count = |schema: &str| seen.iter().filter(|s| s.schema == schema).count();
     assert_eq!(count("proposal"), 2, "one proposal per step");
     assert_eq!((count("imagine"), count("select")), (0, 0), "width 1: the single proposal is the action");
-    let describe =
-        seen.iter().filter(|s| s.schema.is_empty() && s.body.to_string().contains("do not mention the number")).count();
-    assert_eq!(describe, 0, "numbers only: no description calls");
+    assert_eq!(description_calls(&llm), 0, "numbers only: no description calls");
     let proposal = seen.iter().find(|s| s.schema == "proposal").unwrap();
     assert!(proposal.body.to_string().contains("out of 10"), "the planner saw the bare numbers");
     let trace = jsonl(&out.path().join("ablation/trace.jsonl"));
@@ -168,12 +174,7 @@ fn the_table_ablation_uses_fixed_sentences_and_no_model_calls_for_them() {
         out.path(),
         &["--steps", "1", "--seed", "2", "--run-id", "table", "--description", "table"],
     );
-    let describe = llm
-        .seen()
-        .iter()
-        .filter(|s| s.schema.is_empty() && s.body.to_string().contains("do not mention the number"))
-        .count();
-    assert_eq!(describe, 0, "table: no description calls");
+    assert_eq!(description_calls(&llm), 0, "table: no description calls");
     let trace = jsonl(&out.path().join("table/trace.jsonl"));
     let alice = trace.iter().find(|r| r["agent"] == "Alice").unwrap();
     let level = [

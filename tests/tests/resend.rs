@@ -4,47 +4,20 @@
 use bus_schema::{decode_sample, AgentState, RunId, RunKeys, StepEvents, Turn};
 use std::collections::BTreeMap;
 use std::time::Duration;
-use test_support::procs::{free_endpoint, participant, start_router};
+use test_support::party::{HandMadeParty, OUTDOOR};
 use test_support::scripted_llm::ScriptedLlm;
-
-const SCENARIO: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../scenarios/outdoor-party.toml");
 
 #[tokio::test(flavor = "multi_thread")]
 async fn a_member_thinking_about_its_turn_is_not_sent_it_again() {
     // Every answer takes 100 ms: Alice thinks for seconds per step, the GM's re-send period is 100 ms.
     let llm = ScriptedLlm::start_with_latency(Duration::from_millis(100));
-    let dir = tempfile::tempdir().unwrap();
-    let endpoint = free_endpoint();
-    let _router = start_router(&endpoint);
-    let session = bus_schema::open_client(std::slice::from_ref(&endpoint)).await.unwrap();
+    let party = HandMadeParty::start("quiet", OUTDOOR, llm.url(), 5);
+    let session = bus_schema::open_client(std::slice::from_ref(&party.endpoint)).await.unwrap();
     let keys = RunKeys::new(RunId::new("quiet").unwrap());
     // One subscriber for both kinds, so they arrive in the order the router forwards them.
     let everything = session.declare_subscriber(keys.all()).await.unwrap();
-    let out = dir.path().display().to_string();
-    let state = dir.path().join("agents").display().to_string();
-    let common = [
-        "--connect",
-        &endpoint,
-        "--run",
-        "quiet",
-        "--scenario",
-        SCENARIO,
-        "--seed",
-        "5",
-        "--llm",
-        "openai",
-        "--base-url",
-        llm.url(),
-    ];
-    let mut gm_args = common.to_vec();
-    gm_args.extend(["--steps", "2", "--out", &out, "--resend-ms", "100"]);
-    let mut gm = participant("d2a-gm", &gm_args, &dir.path().join("gm.log"));
-    let mut agents = Vec::new();
-    for name in ["Alice", "Bob", "Charlie"] {
-        let mut a = common.to_vec();
-        a.extend(["--name", name, "--state-dir", &state]);
-        agents.push(participant("d2a-agent", &a, &dir.path().join(format!("{name}.log"))));
-    }
+    let mut gm = party.gm("gm", 2, &["--resend-ms", "100"]);
+    let _agents: Vec<_> = ["Alice", "Bob", "Charlie"].iter().map(|n| party.agent(n, n, &[])).collect();
 
     // Per (agent, step): turns seen in all, and turns seen after the agent said it was thinking about it.
     let mut turns: BTreeMap<(String, u32), (usize, usize)> = BTreeMap::new();
@@ -73,7 +46,7 @@ async fn a_member_thinking_about_its_turn_is_not_sent_it_again() {
         }
     }
     let status = tokio::task::spawn_blocking(move || gm.0.wait()).await.unwrap().unwrap();
-    assert!(status.success(), "{}", std::fs::read_to_string(dir.path().join("gm.log")).unwrap());
+    assert!(status.success(), "{}", std::fs::read_to_string(party.log("gm")).unwrap());
 
     let alice_step1 = turns[&("Alice".to_owned(), 1)];
     assert!(alice_step1.0 >= 1, "Alice got her turn");
