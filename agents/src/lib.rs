@@ -1,21 +1,24 @@
-//! The participant processes: the desire-driven agent (D2A) and the NPC agent, and the bus loop that
-//! carries their turns and actions.
+//! The participant processes: the desire-driven agent (D2A), the NPC agent, the paper's baselines (ReAct,
+//! BabyAGI, LLMob) and a human player, and the bus loop that carries their turns and actions.
 //!
 //! A participant is a [`Mind`] (what it thinks) inside the [`runner`] (how it talks to the GM). The runner
-//! is the same for every kind of participant, so adding a baseline agent means adding a mind.
+//! is the same for every kind of participant, so adding a kind means adding a module under [`minds`] and
+//! one line in [`Mind::new`].
 
-pub mod d2a;
 mod error;
 pub mod join;
 pub mod memory;
-pub mod npc;
+pub mod minds;
 pub mod prompts;
 pub mod proposal;
 pub mod random;
 pub mod runner;
 pub mod schemas;
 pub mod snapshot;
+pub mod tracker;
 pub mod values;
+
+pub use minds::{d2a, npc};
 
 pub use error::AgentError;
 pub use runner::{run, AgentConfig};
@@ -80,14 +83,42 @@ pub enum Mind {
     D2a(Box<d2a::D2aMind>),
     /// A background agent in character.
     Npc(Box<npc::NpcMind>),
+    /// One of the paper's baselines, with its hidden desire tracker.
+    Baseline(Box<minds::baseline::Baseline>),
+    /// A person at a terminal, with the desire tracker showing them their desires.
+    Human(Box<minds::human::HumanMind>),
 }
 
 impl Mind {
+    /// The mind `me.kind` calls for. `draws` seeds the traits and values the scenario leaves open.
+    pub fn new(
+        scenario: std::sync::Arc<scenario::Scenario>,
+        me: &scenario::Participant,
+        llm: llm::LlmClient,
+        seed: u64,
+        draws: u64,
+        human: &minds::human::HumanOptions,
+    ) -> Self {
+        use scenario::AgentKind;
+        match me.kind {
+            AgentKind::D2a => Mind::D2a(Box::new(d2a::D2aMind::new(scenario, me, llm, seed, draws))),
+            AgentKind::Npc => Mind::Npc(Box::new(npc::NpcMind::new(scenario, me.clone(), llm))),
+            AgentKind::React | AgentKind::Babyagi | AgentKind::Llmob => {
+                Mind::Baseline(Box::new(minds::baseline::Baseline::new(me.kind, scenario, me, llm, seed, draws)))
+            }
+            AgentKind::Human => {
+                Mind::Human(Box::new(minds::human::HumanMind::new(scenario, me, llm, seed, draws, human)))
+            }
+        }
+    }
+
     /// Answers a turn: settles the last outcome, then (unless closing) decides the next action.
     pub async fn answer(&mut self, turn: &Turn) -> Result<Decision, AgentError> {
         match self {
             Mind::D2a(m) => m.answer(turn).await,
             Mind::Npc(m) => m.answer(turn).await,
+            Mind::Baseline(m) => m.answer(turn).await,
+            Mind::Human(m) => m.answer(turn).await,
         }
     }
 
@@ -96,6 +127,8 @@ impl Mind {
         match self {
             Mind::D2a(m) => m.catch_up(turn, action),
             Mind::Npc(m) => m.catch_up(turn, action),
+            Mind::Baseline(m) => m.catch_up(turn, action),
+            Mind::Human(m) => m.catch_up(turn, action),
         }
     }
 
@@ -103,11 +136,9 @@ impl Mind {
     pub fn state(&self) -> snapshot::MindState {
         match self {
             Mind::D2a(m) => m.state(),
-            Mind::Npc(m) => snapshot::MindState {
-                memory: m.memory().recent().cloned().collect(),
-                summary: m.memory().summary().to_owned(),
-                ..Default::default()
-            },
+            Mind::Npc(m) => m.state(),
+            Mind::Baseline(m) => m.state(),
+            Mind::Human(m) => m.state(),
         }
     }
 
@@ -115,7 +146,9 @@ impl Mind {
     pub fn restore(&mut self, state: &snapshot::MindState) {
         match self {
             Mind::D2a(m) => m.restore(state),
-            Mind::Npc(m) => m.restore_memory(&state.memory, &state.summary),
+            Mind::Npc(m) => m.restore(state),
+            Mind::Baseline(m) => m.restore(state),
+            Mind::Human(m) => m.restore(state),
         }
     }
 
@@ -124,6 +157,8 @@ impl Mind {
         match self {
             Mind::D2a(m) => Some(m.report()),
             Mind::Npc(_) => None,
+            Mind::Baseline(m) => Some(m.desires()),
+            Mind::Human(m) => Some(m.desires()),
         }
     }
 }

@@ -6,6 +6,8 @@
 //! write the new summary (as the reference's observation summary does), a background agent simply lets the
 //! oldest lines go. The summary is kept to its share as well, so a prompt's memory never exceeds the budget.
 
+use bus_schema::Turn;
+use scenario::Scenario;
 use std::collections::VecDeque;
 
 /// The part of the budget the verbatim lines may use; the summary gets the rest.
@@ -117,6 +119,18 @@ impl Memory {
     pub fn restore(&mut self, recent: &[String], summary: &str) {
         self.recent = recent.iter().cloned().collect();
         self.summary = summary.to_owned();
+    }
+}
+
+/// Remembers what the turn tells, time-stamped as every memory is (`[09:20 AM] ...`): the outcome of my
+/// last action and what I perceived of the others (the GM stamps perceptions itself).
+pub fn observe(memory: &mut Memory, scenario: &Scenario, turn: &Turn) {
+    if let Some(o) = &turn.last_outcome {
+        let at = scenario.start.plus(o.step.saturating_sub(1).saturating_mul(scenario.step_minutes)).label();
+        memory.remember(format!("[{at}] {}", o.text));
+    }
+    for p in &turn.perceptions {
+        memory.remember(p.clone());
     }
 }
 

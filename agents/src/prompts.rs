@@ -19,6 +19,15 @@ const TEMPLATES: &[(&str, &str)] = &[
     ("npc_act", include_str!("../prompts/npc_act.j2")),
     ("plan", include_str!("../prompts/plan.j2")),
     ("summarize", include_str!("../prompts/summarize.j2")),
+    ("observed", include_str!("../prompts/observed.j2")),
+    ("react", include_str!("../prompts/react.j2")),
+    ("babyagi_init", include_str!("../prompts/babyagi_init.j2")),
+    ("babyagi_create", include_str!("../prompts/babyagi_create.j2")),
+    ("babyagi_prioritize", include_str!("../prompts/babyagi_prioritize.j2")),
+    ("llmob_habits", include_str!("../prompts/llmob_habits.j2")),
+    ("llmob_motivation", include_str!("../prompts/llmob_motivation.j2")),
+    ("llmob_plan", include_str!("../prompts/llmob_plan.j2")),
+    ("llmob_replan", include_str!("../prompts/llmob_replan.j2")),
 ];
 
 fn env() -> &'static Environment<'static> {
@@ -57,7 +66,8 @@ mod tests {
             previous => 2, current => 3, action => "eat", outcome => "ate", reflections => vec!["r"],
             options => Vec::<String>::new(), backstory => vec!["b"], plan => "", labels => vec!["1. alone"],
             example => "{}", traits => vec!["Alice is extremely sociable"], summary => "s", lines => vec!["l"],
-            max_chars => 100, slotted => false,
+            max_chars => 100, slotted => false, tasks => vec!["t"], current => "c", result => "r", count => 3,
+            habits => "h", motivation => "m", situation => vec!["s"],
         };
         for (name, _) in TEMPLATES {
             let text = render(name, &ctx).unwrap();

@@ -4,9 +4,7 @@
 //! A restarted participant resumes from its own journal (`--state-dir`); when it has none, or it missed
 //! turns while it was down, it catches up from the GM's `gm/history/<agent>` before answering.
 
-use crate::d2a::D2aMind;
 use crate::error::AgentError;
-use crate::npc::NpcMind;
 use crate::snapshot::{Snapshot, SnapshotFile};
 use crate::Mind;
 use bus_schema::process::new_instance_id;
@@ -15,7 +13,7 @@ use bus_schema::{
     ParticipantName, Role, RunId, RunKeys, StepEvents, Turn,
 };
 use llm::LlmClient;
-use scenario::{AgentKind, Participant, Scenario};
+use scenario::{Participant, Scenario};
 use std::future::Future;
 use std::sync::Arc;
 use std::time::Duration;
@@ -35,6 +33,8 @@ pub struct AgentConfig {
     /// The seed of what the scenario leaves open in the agent (traits, initial values): the run seed, or an
     /// experiment's initialisation seed, so that its trials share one initialisation.
     pub init_seed: u64,
+    /// How a human player is asked for actions (only for `kind = "human"`).
+    pub human: crate::minds::human::HumanOptions,
     /// Router endpoints.
     pub connect: Vec<String>,
     /// Where the participant's snapshot is kept, so a restart resumes (none: nothing is saved).
@@ -50,16 +50,8 @@ pub async fn run(config: AgentConfig, llm: LlmClient, shutdown: impl Future<Outp
     let name: ParticipantName = config.me.name.clone();
     let keys = RunKeys::new(config.run.clone());
     let instance = new_instance_id();
-    let mut mind = match config.me.kind {
-        AgentKind::D2a => Mind::D2a(Box::new(D2aMind::new(
-            config.scenario.clone(),
-            &config.me,
-            llm.clone(),
-            config.seed,
-            config.init_seed,
-        ))),
-        AgentKind::Npc => Mind::Npc(Box::new(NpcMind::new(config.scenario.clone(), config.me.clone(), llm.clone()))),
-    };
+    let mut mind =
+        Mind::new(config.scenario.clone(), &config.me, llm.clone(), config.seed, config.init_seed, &config.human);
 
     let mut snapshots = match &config.state_dir {
         Some(dir) => Some(SnapshotFile::open(dir, name.as_str())?),

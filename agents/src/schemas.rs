@@ -52,3 +52,38 @@ pub fn npc_act() -> Schema {
                "properties": {"action": {"type": "string", "minLength": 5, "maxLength": 200}}}),
     )
 }
+
+/// A ReAct step: the thought, then the action.
+pub fn react() -> Schema {
+    Schema::new(
+        "react",
+        json!({"type": "object", "additionalProperties": false, "required": ["thought", "action"],
+               "properties": {"thought": {"type": "string", "maxLength": 300},
+                              "action": {"type": "string", "minLength": 5, "maxLength": 200}}}),
+    )
+}
+
+/// A list of `min..=max` BabyAGI tasks (a new list, new tasks, or a reordering).
+pub fn tasks(min: usize, max: usize) -> Schema {
+    Schema::new(
+        "tasks",
+        json!({"type": "object", "additionalProperties": false, "required": ["tasks"],
+               "properties": {"tasks": {"type": "array", "minItems": min, "maxItems": max,
+                                        "items": {"type": "string", "minLength": 5, "maxLength": 160}}}}),
+    )
+}
+
+/// An LLMob schedule: `count` activities, one per step, in order.
+pub fn schedule(count: usize) -> Schema {
+    Schema::new(
+        "schedule",
+        json!({"type": "object", "additionalProperties": false, "required": ["plan"],
+               "properties": {"plan": {"type": "array", "minItems": count, "maxItems": count,
+                                       "items": {"type": "string", "minLength": 5, "maxLength": 160}}}}),
+    )
+}
+
+/// (a) change the plan or (b) keep it.
+pub fn replan() -> Schema {
+    Schema::new("replan", check().schema)
+}

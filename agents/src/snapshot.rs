@@ -6,10 +6,11 @@
 //! is used; nothing damaged is trusted.
 
 use crate::error::AgentError;
+use crate::memory::Memory;
+use crate::tracker::TrackerState;
 use bus_schema::Action;
 use journal::Journal;
 use serde::{Deserialize, Serialize};
-use std::collections::BTreeMap;
 use std::path::Path;
 
 /// What a mind needs to resume.
@@ -19,14 +20,28 @@ pub struct MindState {
     pub memory: Vec<String>,
     /// The summary of older memories.
     pub summary: String,
-    /// Desire values by dimension (desire-driven agents).
-    pub values: BTreeMap<String, i32>,
-    /// The descriptions last shown to the planner, in dimension order.
-    pub descriptions: Vec<String>,
-    /// Cached descriptions, as (dimension, value, text).
-    pub description_cache: Vec<(String, i32, String)>,
-    /// The hourly plan (planning ablation).
+    /// The desire values and their descriptions (desire-driven agents, and baselines' hidden tracker).
+    pub tracker: Option<TrackerState>,
+    /// A plan: D2A's hourly plan (planning ablation), LLMob's daily schedule.
     pub plan: String,
+    /// BabyAGI's task list, highest priority first.
+    pub tasks: Vec<String>,
+    /// LLMob's habits (what it would likely do) and its motivation.
+    pub habits: String,
+    /// LLMob's motivation for the day.
+    pub motivation: String,
+}
+
+impl MindState {
+    /// A state holding just `memory`.
+    pub fn of_memory(memory: &Memory) -> Self {
+        Self { memory: memory.recent().cloned().collect(), summary: memory.summary().to_owned(), ..Self::default() }
+    }
+
+    /// Puts the saved memory back.
+    pub fn restore_memory(&self, memory: &mut Memory) {
+        memory.restore(&self.memory, &self.summary);
+    }
 }
 
 /// Everything saved for one participant.

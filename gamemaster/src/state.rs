@@ -408,10 +408,7 @@ impl RunState {
             run: self.run.to_string(),
             step,
             agent: name.to_string(),
-            kind: match self.kind_of(name) {
-                AgentKind::D2a => "d2a".into(),
-                AgentKind::Npc => "npc".into(),
-            },
+            kind: self.kind_of(name).as_str().into(),
             start: turn.start.clone(),
             end: turn.end.clone(),
             action: outcome.map(|o| o.action.clone()).unwrap_or_default(),

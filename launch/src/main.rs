@@ -64,6 +64,32 @@ enum Command {
         #[command(flatten)]
         llm: LlmOpts,
     },
+    /// Play a participant of a running party yourself, from this terminal: each turn shows the time, what it
+    /// perceives and how it feels, and asks for its action.
+    Play {
+        /// The participant to play (as named in the scenario).
+        name: String,
+        /// The run to play in (as `d2a run` printed it).
+        #[arg(long)]
+        run: RunId,
+        /// Router endpoint of the run.
+        #[arg(long, default_value = DEFAULT_ENDPOINT)]
+        connect: String,
+        /// The run's scenario file.
+        #[arg(long)]
+        scenario: PathBuf,
+        /// The run's seed (as `d2a run` printed it).
+        #[arg(long)]
+        seed: u64,
+        /// Seconds to answer a turn; past them the participant stays put and the party goes on (default: wait).
+        #[arg(long)]
+        timeout_secs: Option<u64>,
+        /// Directory for the player's journal, so a restarted `d2a play` resumes.
+        #[arg(long)]
+        state_dir: Option<PathBuf>,
+        #[command(flatten)]
+        llm: LlmOpts,
+    },
     /// Check a scenario file; errors name the offending key.
     Validate {
         /// The scenario file.
@@ -135,6 +161,10 @@ struct RunArgs {
     /// Characters of memory a prompt carries: recent lines plus a model-written summary (default 3000).
     #[arg(long)]
     memory_chars: Option<usize>,
+    /// Play a participant as another kind for this run: `Alice=react` (kinds: d2a, npc, react, babyagi, llmob,
+    /// human). Repeatable.
+    #[arg(long = "agent")]
+    kinds: Vec<scenario::KindOverride>,
     /// Ablation: add the hourly multi-step plan component.
     #[arg(long)]
     plan: bool,
@@ -221,6 +251,7 @@ impl RunArgs {
                 backoff: std::time::Duration::from_millis(self.restart_backoff_ms),
             },
             grace_ms: self.grace_ms,
+            kinds: self.kinds,
             scenario: self.scenario,
             steps: self.steps.unwrap_or(3),
             seed: self.seed,
@@ -261,6 +292,19 @@ async fn main() -> ExitCode {
         Command::Join { npc, run, connect, state_dir, llm } => {
             let mut args = vec!["--join".to_owned(), npc.display().to_string(), "--run".into(), run.to_string()];
             args.extend(["--connect".to_owned(), connect]);
+            if let Some(dir) = state_dir {
+                args.extend(["--state-dir".to_owned(), dir.display().to_string()]);
+            }
+            args.extend(llm.args(PathBuf::from("runs/cache")));
+            launch::join::join(args, shutdown).await
+        }
+        Command::Play { name, run, connect, scenario, seed, timeout_secs, state_dir, llm } => {
+            let mut args = vec!["--name".to_owned(), name.clone(), "--agent".into(), format!("{name}=human")];
+            args.extend(["--run".to_owned(), run.to_string(), "--connect".into(), connect]);
+            args.extend(["--scenario".to_owned(), scenario.display().to_string(), "--seed".into(), seed.to_string()]);
+            if let Some(t) = timeout_secs {
+                args.extend(["--human-timeout-secs".to_owned(), t.to_string()]);
+            }
             if let Some(dir) = state_dir {
                 args.extend(["--state-dir".to_owned(), dir.display().to_string()]);
             }

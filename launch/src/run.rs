@@ -42,6 +42,8 @@ pub struct RunOptions {
     pub restart: RestartOptions,
     /// Milliseconds the GM waits for a participant that went away before marking it absent for the step.
     pub grace_ms: u64,
+    /// Participants played as another kind for this run (`--agent Alice=babyagi`), told to the GM and agents.
+    pub kinds: Vec<scenario::KindOverride>,
 }
 
 fn now_secs() -> u64 {
@@ -50,7 +52,8 @@ fn now_secs() -> u64 {
 
 /// Runs the party to the end and returns the trace's path.
 pub async fn run_party(options: RunOptions, shutdown: impl Future<Output = ()>) -> anyhow::Result<PathBuf> {
-    let scenario = scenario::load(&options.scenario)?;
+    let mut scenario = scenario::load(&options.scenario)?;
+    scenario.override_kinds(&options.kinds).map_err(anyhow::Error::msg)?;
     anyhow::ensure!((1..=10_080).contains(&options.steps), "--steps must be between 1 and 10080");
     let seed = options.seed.unwrap_or_else(|| u64::from(uuid::Uuid::new_v4().as_fields().0));
     let run = match &options.run_id {
@@ -94,6 +97,9 @@ pub async fn run_party(options: RunOptions, shutdown: impl Future<Output = ()>) 
             "--seed".into(),
             seed.to_string(),
         ];
+        for k in &options.kinds {
+            args.extend(["--agent".to_owned(), format!("{}={}", k.name, k.kind.as_str())]);
+        }
         args.extend(extra);
         args.extend(options.llm_args.iter().cloned());
         args
@@ -109,6 +115,14 @@ pub async fn run_party(options: RunOptions, shutdown: impl Future<Output = ()>) 
     let mut children = vec![Supervised::start("gm", "d2a-gm", gm_args, logs.join("gm.log"))?];
     for p in &scenario.participants {
         let label = p.name.to_string();
+        if p.kind == scenario::AgentKind::Human {
+            // A person plays this one from their own terminal; the GM waits for them as for anyone.
+            eprintln!(
+                "{label} is played by a person: in another terminal, run\n  d2a play {label} --run {run} --connect {endpoint} --scenario {} --seed {seed}",
+                scenario_path.display()
+            );
+            continue;
+        }
         let mut extra =
             vec!["--name".into(), label.clone(), "--state-dir".into(), run_dir.join("agents").display().to_string()];
         extra.extend(options.agent_args.iter().cloned());

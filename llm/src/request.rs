@@ -30,6 +30,20 @@ pub enum Purpose {
     Plan,
     /// Folding older memories into the running summary.
     Summarize,
+    /// A ReAct baseline's thought and action.
+    React,
+    /// A BabyAGI baseline making tasks (a first list, or new ones from a result).
+    Tasks,
+    /// A BabyAGI baseline putting its tasks in order.
+    Prioritize,
+    /// An LLMob baseline's habits (what it would likely do).
+    Habits,
+    /// An LLMob baseline's motivation.
+    Motivation,
+    /// An LLMob baseline's schedule.
+    Schedule,
+    /// An LLMob baseline deciding whether to re-plan.
+    Replan,
 }
 
 impl Purpose {
@@ -48,6 +62,13 @@ impl Purpose {
             Self::Judge => "judge",
             Self::Plan => "plan",
             Self::Summarize => "summarize",
+            Self::React => "react",
+            Self::Tasks => "tasks",
+            Self::Prioritize => "prioritize",
+            Self::Habits => "habits",
+            Self::Motivation => "motivation",
+            Self::Schedule => "schedule",
+            Self::Replan => "replan",
         }
     }
 }

@@ -209,7 +209,8 @@ impl Degree {
     }
 }
 
-/// What drives a participant.
+/// What drives a participant. Every kind but `npc` stands in a desire-driven role: its desires are kept by the
+/// value system (D2A reasons with them; the baselines and a human player are measured by them, hidden).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum AgentKind {
@@ -217,6 +218,78 @@ pub enum AgentKind {
     D2a,
     /// Background agent acting in character from goal, profile and backstory.
     Npc,
+    /// Baseline: reasons about what it observes, then acts (ReAct).
+    React,
+    /// Baseline: keeps a prioritised task list made from its goal (BabyAGI).
+    Babyagi,
+    /// Baseline: habits and a motivation from its profile, a daily plan, re-planned when needed (LLMob).
+    Llmob,
+    /// A person at a terminal.
+    Human,
+}
+
+impl AgentKind {
+    /// Every kind, as `d2a run --agent NAME=KIND` accepts them.
+    pub const ALL: [AgentKind; 6] =
+        [AgentKind::D2a, AgentKind::Npc, AgentKind::React, AgentKind::Babyagi, AgentKind::Llmob, AgentKind::Human];
+
+    /// The kind as written in scenario files and traces.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Self::D2a => "d2a",
+            Self::Npc => "npc",
+            Self::React => "react",
+            Self::Babyagi => "babyagi",
+            Self::Llmob => "llmob",
+            Self::Human => "human",
+        }
+    }
+
+    /// Whether the value system keeps this participant's desires.
+    pub fn is_desire_driven(self) -> bool {
+        self != Self::Npc
+    }
+}
+
+impl std::str::FromStr for AgentKind {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        Self::ALL.into_iter().find(|k| k.as_str() == s).ok_or_else(|| {
+            let all: Vec<&str> = Self::ALL.iter().map(|k| k.as_str()).collect();
+            format!("{s:?} is not a kind of participant (one of {})", all.join(", "))
+        })
+    }
+}
+
+/// `NAME=KIND`: play one participant of the scenario as another kind for a run (`--agent Alice=babyagi`).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct KindOverride {
+    /// The participant.
+    pub name: String,
+    /// The kind it plays as.
+    pub kind: AgentKind,
+}
+
+impl std::str::FromStr for KindOverride {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        let (name, kind) = s.split_once('=').ok_or_else(|| format!("{s:?}: expected NAME=KIND, e.g. Alice=babyagi"))?;
+        Ok(Self { name: name.trim().to_owned(), kind: kind.trim().parse()? })
+    }
+}
+
+impl Scenario {
+    /// Applies `--agent NAME=KIND` overrides; a name that is not a participant is an error naming it.
+    pub fn override_kinds(&mut self, overrides: &[KindOverride]) -> Result<(), String> {
+        for o in overrides {
+            let p =
+                self.participants.iter_mut().find(|p| p.name.as_str() == o.name).ok_or_else(|| {
+                    format!("--agent {}: the scenario has no participant {:?}", o.kind.as_str(), o.name)
+                })?;
+            p.kind = o.kind;
+        }
+        Ok(())
+    }
 }
 
 /// One participant of the scenario (also the whole content of an NPC file).

@@ -58,7 +58,7 @@ pub(crate) fn scenario(s: &Scenario) -> Result<(), ScenarioError> {
         }
         match p.kind {
             AgentKind::Npc => npc(p, &key)?,
-            AgentKind::D2a => {
+            _ => {
                 for dim in p.traits.keys() {
                     if !dims.contains(dim.as_str()) {
                         return Err(unknown_dimension(&format!("{key}.traits.{dim}"), dim, &dims));

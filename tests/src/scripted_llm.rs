@@ -193,6 +193,12 @@ fn from_ollama(body: Value) -> Value {
             "npc_act"
         } else if props.get("feasible").is_some() {
             "resolve"
+        } else if props.get("thought").is_some() {
+            "react"
+        } else if props.get("tasks").is_some() {
+            "tasks"
+        } else if props.get("plan").is_some() {
+            "schedule"
         } else {
             "imagine"
         };
@@ -229,6 +235,25 @@ fn between<'a>(text: &'a str, before: &str, after: &str) -> Option<&'a str> {
 pub const FAVOURED: &str = "completely refreshed and satisfied";
 /// The double's hourly plan (the planning ablation).
 pub const PLAN: &str = "PLAN: dance first, then lunch at the food trucks.";
+/// The ReAct baseline's first action.
+pub const REACT_FIRST: &str = "Get a fresh orange juice at the juice bars";
+/// The BabyAGI baseline's first task list (prioritising puts the juice first).
+pub const BABYAGI_FIRST: [&str; 4] = [
+    "Greet Bob at the networking lounge",
+    "Get a fresh orange juice at the juice bars",
+    "Dance on the dance floor near the live music stage",
+    "Rest on a bean bag in the chill-out zone",
+];
+/// The task the BabyAGI baseline adds after a result.
+pub const BABYAGI_NEW_TASK: &str = "Take photos with Charlie at the photo booths";
+/// The LLMob baseline's first planned activity (it needs a facility the party lacks, so it fails).
+pub const LLMOB_FIRST: &str = "Swim a few lengths in the swimming pool";
+/// The first activity of the LLMob baseline's plan after it re-planned.
+pub const LLMOB_REPLANNED: &str = "Rest on a bean bag in the chill-out zone";
+/// How the LLMob baseline's habits start.
+pub const HABITS: &str = "HABITS:";
+/// How the LLMob baseline's motivation starts.
+pub const MOTIVATION: &str = "MOTIVATION:";
 /// How the double's memory summaries start, so tests can find them in later prompts.
 pub const SUMMARY: &str = "SUMMARY:";
 /// The activity with Charlie the double proposes (and imagines best at 09:00).
@@ -371,6 +396,45 @@ fn answer(body: &Value) -> String {
             .to_string()
         }
         "" if user.contains("plan for the next few hours") => PLAN.to_owned(),
+        "react" => {
+            let action = if user.contains("It is 09:00 AM") {
+                REACT_FIRST
+            } else {
+                "Dance on the dance floor near the live music stage"
+            };
+            json!({"thought": "Alice wants something to do", "action": action}).to_string()
+        }
+        "tasks" => {
+            let max = schema["properties"]["tasks"]["maxItems"].as_u64().unwrap_or(3) as usize;
+            let min = schema["properties"]["tasks"]["minItems"].as_u64().unwrap_or(0) as usize;
+            let tasks: Vec<String> = if min == max && user.contains("put these tasks in the order") {
+                // Prioritising: the listed tasks with the juice first, the others in their order.
+                let listed: Vec<String> = user
+                    .lines()
+                    .filter_map(|l| {
+                        l.split_once(". ").filter(|(n, _)| n.parse::<u32>().is_ok()).map(|(_, t)| t.to_owned())
+                    })
+                    .collect();
+                let (juice, rest): (Vec<String>, Vec<String>) = listed.into_iter().partition(|t| t.contains("juice"));
+                juice.into_iter().chain(rest).collect()
+            } else if user.contains("last task:") {
+                vec![BABYAGI_NEW_TASK.to_owned()]
+            } else {
+                BABYAGI_FIRST.iter().take(max).map(|t| t.to_string()).collect()
+            };
+            json!({"tasks": tasks}).to_string()
+        }
+        "schedule" => {
+            let count = schema["properties"]["plan"]["minItems"].as_u64().unwrap_or(3) as usize;
+            let first = if user.contains("It is 09:00 AM") { LLMOB_FIRST } else { LLMOB_REPLANNED };
+            let plan: Vec<String> = std::iter::once(first.to_owned())
+                .chain((1..count).map(|i| format!("Enjoy the party, part {i}")))
+                .collect();
+            json!({"plan": plan}).to_string()
+        }
+        "replan" => json!({"answer": if user.contains("is not available here") { "a" } else { "b" }}).to_string(),
+        "" if user.contains("would likely do the following") => format!("{HABITS} dance and chat."),
+        "" if user.contains("motivation for the rest of the day") => format!("{MOTIVATION} to enjoy the party."),
         "" if user.contains("memory of the day") => {
             // Keeps the oldest thing it knows (the summary's start, or the first folded line) and adds the newest.
             let older = between(&user, "Older moments of the day:\n", "\nWrite ").unwrap_or("").trim();

@@ -57,6 +57,13 @@ struct Cli {
     /// Characters of memory a prompt carries (recent lines plus a summary); overrides d2a.memory_chars.
     #[arg(long)]
     memory_chars: Option<usize>,
+    /// Play a participant as another kind for this run (`Alice=babyagi`; kinds: d2a, npc, react, babyagi,
+    /// llmob, human). Repeatable.
+    #[arg(long = "agent")]
+    kinds: Vec<scenario::KindOverride>,
+    /// A human player's time to answer a turn, in seconds; past it the participant stays put (default: wait).
+    #[arg(long)]
+    human_timeout_secs: Option<u64>,
     #[command(flatten)]
     llm: llm::LlmArgs,
 }
@@ -99,6 +106,9 @@ async fn run(cli: Cli) -> anyhow::Result<()> {
         me,
         seed,
         init_seed: cli.init_seed.unwrap_or(seed),
+        human: agents::minds::human::HumanOptions {
+            timeout: cli.human_timeout_secs.map(std::time::Duration::from_secs),
+        },
         connect: cli.connect,
         state_dir: cli.state_dir,
     };
@@ -123,6 +133,7 @@ fn from_scenario(cli: &Cli) -> anyhow::Result<(scenario::Scenario, scenario::Par
         anyhow::bail!("--scenario and --name are required without --join");
     };
     let mut scenario = scenario::load(scenario_file)?;
+    scenario.override_kinds(&cli.kinds).map_err(anyhow::Error::msg)?;
     if let Some(width) = cli.width {
         anyhow::ensure!((1..=10).contains(&width), "--width must be between 1 and 10");
         scenario.d2a.width = width;

@@ -39,6 +39,10 @@ struct Cli {
     /// Milliseconds a participant that went away may take to come back before it is marked absent for the step.
     #[arg(long, default_value_t = 30_000)]
     grace_ms: u64,
+    /// Participants played as another kind for this run (`Alice=babyagi`), as the agents were told; the trace
+    /// names the kind each played as.
+    #[arg(long = "agent")]
+    kinds: Vec<scenario::KindOverride>,
     #[command(flatten)]
     llm: llm::LlmArgs,
 }
@@ -51,7 +55,8 @@ async fn main() -> ExitCode {
 
 async fn run(cli: Cli) -> anyhow::Result<()> {
     anyhow::ensure!((1..=MAX_STEPS).contains(&cli.steps), "--steps must be between 1 and {MAX_STEPS}");
-    let (scenario, scenario_toml) = scenario::load_with_text(&cli.scenario)?;
+    let (mut scenario, scenario_toml) = scenario::load_with_text(&cli.scenario)?;
+    scenario.override_kinds(&cli.kinds).map_err(anyhow::Error::msg)?;
     let llm = cli.llm.build(cli.seed).context("setting up the language model")?;
     let config = gamemaster::GmConfig {
         run_dir: cli.out.join(cli.run.as_str()),

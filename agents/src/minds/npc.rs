@@ -1,9 +1,8 @@
 //! Background agents (the paper's Bob and Charlie): goal, profile, backstory and recent observations in,
 //! one in-character action out.
 
-use crate::d2a::observe;
 use crate::error::AgentError;
-use crate::memory::Memory;
+use crate::memory::{observe, Memory};
 use crate::prompts::render;
 use crate::Decision;
 use bus_schema::Turn;
@@ -38,9 +37,14 @@ impl NpcMind {
         &self.memory
     }
 
-    /// Restores the memory after a restart.
-    pub fn restore_memory(&mut self, recent: &[String], summary: &str) {
-        self.memory.restore(recent, summary);
+    /// What the NPC needs to resume after a restart: its memory.
+    pub fn state(&self) -> crate::snapshot::MindState {
+        crate::snapshot::MindState::of_memory(&self.memory)
+    }
+
+    /// Resumes from a saved state.
+    pub fn restore(&mut self, state: &crate::snapshot::MindState) {
+        state.restore_memory(&mut self.memory);
     }
 
     /// Replays a turn answered in an earlier life (from the GM's history), as answering it did.

@@ -1,0 +1,153 @@
+//! The paper's baseline agents (section 6.1): ReAct, BabyAGI and LLMob, each its own procedure in our own
+//! prompts, under the same turn protocol as D2A.
+//!
+//! A baseline in a desire-driven role carries the D2A value system hidden (section 6.3.2): the
+//! [`ValueTracker`] decays and rates its desires from its actions' outcomes with its own model calls, and the
+//! answer reports them like D2A's, so the trace carries desires and dissatisfaction; nothing of the tracker
+//! (no value, no description) reaches the baseline's own prompts. Its profile p (traits included, as the
+//! reference gives the baselines) does.
+
+use super::{babyagi, llmob, react};
+use crate::error::AgentError;
+use crate::memory::{observe, Memory};
+use crate::snapshot::MindState;
+use crate::tracker::ValueTracker;
+use crate::Decision;
+use bus_schema::{Reasoning, Turn};
+use llm::LlmClient;
+use minijinja::context;
+use scenario::{AgentKind, Participant, Scenario};
+use std::sync::Arc;
+
+/// What every baseline procedure works with.
+pub struct BaselineCore {
+    /// Who it plays.
+    pub name: String,
+    /// The world.
+    pub scenario: Arc<Scenario>,
+    /// The model of its own calls.
+    pub llm: LlmClient,
+    /// What it did and observed (recent lines within the budget; older ones let go).
+    pub memory: Memory,
+    /// The hidden value system; it also renders the profile p every call shows.
+    pub tracker: ValueTracker,
+}
+
+impl BaselineCore {
+    /// The context every baseline prompt starts with: the time and what it remembers.
+    pub fn observed(&self, turn: &Turn) -> minijinja::Value {
+        let recent: Vec<&String> = self.memory.recent().collect();
+        context! { name => self.name, start => turn.start, end => turn.end, minutes => turn.step_minutes,
+        memory => recent, summary => self.memory.summary() }
+    }
+}
+
+/// Which procedure, with its own state.
+pub enum Procedure {
+    /// Reason, then act.
+    React,
+    /// A prioritised task list.
+    BabyAgi(babyagi::Tasks),
+    /// Habits, a motivation and a daily plan.
+    Llmob(llmob::Planner),
+}
+
+/// A baseline agent.
+pub struct Baseline {
+    core: BaselineCore,
+    procedure: Procedure,
+}
+
+impl Baseline {
+    /// A baseline of `kind` playing `me`.
+    pub fn new(
+        kind: AgentKind,
+        scenario: Arc<Scenario>,
+        me: &Participant,
+        llm: LlmClient,
+        seed: u64,
+        draws: u64,
+    ) -> Self {
+        let procedure = match kind {
+            AgentKind::Babyagi => Procedure::BabyAgi(babyagi::Tasks::default()),
+            AgentKind::Llmob => Procedure::Llmob(llmob::Planner::default()),
+            _ => Procedure::React,
+        };
+        let tracker = ValueTracker::new(scenario.clone(), me, llm.clone(), seed, draws);
+        let memory = Memory::new(scenario.d2a.memory_chars);
+        Self { core: BaselineCore { name: me.name.to_string(), scenario, llm, memory, tracker }, procedure }
+    }
+
+    /// Answers one turn: the hidden tracker settles the last outcome, then the procedure decides.
+    pub async fn answer(&mut self, turn: &Turn) -> Result<Decision, AgentError> {
+        let core = &mut self.core;
+        core.tracker.set_roster(turn.roster.iter().map(|n| n.to_string()).collect());
+        let mut reasoning = Reasoning::default();
+        if turn.step > 1 {
+            if let Some(outcome) = &turn.last_outcome {
+                reasoning.updates = core.tracker.settle(outcome).await?;
+            }
+        }
+        let settled = Some(core.tracker.bare_report());
+        observe(&mut core.memory, &core.scenario, turn);
+        core.memory.forget_overflow();
+        if turn.closing {
+            return Ok(Decision { text: String::new(), settled, acted_on: None, reasoning: Some(reasoning) });
+        }
+        core.tracker.decay(turn.step);
+        let acted_on = Some(core.tracker.bare_report());
+        let text = match &mut self.procedure {
+            Procedure::React => react::decide(core, turn).await?,
+            Procedure::BabyAgi(tasks) => tasks.decide(core, turn).await?,
+            Procedure::Llmob(planner) => planner.decide(core, turn).await?,
+        };
+        let text = text.trim().to_owned();
+        core.memory.remember(format!("[{}] {} chose to: {}", turn.start, core.name, text));
+        Ok(Decision { text, settled, acted_on, reasoning: Some(reasoning) })
+    }
+
+    /// Replays a turn answered in an earlier life (from the GM's history), without model calls.
+    pub fn catch_up(&mut self, turn: &Turn, action: Option<&bus_schema::Action>) {
+        let core = &mut self.core;
+        core.tracker.set_roster(turn.roster.iter().map(|n| n.to_string()).collect());
+        observe(&mut core.memory, &core.scenario, turn);
+        let Some(action) = action else { return };
+        if let Some(report) = action.acted_on.as_ref().or(action.settled.as_ref()) {
+            core.tracker.adopt(report, false);
+        }
+        if !turn.closing && !action.text.is_empty() {
+            core.memory.remember(format!("[{}] {} chose to: {}", turn.start, core.name, action.text));
+        }
+        core.memory.forget_overflow();
+    }
+
+    /// What it needs to resume after a restart: memory, the tracker, and the procedure's state.
+    pub fn state(&self) -> MindState {
+        let mut state =
+            MindState { tracker: Some(self.core.tracker.state()), ..MindState::of_memory(&self.core.memory) };
+        match &self.procedure {
+            Procedure::React => {}
+            Procedure::BabyAgi(tasks) => tasks.save(&mut state),
+            Procedure::Llmob(planner) => planner.save(&mut state),
+        }
+        state
+    }
+
+    /// Resumes from a saved state.
+    pub fn restore(&mut self, state: &MindState) {
+        state.restore_memory(&mut self.core.memory);
+        if let Some(t) = &state.tracker {
+            self.core.tracker.restore(t);
+        }
+        match &mut self.procedure {
+            Procedure::React => {}
+            Procedure::BabyAgi(tasks) => tasks.load(state),
+            Procedure::Llmob(planner) => planner.load(state),
+        }
+    }
+
+    /// Current desires as the hidden tracker keeps them.
+    pub fn desires(&self) -> bus_schema::DesireReport {
+        self.core.tracker.bare_report()
+    }
+}

@@ -1,0 +1,173 @@
+//! A human player (section 6.3.2's human annotators, live): a person at a terminal plays a participant. Each
+//! turn shows the time, what the participant perceives and, in a desire-driven role, how it feels (the value
+//! system keeps its desires as it does a baseline's, and here shows their descriptions), then reads the action
+//! from the terminal. With a time-out, a turn nobody answers lets the party go on: the participant stays put.
+
+use crate::error::AgentError;
+use crate::memory::{observe, Memory};
+use crate::snapshot::MindState;
+use crate::tracker::ValueTracker;
+use crate::Decision;
+use bus_schema::{DesireReport, Reasoning, Turn};
+use llm::LlmClient;
+use scenario::{Participant, Scenario};
+use std::io::Write;
+use std::sync::Arc;
+use std::time::Duration;
+use tokio::io::{AsyncBufReadExt, BufReader, Lines, Stdin};
+
+/// Longest action a player may type; the rest is cut (and the player told).
+pub const MAX_ACTION_CHARS: usize = 300;
+
+/// How the player is asked.
+#[derive(Debug, Clone, Default)]
+pub struct HumanOptions {
+    /// How long to wait for an answer before the participant stays put (None: wait as long as it takes).
+    pub timeout: Option<Duration>,
+}
+
+/// A participant played from the terminal.
+pub struct HumanMind {
+    name: String,
+    scenario: Arc<Scenario>,
+    tracker: ValueTracker,
+    memory: Memory,
+    input: Lines<BufReader<Stdin>>,
+    timeout: Option<Duration>,
+}
+
+impl HumanMind {
+    /// A player for `me`.
+    pub fn new(
+        scenario: Arc<Scenario>,
+        me: &Participant,
+        llm: LlmClient,
+        seed: u64,
+        draws: u64,
+        options: &HumanOptions,
+    ) -> Self {
+        Self {
+            name: me.name.to_string(),
+            tracker: ValueTracker::new(scenario.clone(), me, llm, seed, draws),
+            memory: Memory::new(scenario.d2a.memory_chars),
+            scenario,
+            input: BufReader::new(tokio::io::stdin()).lines(),
+            timeout: options.timeout,
+        }
+    }
+
+    /// Shows the turn and reads the action.
+    pub async fn answer(&mut self, turn: &Turn) -> Result<Decision, AgentError> {
+        self.tracker.set_roster(turn.roster.iter().map(|n| n.to_string()).collect());
+        let mut reasoning = Reasoning::default();
+        if turn.step > 1 {
+            if let Some(outcome) = &turn.last_outcome {
+                reasoning.updates = self.tracker.settle(outcome).await?;
+            }
+        }
+        let settled = Some(self.tracker.bare_report());
+        observe(&mut self.memory, &self.scenario, turn);
+        self.memory.forget_overflow();
+        if turn.closing {
+            say(&format!("\n== {} ==\n{}\nThe party is over. Thank you for playing.", turn.start, outcome_line(turn)));
+            return Ok(Decision { text: String::new(), settled, acted_on: None, reasoning: Some(reasoning) });
+        }
+        self.tracker.decay(turn.step);
+        self.tracker.describe().await?;
+        let acted_on = Some(self.tracker.report());
+        say(&self.screen(turn));
+        let typed = match self.timeout {
+            Some(limit) => tokio::time::timeout(limit, self.input.next_line()).await.ok(),
+            None => Some(self.input.next_line().await),
+        };
+        let line = match typed {
+            Some(Ok(Some(line))) => line.trim().to_owned(),
+            Some(Ok(None)) | Some(Err(_)) => String::new(), // no terminal input (closed): stay put
+            None => {
+                say("(no answer in time)");
+                String::new()
+            }
+        };
+        let mut text = if line.is_empty() { format!("{} stays put", self.name) } else { line };
+        if text.chars().count() > MAX_ACTION_CHARS {
+            text = text.chars().take(MAX_ACTION_CHARS).collect();
+            say(&format!("(cut to {MAX_ACTION_CHARS} characters)"));
+        }
+        self.memory.remember(format!("[{}] {} chose to: {}", turn.start, self.name, text));
+        Ok(Decision { text, settled, acted_on, reasoning: Some(reasoning) })
+    }
+
+    fn screen(&self, turn: &Turn) -> String {
+        let mut s = format!(
+            "\n== {} - {} (step {} of {}) ==\nYou are {}.\n{}\n",
+            turn.start,
+            turn.end,
+            turn.step,
+            turn.total_steps,
+            self.name,
+            outcome_line(turn)
+        );
+        if !turn.perceptions.is_empty() {
+            s.push_str("You notice:\n");
+            for p in &turn.perceptions {
+                s.push_str(&format!("- {p}\n"));
+            }
+        }
+        s.push_str(&format!("How {} feels:\n", self.name));
+        for f in self.tracker.feelings() {
+            s.push_str(&format!("- {}: {}\n", f.dimension, f.text));
+        }
+        s.push_str(&format!(
+            "What does {} do for the next {} minutes? (only what the place offers; Enter to stay put)\n> ",
+            self.name, turn.step_minutes
+        ));
+        s
+    }
+
+    /// Replays a turn answered in an earlier life (from the GM's history).
+    pub fn catch_up(&mut self, turn: &Turn, action: Option<&bus_schema::Action>) {
+        observe(&mut self.memory, &self.scenario, turn);
+        if let Some(report) = action.and_then(|a| a.acted_on.as_ref().or(a.settled.as_ref())) {
+            self.tracker.adopt(report, true);
+        }
+        if let Some(a) = action.filter(|a| !turn.closing && !a.text.is_empty()) {
+            self.memory.remember(format!("[{}] {} chose to: {}", turn.start, self.name, a.text));
+        }
+        self.memory.forget_overflow();
+    }
+
+    /// What it needs to resume: memory and the tracker.
+    pub fn state(&self) -> MindState {
+        MindState { tracker: Some(self.tracker.state()), ..MindState::of_memory(&self.memory) }
+    }
+
+    /// Resumes from a saved state.
+    pub fn restore(&mut self, state: &MindState) {
+        state.restore_memory(&mut self.memory);
+        if let Some(t) = &state.tracker {
+            self.tracker.restore(t);
+        }
+    }
+
+    /// Current desires, for telemetry.
+    pub fn desires(&self) -> DesireReport {
+        self.tracker.report()
+    }
+}
+
+fn outcome_line(turn: &Turn) -> String {
+    match &turn.last_outcome {
+        Some(o) => format!("What happened: {}", o.text),
+        None => "The day begins.".to_owned(),
+    }
+}
+
+/// Prints to the player's terminal (stdout; the logs go to stderr).
+fn say(text: &str) {
+    let mut out = std::io::stdout().lock();
+    let _ = write!(out, "{text}");
+    if !text.ends_with("> ") {
+        let _ = writeln!(out);
+    }
+    let _ = out.flush();
+}

@@ -1,0 +1,353 @@
+//! The value system with its model procedures (paper section 4.1-4.2): decay, describing each value in
+//! words, and settling an outcome into the values (a rating, a "reasonable?" check on every rating, a
+//! reflection and a new rating when the check says no).
+//!
+//! The desire-driven agent reasons with it; a baseline in a desire-driven role carries it hidden (section
+//! 6.3.2): the tracker's calls are its own, and nothing of it reaches the baseline's prompts.
+
+use crate::error::AgentError;
+use crate::prompts::render;
+use crate::schemas;
+use crate::values::{DesireState, ValueSystem};
+use bus_schema::{DesireReport, Outcome, RatingAttempt, ValueUpdateRecord};
+use futures::future::try_join_all;
+use llm::{ChatMessage, LlmClient, Purpose};
+use minijinja::context;
+use scenario::{DescriptionMode, Participant, Scenario};
+use serde::{Deserialize, Serialize};
+use std::collections::{BTreeMap, HashMap};
+use std::sync::Arc;
+
+#[derive(Deserialize)]
+struct Rating {
+    reason: String,
+    value: i64,
+}
+
+#[derive(Deserialize)]
+struct YesNo {
+    answer: String,
+}
+
+/// One dimension's description as the planner's prompts list it.
+#[derive(Debug, Serialize)]
+pub struct Feeling<'a> {
+    /// The dimension.
+    pub dimension: &'a str,
+    /// How the agent feels in it.
+    pub text: &'a str,
+}
+
+/// One agent's desires and the model calls that keep them.
+pub struct ValueTracker {
+    name: String,
+    profile: String,
+    scenario: Arc<Scenario>,
+    /// The values (public for inspection and tests).
+    pub values: ValueSystem,
+    llm: LlmClient,
+    seed: u64,
+    roster: Vec<String>,
+    descriptions: Vec<String>,
+    description_cache: HashMap<(String, i32), String>,
+}
+
+/// What a tracker needs to resume after a restart.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct TrackerState {
+    /// Desire values by dimension.
+    pub values: BTreeMap<String, i32>,
+    /// The descriptions last made, in dimension order.
+    pub descriptions: Vec<String>,
+    /// Cached descriptions, as (dimension, value, text).
+    pub description_cache: Vec<(String, i32, String)>,
+}
+
+impl ValueTracker {
+    /// Traits and initial values from the scenario, or drawn from `draws` where it leaves them open.
+    pub fn new(scenario: Arc<Scenario>, me: &Participant, llm: LlmClient, seed: u64, draws: u64) -> Self {
+        Self {
+            name: me.name.to_string(),
+            profile: me.profile.clone(),
+            values: ValueSystem::new(&scenario, me, draws),
+            roster: scenario.participants.iter().map(|p| p.name.to_string()).collect(),
+            scenario,
+            llm,
+            seed,
+            descriptions: Vec::new(),
+            description_cache: HashMap::new(),
+        }
+    }
+
+    /// Who is present now (the system message names them).
+    pub fn set_roster(&mut self, roster: Vec<String>) {
+        self.roster = roster;
+    }
+
+    /// Who is present, as last set.
+    pub fn roster(&self) -> &[String] {
+        &self.roster
+    }
+
+    /// One line per trait and its degree, as the reference shows them in every call.
+    pub fn trait_lines(&self) -> Vec<String> {
+        self.values
+            .desires
+            .iter()
+            .map(|d| format!("{} is {} {}", self.name, d.degree.word(), d.dimension.trait_word))
+            .collect()
+    }
+
+    /// The agent's profile p: environment, profile, traits, goal, facilities and who is present.
+    pub fn system(&self) -> Result<ChatMessage, AgentError> {
+        let goal = &self.scenario.d2a.goal;
+        Ok(ChatMessage::system(render(
+            "d2a_system",
+            context! { name => self.name, environment => self.scenario.environment, profile => self.profile,
+            traits => self.trait_lines(), goal => goal, facilities => self.scenario.facilities, roster => self.roster },
+        )?))
+    }
+
+    /// The system message and one user message.
+    pub fn ask(&self, user: String) -> Result<Vec<ChatMessage>, AgentError> {
+        Ok(vec![self.system()?, ChatMessage::user(user)])
+    }
+
+    /// Current desires with the descriptions last made.
+    pub fn report(&self) -> DesireReport {
+        self.values.report(&self.descriptions)
+    }
+
+    /// Current desires without descriptions (after settling an outcome, before describing again).
+    pub fn bare_report(&self) -> DesireReport {
+        self.values.report(&[])
+    }
+
+    /// The descriptions last made, in dimension order.
+    pub fn descriptions(&self) -> &[String] {
+        &self.descriptions
+    }
+
+    /// Each dimension with its description, as the planner's prompts list them.
+    pub fn feelings(&self) -> Vec<Feeling<'_>> {
+        self.values
+            .desires
+            .iter()
+            .zip(&self.descriptions)
+            .map(|(d, text)| Feeling { dimension: &d.dimension.name, text })
+            .collect()
+    }
+
+    /// The step's quantitative decay.
+    pub fn decay(&mut self, step: u32) {
+        self.values.decay(self.seed, &self.name, step);
+    }
+
+    /// What the tracker needs to resume.
+    pub fn state(&self) -> TrackerState {
+        TrackerState {
+            values: self.values.desires.iter().map(|d| (d.dimension.name.clone(), d.value)).collect(),
+            descriptions: self.descriptions.clone(),
+            description_cache: self.description_cache.iter().map(|((d, v), t)| (d.clone(), *v, t.clone())).collect(),
+        }
+    }
+
+    /// Resumes from a saved state (dimensions it does not know keep their initial values).
+    pub fn restore(&mut self, state: &TrackerState) {
+        for d in &mut self.values.desires {
+            if let Some(v) = state.values.get(&d.dimension.name) {
+                d.value = (*v).clamp(0, 10);
+            }
+        }
+        self.descriptions = state.descriptions.clone();
+        self.description_cache = state.description_cache.iter().map(|(d, v, t)| ((d.clone(), *v), t.clone())).collect();
+    }
+
+    /// Takes the values (and descriptions, when it has them) of a report made in an earlier life.
+    pub fn adopt(&mut self, report: &DesireReport, with_descriptions: bool) {
+        for d in &mut self.values.desires {
+            if let Some(r) = report.readings.iter().find(|r| r.dimension == d.dimension.name) {
+                d.value = r.value.clamp(0, 10);
+            }
+        }
+        if with_descriptions {
+            self.descriptions = report.readings.iter().map(|r| r.description.clone()).collect();
+        }
+    }
+
+    // ---- Qualitative value description ----
+
+    /// Describes every value in words as the scenario's description mode says (model calls are cached per
+    /// dimension and value).
+    pub async fn describe(&mut self) -> Result<(), AgentError> {
+        let mode = self.scenario.d2a.description;
+        let this = &*self;
+        let missing: Vec<&DesireState> = this
+            .values
+            .desires
+            .iter()
+            .filter(|d| {
+                mode == DescriptionMode::Llm
+                    && !this.description_cache.contains_key(&(d.dimension.name.clone(), d.value))
+            })
+            .collect();
+        let fresh = try_join_all(missing.iter().map(|d| async move {
+            let prompt = render(
+                "describe",
+                context! { anchor => d.dimension.description, name => this.name, dimension => d.dimension.name, value => d.value },
+            )?;
+            let text = this.llm.text(Purpose::Describe, this.ask(prompt)?, 48).await?;
+            Ok::<_, AgentError>(((d.dimension.name.clone(), d.value), first_sentence(&text)))
+        }))
+        .await?;
+        self.description_cache.extend(fresh);
+        self.descriptions = self
+            .values
+            .desires
+            .iter()
+            .map(|d| match mode {
+                DescriptionMode::Llm => self.description_cache[&(d.dimension.name.clone(), d.value)].clone(),
+                DescriptionMode::Table => table_description(&self.name, d),
+                DescriptionMode::Numbers => number_description(d),
+            })
+            .collect();
+        Ok(())
+    }
+
+    // ---- Value update ----
+
+    /// Settles an outcome into every value; returns how each was rated.
+    pub async fn settle(&mut self, outcome: &Outcome) -> Result<Vec<ValueUpdateRecord>, AgentError> {
+        let retries = self.scenario.d2a.value_update_retries;
+        let updated = try_join_all(self.values.desires.iter().map(|d| self.update_one(d, outcome, retries))).await?;
+        for (d, update) in self.values.desires.iter_mut().zip(&updated) {
+            d.value = update.value;
+        }
+        Ok(updated)
+    }
+
+    /// Rates one dimension after the outcome and checks every rating, an unchanged one too (as the
+    /// reference does); a rating judged unreasonable is reflected on and re-rated.
+    async fn update_one(
+        &self,
+        d: &DesireState,
+        outcome: &Outcome,
+        retries: u32,
+    ) -> Result<ValueUpdateRecord, AgentError> {
+        let previous = d.value;
+        let mut reflections: Vec<String> = Vec::new();
+        let mut record =
+            ValueUpdateRecord { dimension: d.dimension.name.clone(), previous, value: previous, attempts: Vec::new() };
+        for round in 0..=retries {
+            let (value, reason) = self.rate(d, outcome, &reflections).await?;
+            let reasonable = self.reasonable(d, outcome, previous, value).await?;
+            let mut attempt = RatingAttempt { value, reason, reasonable, reflection: None };
+            record.value = value;
+            if !reasonable && round < retries {
+                let reflection = self.reflect(d, outcome, previous, value).await?;
+                attempt.reflection = Some(reflection.clone());
+                reflections.push(reflection);
+            }
+            record.attempts.push(attempt);
+            if reasonable {
+                break;
+            }
+        }
+        Ok(record)
+    }
+
+    fn event_context(&self, d: &DesireState, outcome: &Outcome) -> minijinja::Value {
+        context! { anchor => d.dimension.description, name => self.name, dimension => d.dimension.name,
+        action => outcome.action, outcome => outcome.text }
+    }
+
+    async fn rate(
+        &self,
+        d: &DesireState,
+        outcome: &Outcome,
+        reflections: &[String],
+    ) -> Result<(i32, String), AgentError> {
+        let prompt = render(
+            "rate",
+            context! { ..self.event_context(d, outcome), ..context! { previous => d.value, reflections => reflections } },
+        )?;
+        let schema = schemas::value_update();
+        let rating: Rating = self
+            .llm
+            .json_checked(Purpose::ValueUpdate, self.ask(prompt)?, &schema, 90, |r: &Rating| {
+                (0..=10)
+                    .contains(&r.value)
+                    .then_some(())
+                    .ok_or_else(|| format!("{} is not on the 0 to 10 scale", r.value))
+            })
+            .await?;
+        Ok((rating.value as i32, rating.reason.trim().to_owned()))
+    }
+
+    async fn reasonable(
+        &self,
+        d: &DesireState,
+        outcome: &Outcome,
+        previous: i32,
+        current: i32,
+    ) -> Result<bool, AgentError> {
+        let prompt = render(
+            "check",
+            context! { ..self.event_context(d, outcome), ..context! { previous => previous, current => current } },
+        )?;
+        let schema = schemas::check();
+        let answer: YesNo = self
+            .llm
+            .json_checked(Purpose::Check, self.ask(prompt)?, &schema, 16, |a: &YesNo| {
+                matches!(a.answer.trim().to_lowercase().trim_matches(|c| c == '(' || c == ')'), "a" | "b")
+                    .then_some(())
+                    .ok_or_else(|| format!("{:?} is neither a nor b", a.answer))
+            })
+            .await?;
+        Ok(answer.answer.to_lowercase().contains('a'))
+    }
+
+    async fn reflect(
+        &self,
+        d: &DesireState,
+        outcome: &Outcome,
+        previous: i32,
+        current: i32,
+    ) -> Result<String, AgentError> {
+        let prompt = render(
+            "reflect",
+            context! { ..self.event_context(d, outcome), ..context! { previous => previous, current => current } },
+        )?;
+        Ok(self.llm.text(Purpose::Reflect, self.ask(prompt)?, 80).await?)
+    }
+}
+
+/// The table ablation's fixed sentence for a dimension at a value: an intensity word per value and the
+/// dimension's feeling, in our own words ("Alice feels quite hungry").
+pub fn table_description(name: &str, d: &DesireState) -> String {
+    const LEVELS: [&str; 11] = [
+        "not at all",
+        "hardly",
+        "barely",
+        "a little",
+        "somewhat",
+        "moderately",
+        "fairly",
+        "quite",
+        "very",
+        "extremely",
+        "completely",
+    ];
+    format!("{name} feels {} {}.", LEVELS[d.value.clamp(0, 10) as usize], d.dimension.feeling())
+}
+
+/// The numbers ablation: the bare value with its scale and direction.
+pub fn number_description(d: &DesireState) -> String {
+    let better = if d.dimension.lower_is_better { "lower" } else { "higher" };
+    format!("{} out of 10 (10 = completely {}; {better} is better)", d.value, d.dimension.feeling())
+}
+
+fn first_sentence(text: &str) -> String {
+    let line = text.lines().map(str::trim).find(|l| !l.is_empty()).unwrap_or("");
+    line.chars().take(200).collect()
+}

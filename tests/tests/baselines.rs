@@ -1,0 +1,188 @@
+//! The paper's baselines (ReAct, BabyAGI, LLMob) as participant kinds, each its own process under the same
+//! turn protocol, against the scripted test double: the order of each one's prompts, BabyAGI's list after a
+//! result, LLMob re-planning when an outcome contradicts its plan, the hidden desire tracker (its values
+//! in the trace, nothing of it in the baseline's prompts), and the state surviving a SIGKILL.
+
+use bus_schema::{decode_sample, Action, RunId, RunKeys};
+use serde_json::Value;
+use std::path::Path;
+use test_support::party::{HandMadeParty, OUTDOOR};
+use test_support::procs::{d2a, free_endpoint};
+use test_support::scripted_llm::{
+    ScriptedLlm, Seen, BABYAGI_FIRST, BABYAGI_NEW_TASK, HABITS, LLMOB_FIRST, LLMOB_REPLANNED, MOTIVATION, REACT_FIRST,
+};
+
+fn run(llm: &ScriptedLlm, out: &Path, kind: &str, steps: u32) -> Vec<Value> {
+    let output = d2a()
+        .arg("run")
+        .arg(OUTDOOR)
+        .args(["--steps", &steps.to_string(), "--seed", "4", "--run-id", kind, "--out"])
+        .arg(out)
+        .args(["--agent", &format!("Alice={kind}")])
+        .args(["--llm", "openai", "--base-url", llm.url(), "--listen", &free_endpoint()])
+        .output()
+        .unwrap();
+    assert!(output.status.success(), "{}", String::from_utf8_lossy(&output.stderr));
+    let text = std::fs::read_to_string(out.join(kind).join("trace.jsonl")).unwrap();
+    text.lines().map(|l| serde_json::from_str(l).unwrap()).collect()
+}
+
+/// Alice's requests, in the order the double served them.
+fn alice_calls(llm: &ScriptedLlm) -> Vec<Seen> {
+    llm.seen()
+        .into_iter()
+        .filter(|s| s.body["messages"][0]["content"].as_str().unwrap_or("").contains("simulating Alice"))
+        .collect()
+}
+
+fn user(s: &Seen) -> &str {
+    s.body["messages"][1]["content"].as_str().unwrap_or("")
+}
+
+/// The baseline's own calls: everything but the hidden tracker's ratings, checks and reflections.
+fn own_calls(calls: &[Seen]) -> Vec<&Seen> {
+    calls
+        .iter()
+        .filter(|s| !["value_update", "check"].contains(&s.schema.as_str()) && !user(s).contains("judged unreasonable"))
+        .collect()
+}
+
+fn alice(trace: &[Value], step: u64) -> &Value {
+    trace.iter().find(|r| r["agent"] == "Alice" && r["step"] == step).expect("Alice's record")
+}
+
+/// The hidden tracker's numbers follow the paper: dissatisfaction is the sum of shortfalls from the
+/// expected values, each dimension in its bad direction, and the updates come from its own ratings.
+fn assert_tracked(trace: &[Value], kind: &str) {
+    for step in [1, 2] {
+        let r = alice(trace, step);
+        assert_eq!(r["kind"], kind);
+        let (desires, expected) = (r["desires"].as_object().unwrap(), r["expected"].as_object().unwrap());
+        let lower_is_better = ["hunger", "thirst", "sleepiness"];
+        let recomputed: f64 = desires
+            .iter()
+            .map(|(d, v)| {
+                let (v, e) = (v.as_f64().unwrap(), expected[d].as_f64().unwrap());
+                if lower_is_better.contains(&d.as_str()) {
+                    (v - e).max(0.0)
+                } else {
+                    (e - v).max(0.0)
+                }
+            })
+            .sum();
+        assert!((r["dissatisfaction"].as_f64().unwrap() - recomputed).abs() < 1e-9, "{kind} step {step}");
+        assert_eq!(r["value_updates"].as_array().unwrap().len(), 10, "the tracker rated every dimension");
+    }
+    assert_eq!(alice(trace, 1)["initial_dissatisfaction"], 32.0, "delta^0 of the case study");
+}
+
+/// Nothing of the hidden tracker reaches the baseline's prompts: no value, no description.
+fn assert_hidden(own: &[&Seen]) {
+    assert!(!own.is_empty());
+    for s in own {
+        let text = s.body.to_string();
+        for telltale in ["feels right now", "out of 10", "feels steady and calm", "Before this step", "desires_before"]
+        {
+            assert!(!text.contains(telltale), "a {} prompt shows {telltale:?}: {text}", s.schema);
+        }
+    }
+}
+
+#[test]
+fn react_reasons_then_acts_once_per_step_and_its_tracker_stays_hidden() {
+    let llm = ScriptedLlm::start();
+    let out = tempfile::tempdir().unwrap();
+    let trace = run(&llm, out.path(), "react", 2);
+    let calls = alice_calls(&llm);
+    let own = own_calls(&calls);
+    let schemas: Vec<&str> = own.iter().map(|s| s.schema.as_str()).collect();
+    assert_eq!(schemas, ["react", "react"], "one thought-and-action per step, nothing else of its own");
+    assert_eq!(alice(&trace, 1)["action"], REACT_FIRST);
+    assert_hidden(&own);
+    assert_tracked(&trace, "react");
+}
+
+#[test]
+fn babyagi_makes_prioritises_and_extends_its_task_list_from_each_result() {
+    let llm = ScriptedLlm::start();
+    let out = tempfile::tempdir().unwrap();
+    let trace = run(&llm, out.path(), "babyagi", 2);
+    let calls = alice_calls(&llm);
+    let own = own_calls(&calls);
+    let kinds: Vec<(&str, bool)> = own.iter().map(|s| (s.schema.as_str(), user(s).contains("last task:"))).collect();
+    assert_eq!(
+        kinds,
+        [("tasks", false), ("tasks", false), ("tasks", true), ("tasks", false)],
+        "step 1: a first list, then its order; step 2: new tasks from the result, then the order again"
+    );
+    // Prioritising put the juice first; the first task done is the top one.
+    assert_eq!(alice(&trace, 1)["action"], BABYAGI_FIRST[1]);
+    // The result of step 1 made a new task, which the second prioritisation lists; the done task is gone.
+    let reorder = user(own[3]);
+    assert!(reorder.contains(BABYAGI_NEW_TASK), "the list changed after the result:\n{reorder}");
+    assert!(!reorder.contains(BABYAGI_FIRST[1]), "the task done is no longer pending:\n{reorder}");
+    assert!(user(own[2]).contains("Its result: Alice does it: Get a fresh orange juice"), "{}", user(own[2]));
+    assert_hidden(&own);
+    assert_tracked(&trace, "babyagi");
+}
+
+#[test]
+fn llmob_replans_when_an_outcome_contradicts_its_plan() {
+    let llm = ScriptedLlm::start();
+    let out = tempfile::tempdir().unwrap();
+    let trace = run(&llm, out.path(), "llmob", 2);
+    let calls = alice_calls(&llm);
+    let own = own_calls(&calls);
+    let purposes: Vec<String> = own
+        .iter()
+        .map(|s| match s.schema.as_str() {
+            "" if user(s).contains("would likely do the following") => "habits".to_owned(),
+            "" if user(s).contains("motivation for the rest of the day") => "motivation".to_owned(),
+            other => other.to_owned(),
+        })
+        .collect();
+    assert_eq!(purposes, ["habits", "motivation", "schedule", "replan", "motivation", "schedule"]);
+    // Its plan wanted a swim; the party has no pool, so the outcome failed and it re-planned.
+    assert_eq!(alice(&trace, 1)["action"], LLMOB_FIRST);
+    assert_eq!(alice(&trace, 1)["failed"], true);
+    assert_eq!(alice(&trace, 2)["action"], LLMOB_REPLANNED);
+    let schedule = own.iter().find(|s| s.schema == "schedule").unwrap();
+    assert!(user(schedule).contains(HABITS) && user(schedule).contains(MOTIVATION), "{}", user(schedule));
+    assert_hidden(&own);
+    assert_tracked(&trace, "llmob");
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn a_babyagi_killed_after_its_first_task_resumes_with_its_task_list() {
+    let llm = ScriptedLlm::start();
+    let party = HandMadeParty::start("baby-restart", OUTDOOR, llm.url(), 6);
+    let session = bus_schema::open_client(std::slice::from_ref(&party.endpoint)).await.unwrap();
+    let keys = RunKeys::new(RunId::new("baby-restart").unwrap());
+    let alice_acts = session.declare_subscriber(keys.act(&"Alice".parse().unwrap())).await.unwrap();
+    let as_baby = ["--agent", "Alice=babyagi"];
+    let mut gm = party.gm("gm", 2, &["--resend-ms", "200", "--agent", "Alice=babyagi"]);
+    let _bob = party.agent("Bob", "bob", &[]);
+    let _charlie = party.agent("Charlie", "charlie", &[]);
+    let mut alice = party.agent("Alice", "alice-1", &as_baby);
+    loop {
+        if decode_sample::<Action>(&alice_acts.recv_async().await.unwrap()).unwrap().id.step == 1 {
+            break;
+        }
+    }
+    alice.0.kill().unwrap();
+    alice.0.wait().unwrap();
+    let _alice2 = party.agent("Alice", "alice-2", &as_baby);
+    let status = tokio::task::spawn_blocking(move || gm.0.wait()).await.unwrap().unwrap();
+    assert!(status.success(), "{}", std::fs::read_to_string(party.log("gm")).unwrap());
+
+    let calls = alice_calls(&llm);
+    let own = own_calls(&calls);
+    let firsts = own.iter().filter(|s| s.schema == "tasks" && user(s).contains("list 4 things")).count();
+    assert_eq!(firsts, 1, "the restarted BabyAGI did not start a new list");
+    let create = own.iter().find(|s| user(s).contains("last task:")).expect("step 2 made new tasks");
+    assert!(user(create).contains(&format!("last task: {}", BABYAGI_FIRST[1])), "{}", user(create));
+    for t in [BABYAGI_FIRST[0], BABYAGI_FIRST[2], BABYAGI_FIRST[3]] {
+        assert!(user(create).contains(t), "the pending tasks survived the restart: {}", user(create));
+    }
+    assert_eq!(party.trace().iter().filter(|r| r["agent"] == "Alice").count(), 2);
+}
