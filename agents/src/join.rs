@@ -45,7 +45,8 @@ pub async fn enter(connect: &[String], run: &RunId, npc: &Participant) -> Result
         return Err(AgentError::JoinRefused(reply.reason));
     }
     let scenario = scenario::parse(&reply.scenario_toml)
-        .map_err(|e| AgentError::Config(format!("the scenario the GM sent does not load: {e}")))?;
+        .map_err(|e| AgentError::Config(format!("the scenario the GM sent does not load: {e}")))?
+        .furnished(reply.seed);
     tracing::info!(%run, first_step = reply.first_step, "admitted to the party");
     Ok(Admission { scenario, seed: reply.seed, first_step: reply.first_step })
 }

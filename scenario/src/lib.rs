@@ -45,3 +45,34 @@ pub fn load_npc(path: &Path) -> Result<Participant, ScenarioError> {
     validate::npc(&npc, "").map_err(|e| e.in_file(path))?;
     Ok(npc)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn random_house() -> Scenario {
+        load(Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/../scenarios/indoor-random.toml"))).unwrap()
+    }
+
+    #[test]
+    fn one_seed_furnishes_one_house_and_another_seed_another() {
+        let (a, again, b) = (random_house().furnished(1), random_house().furnished(1), random_house().furnished(2));
+        assert_eq!(a.facilities, again.facilities);
+        assert_eq!(a.environment, again.environment);
+        assert_ne!(a.facilities, b.facilities, "another seed, another house");
+        for house in [&a, &b] {
+            for basic in ["Bedroom: A bed with a soft mattress", "Kitchen: A stove for cooking", "Bathroom: A toilet"] {
+                assert!(house.facilities.iter().any(|f| f.starts_with(basic)), "every house has {basic:?}");
+            }
+            let bedroom = house.facilities.iter().filter(|f| f.starts_with("Bedroom: ")).count();
+            assert!((2 + 2..=2 + 4).contains(&bedroom), "2 basic and 2 to 4 optional items: {bedroom}");
+            for f in &house.facilities {
+                let item = f.split_once(": ").unwrap().1;
+                let mut c = item.chars();
+                let lower: String = c.next().unwrap().to_lowercase().chain(c).collect();
+                assert!(house.environment.contains(&lower), "the environment text tells of {item:?}");
+            }
+            assert!(house.rooms.is_empty(), "furnished once");
+        }
+    }
+}

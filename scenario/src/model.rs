@@ -17,7 +17,12 @@ pub struct Scenario {
     /// The world as the GM narrates it.
     pub environment: String,
     /// Everything participants can use; the GM refuses actions that need anything else.
+    #[serde(default)]
     pub facilities: Vec<String>,
+    /// Rooms furnished at random per run (the paper's randomised indoor house): each room's basic items
+    /// and a draw of its optional ones, from the run seed, join the facilities and the environment text.
+    #[serde(default)]
+    pub rooms: Vec<Room>,
     /// Simulated time of the first step.
     pub start: ClockTime,
     /// Simulated minutes per step (the paper: 20).
@@ -35,11 +40,50 @@ pub struct Scenario {
     pub participants: Vec<Participant>,
 }
 
+/// A room of a randomised house.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Room {
+    /// The room's name, e.g. `Bedroom`.
+    pub name: String,
+    /// Items every draw has.
+    pub basic: Vec<String>,
+    /// Items a draw may have.
+    pub optional: Vec<String>,
+    /// How many optional items a draw has: `[least, most]`.
+    pub pick: [usize; 2],
+}
+
 fn default_arrival() -> String {
     "{name} has just arrived.".into()
 }
 
 impl Scenario {
+    /// The scenario as a run with `seed` sees it: each room furnished with its basic items and a draw of its
+    /// optional ones (the same seed, the same house), listed as facilities (`Bedroom: A bed ...`) and
+    /// described in the environment. A scenario without rooms is returned as it is.
+    pub fn furnished(mut self, seed: u64) -> Self {
+        use rand::seq::SliceRandom;
+        use rand::Rng;
+        let mut described = Vec::new();
+        for room in &self.rooms {
+            let mut rng = crate::draw::rng_for(seed, "house", 0, &format!("room:{}", room.name));
+            let (least, most) = (room.pick[0].min(room.optional.len()), room.pick[1].min(room.optional.len()));
+            let n = rng.random_range(least..=most.max(least));
+            let mut optional = room.optional.clone();
+            optional.shuffle(&mut rng);
+            let items: Vec<&String> = room.basic.iter().chain(optional.iter().take(n)).collect();
+            self.facilities.extend(items.iter().map(|i| format!("{}: {i}", room.name)));
+            let listed: Vec<String> = items.iter().map(|i| lowercase_first(i)).collect();
+            described.push(format!("The {} has {}.", room.name.to_lowercase(), listed.join("; ")));
+        }
+        if !described.is_empty() {
+            self.environment = format!("{} {}", self.environment.trim_end(), described.join(" "));
+        }
+        self.rooms.clear();
+        self
+    }
+
     /// The first observation of `name`: its own `arrival` if it has one, else the scenario's.
     pub fn arrival_of(&self, name: &str) -> String {
         let own = self.participant(name).map(|p| p.arrival.as_str()).filter(|a| !a.trim().is_empty());
@@ -321,4 +365,9 @@ pub struct Participant {
     /// Where this participant is at the start, as the GM's world record has it; empty: not known yet.
     #[serde(default)]
     pub location: String,
+}
+
+fn lowercase_first(s: &str) -> String {
+    let mut c = s.chars();
+    c.next().map(|f| f.to_lowercase().chain(c).collect()).unwrap_or_default()
 }

@@ -8,8 +8,19 @@ pub(crate) fn scenario(s: &Scenario) -> Result<(), ScenarioError> {
     if s.name.trim().is_empty() {
         return Err(ScenarioError::invalid("name", "must not be empty"));
     }
-    if s.facilities.is_empty() {
-        return Err(ScenarioError::invalid("facilities", "list at least one facility"));
+    if s.facilities.is_empty() && s.rooms.is_empty() {
+        return Err(ScenarioError::invalid("facilities", "list at least one facility (or rooms to furnish)"));
+    }
+    for (i, r) in s.rooms.iter().enumerate() {
+        if r.name.trim().is_empty() || r.basic.iter().chain(&r.optional).any(|x| x.trim().is_empty()) {
+            return Err(ScenarioError::invalid(format!("rooms[{i}]"), "names and items must not be empty"));
+        }
+        if r.pick[0] > r.pick[1] || r.pick[1] > r.optional.len() {
+            return Err(ScenarioError::invalid(
+                format!("rooms[{i}].pick"),
+                format!("must be [least, most] with least <= most <= {} (the optional items)", r.optional.len()),
+            ));
+        }
     }
     if let Some(i) = s.facilities.iter().position(|f| f.trim().is_empty()) {
         return Err(ScenarioError::invalid(format!("facilities[{i}]"), "must not be empty"));

@@ -226,3 +226,32 @@ fn the_indoor_house_runs_with_its_eleven_dimensions() {
     assert_eq!(trace[0]["expected"]["passion"], 8.0, "passion's expected value is fixed at 8");
     assert_eq!(trace[0]["expected"]["health"], 9.0, "extremely health-conscious: 7 + 2");
 }
+
+#[test]
+fn a_randomised_house_is_the_same_for_the_gm_and_the_agent_and_follows_the_seed() {
+    let facilities = |seed: &str| -> (Vec<String>, Vec<String>) {
+        let llm = ScriptedLlm::start();
+        let out = tempfile::tempdir().unwrap();
+        let house = concat!(env!("CARGO_MANIFEST_DIR"), "/../scenarios/indoor-random.toml");
+        run_scripted(&llm, house, out.path(), &["--steps", "1", "--seed", seed, "--run-id", "house"]);
+        let seen = llm.seen();
+        let listed = |schema: &str| -> Vec<String> {
+            let s = seen.iter().find(|s| s.schema == schema).unwrap();
+            let system = s.body["messages"][0]["content"].as_str().unwrap();
+            system.lines().filter(|l| l.starts_with("- ") && l.contains(": ")).map(str::to_owned).collect()
+        };
+        (listed("proposal"), listed("resolve"))
+    };
+    let (agent, gm) = facilities("5");
+    assert!(agent.iter().any(|f| f.starts_with("- Kitchen: A stove for cooking")), "{agent:?}");
+    let rooms: Vec<&String> = agent
+        .iter()
+        .filter(|f| {
+            ["Bedroom", "Kitchen", "Living room", "Bathroom"].iter().any(|r| f.starts_with(&format!("- {r}: ")))
+        })
+        .collect();
+    assert_eq!(rooms.len(), agent.len(), "only the house's items: {agent:?}");
+    assert_eq!(agent, gm, "the GM and Alice furnish the same house from the seed");
+    assert_eq!(facilities("5").0, agent, "the same seed, the same house");
+    assert_ne!(facilities("6").0, agent, "another seed, another house");
+}

@@ -132,7 +132,7 @@ fn from_scenario(cli: &Cli) -> anyhow::Result<(scenario::Scenario, scenario::Par
     let (Some(scenario_file), Some(name)) = (&cli.scenario, &cli.name) else {
         anyhow::bail!("--scenario and --name are required without --join");
     };
-    let mut scenario = scenario::load(scenario_file)?;
+    let mut scenario = scenario::load(scenario_file)?.furnished(cli.seed);
     scenario.override_kinds(&cli.kinds).map_err(anyhow::Error::msg)?;
     if let Some(width) = cli.width {
         anyhow::ensure!((1..=10).contains(&width), "--width must be between 1 and 10");

@@ -55,7 +55,8 @@ async fn main() -> ExitCode {
 
 async fn run(cli: Cli) -> anyhow::Result<()> {
     anyhow::ensure!((1..=MAX_STEPS).contains(&cli.steps), "--steps must be between 1 and {MAX_STEPS}");
-    let (mut scenario, scenario_toml) = scenario::load_with_text(&cli.scenario)?;
+    let (scenario, scenario_toml) = scenario::load_with_text(&cli.scenario)?;
+    let mut scenario = scenario.furnished(cli.seed);
     scenario.override_kinds(&cli.kinds).map_err(anyhow::Error::msg)?;
     let llm = cli.llm.build(cli.seed).context("setting up the language model")?;
     let config = gamemaster::GmConfig {
