@@ -11,21 +11,25 @@ use anyhow::Context;
 use bus_schema::RunId;
 use serde_json::{json, Value};
 use std::collections::BTreeMap;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 /// The paper's two experimental settings (section 6).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum, serde::Deserialize)]
+#[serde(rename_all = "kebab-case")]
 pub enum Setting {
     /// Random initial desire values, 8 steps.
     #[value(name = "random-8")]
+    #[serde(rename = "random-8")]
     Random8,
     /// Every initial value 5, 12 steps.
     #[value(name = "fixed-12")]
+    #[serde(rename = "fixed-12")]
     Fixed12,
 }
 
 impl Setting {
-    fn name(self) -> &'static str {
+    /// The setting's name, as in specs and directories.
+    pub fn name(self) -> &'static str {
         match self {
             Self::Random8 => "random-8",
             Self::Fixed12 => "fixed-12",
@@ -97,15 +101,7 @@ pub async fn run_experiment(experiment: ExperimentOptions, base: RunOptions) -> 
         options.steps = steps;
         options.seed = Some(first_seed + u64::from(k));
         options.run_id = Some(RunId::new(format!("trial-{k}")).expect("a valid id"));
-        let mut agent_args = Vec::new();
-        let mut given = options.agent_args.iter();
-        while let Some(a) = given.next() {
-            if SETTING_FLAGS.contains(&a.as_str()) {
-                given.next();
-            } else {
-                agent_args.push(a.clone());
-            }
-        }
+        let mut agent_args = without_setting_flags(&options.agent_args);
         agent_args.extend(setting.agent_args(init_seed));
         options.agent_args = agent_args;
         options.show_progress = false;
@@ -148,4 +144,152 @@ pub fn dissatisfaction_curve(traces: &[PathBuf]) -> anyhow::Result<Value> {
         out.entry(agent).or_default().push(json!({"step": step, "mean": mean, "std": std, "trials": vs.len()}));
     }
     Ok(json!(out))
+}
+
+/// A comparison as the paper makes them (section 6.3.2): agent kinds x settings x trials, from a spec file
+/// such as `experiments/paper.toml`.
+#[derive(Debug, Clone, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Spec {
+    /// The scenario, relative to the spec file.
+    pub scenario: PathBuf,
+    /// The participant whose kind varies (the desire-driven role).
+    pub agent: String,
+    /// The kinds it plays as, e.g. `["d2a", "react", "babyagi", "llmob"]`.
+    pub kinds: Vec<scenario::AgentKind>,
+    /// The settings, e.g. `["random-8", "fixed-12"]`.
+    pub settings: Vec<Setting>,
+    /// Trials per kind and setting.
+    #[serde(default = "three")]
+    pub trials: u32,
+    /// Steps per trial (default: each setting's).
+    pub steps: Option<u32>,
+    /// Seed of the initialisation every kind and trial of a setting shares (random when not given).
+    pub init_seed: Option<u64>,
+    /// Trial k runs with this seed plus k.
+    #[serde(default)]
+    pub first_seed: u64,
+}
+
+fn three() -> u32 {
+    3
+}
+
+/// Runs a spec's kinds x settings x trials under `OUT/<id>/<setting>/<kind>/trial-<k>/` (the id is `--run-id`
+/// or the spec file's name), skipping trials already finished and resuming an interrupted one from its
+/// journals, so running the same command again after an interruption carries on. Writes `experiment.json`
+/// with every trace and, per setting, one dissatisfaction curve per kind.
+pub async fn run_spec(
+    path: &Path,
+    trials: Option<u32>,
+    id: Option<String>,
+    base: RunOptions,
+) -> anyhow::Result<PathBuf> {
+    let text = std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+    let mut spec: Spec =
+        toml::from_str(&text).with_context(|| format!("{} is not a valid experiment spec", path.display()))?;
+    if let Some(t) = trials {
+        spec.trials = t;
+    }
+    anyhow::ensure!(
+        spec.trials >= 1 && !spec.kinds.is_empty() && !spec.settings.is_empty(),
+        "{}: needs kinds, settings and at least one trial",
+        path.display()
+    );
+    let scenario_path = path.parent().unwrap_or(Path::new(".")).join(&spec.scenario);
+    let scenario = scenario::load(&scenario_path)?;
+    anyhow::ensure!(
+        scenario.participant(&spec.agent).is_some_and(|p| p.kind.is_desire_driven()),
+        "{}: {:?} is no desire-driven participant of {}",
+        path.display(),
+        spec.agent,
+        scenario_path.display()
+    );
+    let id =
+        id.unwrap_or_else(|| path.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or("experiment".into()));
+    let id =
+        RunId::new(id.clone()).map(|r| r.to_string()).with_context(|| format!("{id:?} is no valid experiment id"))?;
+    let dir = base.out.join(&id);
+    std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
+    let init_seed = match spec.init_seed {
+        Some(s) => s,
+        None => saved_init_seed(&dir).unwrap_or_else(|| u64::from(uuid::Uuid::new_v4().as_fields().0)),
+    };
+    std::fs::write(dir.join("init_seed"), init_seed.to_string())
+        .with_context(|| format!("writing in {}", dir.display()))?;
+    let mut settings = serde_json::Map::new();
+    for setting in &spec.settings {
+        let mut curves = serde_json::Map::new();
+        let mut traces_by_kind = serde_json::Map::new();
+        for kind in &spec.kinds {
+            let out = dir.join(setting.name()).join(kind.as_str());
+            let mut traces = Vec::new();
+            for k in 1..=spec.trials {
+                let run_id = format!("trial-{k}");
+                let trace = out.join(&run_id).join("trace.jsonl");
+                if finished(&out.join(&run_id)) {
+                    eprintln!("{id}: {} {} trial {k}: already finished", setting.name(), kind.as_str());
+                    traces.push(trace);
+                    continue;
+                }
+                let mut options = base.clone();
+                options.scenario = scenario_path.clone();
+                options.out = out.clone();
+                options.steps = spec.steps.unwrap_or(setting.steps());
+                options.seed = Some(spec.first_seed + u64::from(k));
+                options.run_id = Some(RunId::new(run_id).expect("a valid id"));
+                options.kinds = vec![scenario::KindOverride { name: spec.agent.clone(), kind: *kind }];
+                options.agent_args = without_setting_flags(&options.agent_args);
+                options.agent_args.extend(setting.agent_args(init_seed));
+                options.show_progress = false;
+                eprintln!(
+                    "{id}: {} {} trial {k}/{} (seed {})",
+                    setting.name(),
+                    kind.as_str(),
+                    spec.trials,
+                    spec.first_seed + u64::from(k)
+                );
+                let trace = run_party(options, std::future::pending::<()>())
+                    .await
+                    .with_context(|| format!("{} {} trial {k}", setting.name(), kind.as_str()))?;
+                traces.push(trace);
+            }
+            let curve = dissatisfaction_curve(&traces)?;
+            curves.insert(kind.as_str().to_owned(), curve.get(&spec.agent).cloned().unwrap_or(Value::Null));
+            traces_by_kind.insert(kind.as_str().to_owned(), json!(traces));
+        }
+        settings.insert(setting.name().to_owned(), json!({"dissatisfaction": curves, "traces": traces_by_kind}));
+    }
+    let summary = json!({"experiment": id, "spec": path, "scenario": scenario_path, "agent": spec.agent,
+                         "trials": spec.trials, "init_seed": init_seed, "first_seed": spec.first_seed, "settings": settings});
+    let out = dir.join("experiment.json");
+    std::fs::write(&out, serde_json::to_vec_pretty(&summary)?).with_context(|| format!("writing {}", out.display()))?;
+    Ok(dir)
+}
+
+/// Whether a trial's run directory says it finished.
+fn finished(run_dir: &Path) -> bool {
+    std::fs::read(run_dir.join("meta.json"))
+        .ok()
+        .and_then(|b| serde_json::from_slice::<Value>(&b).ok())
+        .is_some_and(|m| m["status"] == "finished")
+}
+
+/// The initialisation seed an interrupted experiment already used, so that resuming keeps it.
+fn saved_init_seed(dir: &Path) -> Option<u64> {
+    std::fs::read_to_string(dir.join("init_seed")).ok()?.trim().parse().ok()
+}
+
+/// `args` without the options a setting decides (where traits and initial values come from).
+fn without_setting_flags(args: &[String]) -> Vec<String> {
+    let mut kept = Vec::new();
+    let mut given = args.iter();
+    while let Some(a) = given.next() {
+        if SETTING_FLAGS.contains(&a.as_str()) {
+            given.next();
+        } else {
+            kept.push(a.clone());
+        }
+    }
+    kept
 }

@@ -22,12 +22,13 @@ enum Command {
     /// `--steps` overrides the setting's step count, `--seed` is the first trial's seed minus one (trial k
     /// runs with seed + k; default 0), and `--run-id` names the experiment's directory.
     Experiment {
-        /// random-8 (one random initialisation shared by the trials, 8 steps) or fixed-12 (all values 5, 12 steps).
-        #[arg(value_enum)]
-        setting: launch::experiment::Setting,
-        /// Trials (one run each).
-        #[arg(long, default_value_t = 3)]
-        trials: u32,
+        /// A spec file of kinds x settings x trials (e.g. experiments/paper.toml), or one setting: random-8 (one
+        /// random initialisation shared by the trials, 8 steps) or fixed-12 (all values 5, 12 steps), followed
+        /// by the scenario file.
+        what: String,
+        /// Trials (one run each; default 3, or the spec's).
+        #[arg(long)]
+        trials: Option<u32>,
         /// Seed of the initialisation the trials share (random when not given; kept in experiment.json).
         #[arg(long)]
         init_seed: Option<u64>,
@@ -108,8 +109,8 @@ enum Command {
 
 #[derive(Debug, clap::Args)]
 struct RunArgs {
-    /// The scenario file, e.g. scenarios/outdoor-party.toml.
-    scenario: PathBuf,
+    /// The scenario file, e.g. scenarios/outdoor-party.toml (for a spec, the spec names it).
+    scenario: Option<PathBuf>,
     /// Steps to simulate (default 3; for experiments, the setting's).
     #[arg(long)]
     steps: Option<u32>,
@@ -252,7 +253,7 @@ impl RunArgs {
             },
             grace_ms: self.grace_ms,
             kinds: self.kinds,
-            scenario: self.scenario,
+            scenario: self.scenario.unwrap_or_default(),
             steps: self.steps.unwrap_or(3),
             seed: self.seed,
             run_id: self.run_id,
@@ -268,22 +269,44 @@ async fn main() -> ExitCode {
     bus_schema::process::init_tracing();
     let shutdown = bus_schema::process::shutdown_signal();
     let result = match Cli::parse().command {
+        Command::Run(args) if args.scenario.is_none() => Err(anyhow::anyhow!("d2a run needs a scenario file")),
         Command::Run(args) => {
             launch::run::run_party(args.options(), shutdown).await.map(|trace| println!("{}", trace.display()))
         }
-        Command::Experiment { setting, trials, init_seed, run } => {
-            let experiment = launch::experiment::ExperimentOptions {
-                setting,
-                trials,
-                first_seed: run.seed.unwrap_or(0),
-                init_seed,
-                steps: run.steps,
-                id: run.run_id.as_ref().map(|r| r.to_string()),
-            };
-            let options = run.options();
-            tokio::select! {
-                r = launch::experiment::run_experiment(experiment, options) => r.map(|dir| println!("{}", dir.join("experiment.json").display())),
-                _ = shutdown => Err(anyhow::anyhow!("interrupted")),
+        Command::Experiment { what, trials, init_seed, run } => {
+            let id = run.run_id.as_ref().map(|r| r.to_string());
+            let printed = |dir: std::path::PathBuf| println!("{}", dir.join("experiment.json").display());
+            if what.ends_with(".toml") {
+                let spec = PathBuf::from(&what);
+                let options = run.options();
+                tokio::select! {
+                    r = launch::experiment::run_spec(&spec, trials, id, options) => r.map(printed),
+                    _ = shutdown => Err(anyhow::anyhow!("interrupted; run the same command again to carry on")),
+                }
+            } else {
+                match <launch::experiment::Setting as clap::ValueEnum>::from_str(&what, false) {
+                    Err(_) => Err(anyhow::anyhow!(
+                        "{what:?} is neither a spec file (.toml) nor a setting (random-8, fixed-12)"
+                    )),
+                    Ok(_) if run.scenario.is_none() => {
+                        Err(anyhow::anyhow!("d2a experiment {what} needs a scenario file"))
+                    }
+                    Ok(setting) => {
+                        let experiment = launch::experiment::ExperimentOptions {
+                            setting,
+                            trials: trials.unwrap_or(3),
+                            first_seed: run.seed.unwrap_or(0),
+                            init_seed,
+                            steps: run.steps,
+                            id,
+                        };
+                        let options = run.options();
+                        tokio::select! {
+                            r = launch::experiment::run_experiment(experiment, options) => r.map(printed),
+                            _ = shutdown => Err(anyhow::anyhow!("interrupted")),
+                        }
+                    }
+                }
             }
         }
         Command::Tap { connect, run, keyexpr, until_finished } => {

@@ -255,3 +255,53 @@ fn a_randomised_house_is_the_same_for_the_gm_and_the_agent_and_follows_the_seed(
     assert_eq!(facilities("5").0, agent, "the same seed, the same house");
     assert_ne!(facilities("6").0, agent, "another seed, another house");
 }
+
+#[test]
+fn a_spec_runs_kinds_by_settings_by_trials_and_a_second_run_keeps_what_is_finished() {
+    let llm = ScriptedLlm::start();
+    let out = tempfile::tempdir().unwrap();
+    let spec = out.path().join("small.toml");
+    let scenario = concat!(env!("CARGO_MANIFEST_DIR"), "/../scenarios/outdoor-party.toml");
+    std::fs::write(
+        &spec,
+        format!(
+            "scenario = {scenario:?}\nagent = \"Alice\"\nkinds = [\"d2a\", \"babyagi\"]\nsettings = [\"random-8\", \"fixed-12\"]\n\
+             trials = 2\nsteps = 2\ninit_seed = 5\n"
+        ),
+    )
+    .unwrap();
+    let experiment = || {
+        let output = d2a()
+            .arg("experiment")
+            .arg(&spec)
+            .arg("--out")
+            .arg(out.path())
+            .args(["--llm", "openai", "--base-url", llm.url(), "--listen", &free_endpoint()])
+            .output()
+            .unwrap();
+        assert!(output.status.success(), "{}", String::from_utf8_lossy(&output.stderr));
+        String::from_utf8_lossy(&output.stderr).into_owned()
+    };
+    experiment();
+    let dir = out.path().join("small");
+    let summary: Value = serde_json::from_slice(&std::fs::read(dir.join("experiment.json")).unwrap()).unwrap();
+    for setting in ["random-8", "fixed-12"] {
+        for kind in ["d2a", "babyagi"] {
+            for k in 1..=2 {
+                let trace = jsonl(&dir.join(format!("{setting}/{kind}/trial-{k}/trace.jsonl")));
+                assert_eq!(trace.len(), 2 * 3, "{setting} {kind} trial {k}");
+                assert!(trace.iter().filter(|r| r["agent"] == "Alice").all(|r| r["kind"] == kind));
+            }
+            let curve = summary["settings"][setting]["dissatisfaction"][kind].as_array().expect("a curve per kind");
+            assert_eq!(curve.len(), 3, "delta^0 and 2 steps");
+            assert_eq!(curve[0]["trials"], 2);
+        }
+        // Every kind of a setting starts from the one shared initialisation.
+        let d0 = |kind: &str| summary["settings"][setting]["dissatisfaction"][kind][0]["mean"].clone();
+        assert_eq!(d0("d2a"), d0("babyagi"), "{setting}: one initialisation for every kind");
+    }
+    let served = llm.served();
+    let again = experiment();
+    assert_eq!(again.matches("already finished").count(), 8, "{again}");
+    assert_eq!(llm.served(), served, "nothing finished is run again");
+}
