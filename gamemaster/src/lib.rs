@@ -2,6 +2,7 @@
 //! consistency, who perceives what, the public event log and the run's trace.
 
 mod error;
+pub mod initiative;
 pub mod perceive;
 mod prompts;
 mod queries;

@@ -8,6 +8,7 @@
 //! turns again, or the resolution of actions it had already collected.
 
 use crate::error::GmError;
+use crate::initiative;
 use crate::queries::{serve_history, serve_join, serve_status, JoinInfo};
 use crate::resolve::{resolve, Situation, StepAction, StepContext, Window};
 use crate::shared::{lock, Shared, SharedRef};
@@ -19,9 +20,9 @@ use bus_schema::{
     decode_sample, open_client, publish, Action, AgentState, Departure, EventEntry, Outcome, ParticipantName, Role,
     RunId, RunKeys, StepEvents, Turn,
 };
+use futures::future::try_join_all;
 use journal::Journal;
 use llm::LlmClient;
-use rand::seq::SliceRandom;
 use scenario::Scenario;
 use std::collections::{BTreeMap, BTreeSet};
 use std::future::Future;
@@ -229,9 +230,9 @@ impl Gm {
         Ok(RunSummary { trace: self.trace.path().to_owned(), steps: total })
     }
 
-    /// Resolves a step's actions one after another in an initiative order drawn from (seed, step), each
-    /// seeing the world record and the outcomes resolved before it (as Concordia's randomised initiative
-    /// does): two actions that touch each other get outcomes that agree, and a restarted GM draws the same order.
+    /// Resolves a step's actions in an initiative order drawn from (seed, step) (see [`crate::initiative`]):
+    /// actions that touch each other one after another, each seeing the outcomes before it, so they get
+    /// outcomes that agree; groups that do not touch at the same time. A restarted GM draws the same order.
     async fn resolve_step(&self, step: u32) -> Result<(Vec<Outcome>, Vec<WorldNote>), GmError> {
         let (actions, roster, world) = {
             let s = lock(&self.shared);
@@ -240,18 +241,25 @@ impl Gm {
         let window = self.window(step);
         let everyone: Vec<StepAction> =
             actions.iter().map(|a| StepAction { agent: a.id.agent.to_string(), text: a.text.clone() }).collect();
-        let mut order = actions;
-        order.shuffle(&mut scenario::draw::rng_for(self.config.seed, "gm", step, "initiative"));
+        let order = initiative::order(actions, self.config.seed, step);
         let context =
             StepContext { scenario: &self.config.scenario, roster: &roster, window: &window, everyone: &everyone };
-        let (mut outcomes, mut notes) = (Vec::new(), Vec::new());
-        for a in &order {
-            let situation = Situation { world: world.view(&a.id.agent, &a.text, &roster), settled: outcomes.clone() };
-            let (outcome, note) = resolve(&self.llm, &context, &situation, &a.id.agent, &a.text).await?;
-            outcomes.push(outcome);
-            notes.push(note);
-        }
-        Ok((outcomes, notes))
+        let (context, world, roster, order) = (&context, &world, &roster, &order);
+        let resolved = try_join_all(initiative::groups(order).into_iter().map(|group| async move {
+            let mut done: Vec<(usize, Outcome, WorldNote)> = Vec::new();
+            for i in group {
+                let a = &order[i];
+                let settled = done.iter().map(|(_, o, _)| o.clone()).collect();
+                let situation = Situation { world: world.view(&a.id.agent, &a.text, roster), settled };
+                let (outcome, note) = resolve(&self.llm, context, &situation, &a.id.agent, &a.text).await?;
+                done.push((i, outcome, note));
+            }
+            Ok::<_, GmError>(done)
+        }))
+        .await?;
+        let mut all: Vec<(usize, Outcome, WorldNote)> = resolved.into_iter().flatten().collect();
+        all.sort_by_key(|(i, _, _)| *i);
+        Ok(all.into_iter().map(|(_, o, n)| (o, n)).unzip())
     }
 
     async fn publish_events(&self, step: u32, finished: bool) -> Result<(), GmError> {
