@@ -34,10 +34,12 @@ pub struct Seen {
     pub schema: String,
     /// The request body.
     pub body: Value,
+    /// When it arrived, counted from the double's start (its answer leaves one latency later).
+    pub arrived: Duration,
 }
 
-#[derive(Default)]
 struct State {
+    started: std::time::Instant,
     latency: Duration,
     faults: Mutex<VecDeque<Fault>>,
     seen: Mutex<Vec<Seen>>,
@@ -61,7 +63,8 @@ impl Respond for Script {
             Api::Ollama => from_ollama(raw),
         };
         let schema = body["response_format"]["json_schema"]["name"].as_str().unwrap_or("").to_owned();
-        self.0.seen.lock().unwrap().push(Seen { schema, body: body.clone() });
+        let arrived = self.0.started.elapsed();
+        self.0.seen.lock().unwrap().push(Seen { schema, body: body.clone(), arrived });
         self.0.served.fetch_add(1, Ordering::SeqCst);
         let fault = self.0.faults.lock().unwrap().pop_front();
         let api = self.1;
@@ -116,7 +119,13 @@ impl ScriptedLlm {
     /// namespaces reach it).
     pub fn start_on(address: &str, latency: Duration) -> Self {
         let listener = std::net::TcpListener::bind(address).expect("bind the scripted server");
-        let state = Arc::new(State { latency, ..State::default() });
+        let state = Arc::new(State {
+            started: std::time::Instant::now(),
+            latency,
+            faults: Mutex::default(),
+            seen: Mutex::default(),
+            served: AtomicUsize::default(),
+        });
         let (ready_tx, ready_rx) = std::sync::mpsc::channel();
         let (stop, stop_rx) = std::sync::mpsc::channel::<()>();
         let (openai, ollama) = (Script(state.clone(), Api::OpenAi), Script(state.clone(), Api::Ollama));
@@ -158,6 +167,16 @@ impl ScriptedLlm {
     /// Every request seen so far.
     pub fn seen(&self) -> Vec<Seen> {
         self.state.seen.lock().unwrap().clone()
+    }
+
+    /// Time since the double started: the clock of [`Seen::arrived`].
+    pub fn now(&self) -> Duration {
+        self.state.started.elapsed()
+    }
+
+    /// The fixed time every answer takes.
+    pub fn latency(&self) -> Duration {
+        self.state.latency
     }
 
     /// The server's address.
