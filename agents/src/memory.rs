@@ -86,8 +86,8 @@ impl Memory {
         }
         let n = self.overflow();
         let lines: Vec<String> = self.recent.iter().take(n).cloned().collect();
-        let kept: usize = self.recent.iter().skip(n).map(|l| l.chars().count().min(self.recent_cap())).sum();
-        let max_chars = self.budget.saturating_sub(kept).max(self.budget - self.recent_cap());
+        // The summary keeps to its share, so it is never cut later when newer lines use theirs.
+        let max_chars = self.budget - self.recent_cap();
         Some(Fold { summary: self.summary.clone(), lines, max_chars })
     }
 

@@ -11,7 +11,7 @@ use crate::schemas;
 use crate::values::{DesireState, ValueSystem};
 use bus_schema::{DesireReport, Outcome, RatingAttempt, ValueUpdateRecord};
 use futures::future::try_join_all;
-use llm::{ChatMessage, LlmClient, Purpose};
+use llm::{ChatMessage, LlmClient, LlmError, Purpose};
 use minijinja::context;
 use scenario::{DescriptionMode, Participant, Scenario};
 use serde::{Deserialize, Serialize};
@@ -272,7 +272,7 @@ impl ValueTracker {
             context! { ..self.event_context(d, outcome), ..context! { previous => d.value, reflections => reflections } },
         )?;
         let schema = schemas::value_update();
-        let rating: Rating = self
+        let rating = self
             .llm
             .json_checked(Purpose::ValueUpdate, self.ask(prompt)?, &schema, 90, |r: &Rating| {
                 (0..=10)
@@ -280,8 +280,17 @@ impl ValueTracker {
                     .then_some(())
                     .ok_or_else(|| format!("{} is not on the 0 to 10 scale", r.value))
             })
-            .await?;
-        Ok((rating.value as i32, rating.reason.trim().to_owned()))
+            .await;
+        match rating {
+            Ok(r) => Ok((r.value as i32, r.reason.trim().to_owned())),
+            // A rating unusable twice must not stop the agent (a restart would get the same cached answer):
+            // the value stays as it was, and the record and the log say why.
+            Err(LlmError::Malformed { reason, answer, .. }) => {
+                tracing::warn!(dimension = %d.dimension.name, %reason, %answer, "no usable rating; the value stays");
+                Ok((d.value, format!("no usable rating ({reason}); the value stays")))
+            }
+            Err(e) => Err(e.into()),
+        }
     }
 
     async fn reasonable(
@@ -296,15 +305,18 @@ impl ValueTracker {
             context! { ..self.event_context(d, outcome), ..context! { previous => previous, current => current } },
         )?;
         let schema = schemas::check();
-        let answer: YesNo = self
+        let answer = self
             .llm
-            .json_checked(Purpose::Check, self.ask(prompt)?, &schema, 16, |a: &YesNo| {
-                matches!(a.answer.trim().to_lowercase().trim_matches(|c| c == '(' || c == ')'), "a" | "b")
-                    .then_some(())
-                    .ok_or_else(|| format!("{:?} is neither a nor b", a.answer))
-            })
-            .await?;
-        Ok(answer.answer.to_lowercase().contains('a'))
+            .json_checked(Purpose::Check, self.ask(prompt)?, &schema, 16, |a: &YesNo| yes_or_no(&a.answer).map(|_| ()))
+            .await;
+        match answer {
+            Ok(a) => Ok(yes_or_no(&a.answer) == Ok(true)),
+            Err(LlmError::Malformed { reason, answer, .. }) => {
+                tracing::warn!(dimension = %d.dimension.name, %reason, %answer, "no usable check; the rating stands");
+                Ok(true)
+            }
+            Err(e) => Err(e.into()),
+        }
     }
 
     async fn reflect(
@@ -319,6 +331,20 @@ impl ValueTracker {
             context! { ..self.event_context(d, outcome), ..context! { previous => previous, current => current } },
         )?;
         Ok(self.llm.text(Purpose::Reflect, self.ask(prompt)?, 80).await?)
+    }
+}
+
+/// A multiple-choice yes/no answer read leniently, as the reference does: "a", "(a)", "yes" (and "a) ...")
+/// are yes; "b", "(b)", "no" are no; anything else is no answer.
+pub fn yes_or_no(answer: &str) -> Result<bool, String> {
+    let a = answer.trim().to_lowercase();
+    let a = a.trim_start_matches('(');
+    if a.starts_with("yes") || a == "a" || a.starts_with("a)") || a.starts_with("a.") {
+        Ok(true)
+    } else if a.starts_with("no") || a == "b" || a.starts_with("b)") || a.starts_with("b.") {
+        Ok(false)
+    } else {
+        Err(format!("{answer:?} is neither (a) yes nor (b) no"))
     }
 }
 
@@ -350,4 +376,20 @@ pub fn number_description(d: &DesireState) -> String {
 fn first_sentence(text: &str) -> String {
     let line = text.lines().map(str::trim).find(|l| !l.is_empty()).unwrap_or("");
     line.chars().take(200).collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::yes_or_no;
+
+    #[test]
+    fn yes_and_no_are_read_as_the_reference_reads_them() {
+        for yes in ["a", "(a)", "A", "Yes", "(a) Yes.", "a) yes"] {
+            assert_eq!(yes_or_no(yes), Ok(true), "{yes}");
+        }
+        for no in ["b", "(b)", "No", "b. no"] {
+            assert_eq!(yes_or_no(no), Ok(false), "{no}");
+        }
+        assert!(yes_or_no("maybe").is_err());
+    }
 }

@@ -45,6 +45,9 @@ struct Judgement {
     holding: String,
     #[serde(default)]
     change: String,
+    /// Made by the GM when the model gave no usable answer: it says nothing of the world.
+    #[serde(skip)]
+    fallback: bool,
 }
 
 /// The step being resolved: the same for every action of it.
@@ -126,7 +129,7 @@ pub async fn resolve(
     let note = WorldNote {
         agent: agent.clone(),
         place: fact(&judgement.place),
-        holding: fact(&judgement.holding),
+        holding: (!judgement.fallback).then(|| fact(&judgement.holding)),
         change: fact(&judgement.change),
     };
     Ok((to_outcome(window.step, agent, action, judgement), note))
@@ -158,6 +161,7 @@ fn as_attempted(agent: &ParticipantName, action: &str) -> Judgement {
         place: String::new(),
         holding: String::new(),
         change: String::new(),
+        fallback: true,
     }
 }
 

@@ -24,8 +24,9 @@ pub struct WorldNote {
     pub agent: ParticipantName,
     /// Where the actor is at the end of the step (empty: unchanged).
     pub place: String,
-    /// What the actor has with them or is using at the end of the step (empty: nothing).
-    pub holding: String,
+    /// What the actor has with them or is using at the end of the step: None leaves the record as it was,
+    /// an empty text says nothing.
+    pub holding: Option<String>,
     /// A lasting change to the place the action caused (empty: none).
     pub change: String,
 }
@@ -33,7 +34,7 @@ pub struct WorldNote {
 impl WorldNote {
     /// A note that changes nothing (an empty action, a resolution that says nothing of the world).
     pub fn unchanged(agent: ParticipantName) -> Self {
-        Self { agent, place: String::new(), holding: String::new(), change: String::new() }
+        Self { agent, place: String::new(), holding: None, change: String::new() }
     }
 }
 
@@ -78,10 +79,14 @@ impl World {
             if !n.place.trim().is_empty() {
                 self.places.insert(n.agent.clone(), n.place.trim().to_owned());
             }
-            if n.holding.trim().is_empty() {
-                self.holding.remove(&n.agent);
-            } else {
-                self.holding.insert(n.agent.clone(), n.holding.trim().to_owned());
+            match n.holding.as_deref().map(str::trim) {
+                None => {}
+                Some("") => {
+                    self.holding.remove(&n.agent);
+                }
+                Some(h) => {
+                    self.holding.insert(n.agent.clone(), h.to_owned());
+                }
             }
             if !n.change.trim().is_empty() {
                 self.changes.push(format!("[{at}] {}", n.change.trim()));
@@ -142,7 +147,7 @@ mod tests {
             &[
                 WorldNote {
                     place: "the beverage stands".into(),
-                    holding: "a lemonade".into(),
+                    holding: Some("a lemonade".into()),
                     ..WorldNote::unchanged(name("Bob"))
                 },
                 WorldNote {
@@ -158,8 +163,10 @@ mod tests {
         assert_eq!(v.people[1], "Bob: at the beverage stands, with a lemonade");
         assert_eq!(v.events, ["[09:00 AM] Bob walks to the beverage stands."], "only events of those involved");
         assert_eq!(v.changes, ["[09:00 AM] the photo booth is busy"]);
-        // A note with an empty place keeps the last known one; an empty holding clears it.
+        // A note that changes nothing keeps the place and what is held; an empty holding says "nothing".
         w.apply("09:20 AM", &[], &[WorldNote::unchanged(name("Bob"))]);
+        assert_eq!(w.view(&name("Bob"), "rest", &roster).people[0], "Bob: at the beverage stands, with a lemonade");
+        w.apply("09:40 AM", &[], &[WorldNote { holding: Some(String::new()), ..WorldNote::unchanged(name("Bob")) }]);
         assert_eq!(w.view(&name("Bob"), "rest", &roster).people[0], "Bob: at the beverage stands");
     }
 }

@@ -211,12 +211,32 @@ pub async fn run_spec(
         RunId::new(id.clone()).map(|r| r.to_string()).with_context(|| format!("{id:?} is no valid experiment id"))?;
     let dir = base.out.join(&id);
     std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
+    let saved = saved_manifest(&dir);
     let init_seed = match spec.init_seed {
         Some(s) => s,
-        None => saved_init_seed(&dir).unwrap_or_else(|| u64::from(uuid::Uuid::new_v4().as_fields().0)),
+        None => saved
+            .as_ref()
+            .and_then(|m| m["init_seed"].as_u64())
+            .unwrap_or_else(|| u64::from(uuid::Uuid::new_v4().as_fields().0)),
     };
-    std::fs::write(dir.join("init_seed"), init_seed.to_string())
-        .with_context(|| format!("writing in {}", dir.display()))?;
+    // What the finished trials were made with: a resume with other settings would mix them in one curve.
+    let scenario_text = std::fs::read_to_string(&scenario_path)?;
+    let manifest = json!({"scenario": scenario_path, "scenario_text": scenario_text, "agent": spec.agent,
+                          "init_seed": init_seed, "steps": spec.steps, "first_seed": spec.first_seed});
+    if let Some(saved) = saved.filter(|m| m != &manifest) {
+        let differs: Vec<&str> = ["scenario", "scenario_text", "agent", "init_seed", "steps", "first_seed"]
+            .into_iter()
+            .filter(|k| saved[*k] != manifest[*k])
+            .collect();
+        anyhow::bail!(
+            "{} holds trials made with another {}; use another --run-id (or --out) for this spec",
+            dir.display(),
+            differs.join(", ")
+        );
+    }
+    let manifest_path = dir.join("manifest.json");
+    std::fs::write(&manifest_path, serde_json::to_vec_pretty(&manifest)?)
+        .with_context(|| format!("writing {}", manifest_path.display()))?;
     let mut settings = serde_json::Map::new();
     for setting in &spec.settings {
         let mut curves = serde_json::Map::new();
@@ -275,9 +295,9 @@ fn finished(run_dir: &Path) -> bool {
         .is_some_and(|m| m["status"] == "finished")
 }
 
-/// The initialisation seed an interrupted experiment already used, so that resuming keeps it.
-fn saved_init_seed(dir: &Path) -> Option<u64> {
-    std::fs::read_to_string(dir.join("init_seed")).ok()?.trim().parse().ok()
+/// What an interrupted experiment was started with, so that resuming keeps it (or refuses to mix).
+fn saved_manifest(dir: &Path) -> Option<Value> {
+    serde_json::from_slice(&std::fs::read(dir.join("manifest.json")).ok()?).ok()
 }
 
 /// `args` without the options a setting decides (where traits and initial values come from).

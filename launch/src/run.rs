@@ -53,7 +53,7 @@ fn now_secs() -> u64 {
 /// Runs the party to the end and returns the trace's path.
 pub async fn run_party(options: RunOptions, shutdown: impl Future<Output = ()>) -> anyhow::Result<PathBuf> {
     let mut scenario = scenario::load(&options.scenario)?;
-    scenario.override_kinds(&options.kinds).map_err(anyhow::Error::msg)?;
+    scenario.override_kinds(&options.kinds)?;
     anyhow::ensure!((1..=10_080).contains(&options.steps), "--steps must be between 1 and 10080");
     let seed = options.seed.unwrap_or_else(|| u64::from(uuid::Uuid::new_v4().as_fields().0));
     let run = match &options.run_id {
@@ -117,8 +117,12 @@ pub async fn run_party(options: RunOptions, shutdown: impl Future<Output = ()>) 
         let label = p.name.to_string();
         if p.kind == scenario::AgentKind::Human {
             // A person plays this one from their own terminal; the GM waits for them as for anyone.
+            // The agents' options (initial values, traits, ablations) apply to the player's desires too.
+            let same: Vec<String> = options.agent_args.iter().chain(&options.llm_args).cloned().collect();
             eprintln!(
-                "{label} is played by a person: in another terminal, run\n  d2a play {label} --run {run} --connect {endpoint} --scenario {} --seed {seed}",
+                "{label} is played by a person: in another terminal, run\n  d2a-agent --name {label} --agent {label}=human --run {run} --connect {endpoint} --scenario {} --seed {seed} {}\n(or d2a play {label} --run {run} --connect {endpoint} --scenario {} --seed {seed} with the same model options)",
+                scenario_path.display(),
+                same.join(" "),
                 scenario_path.display()
             );
             continue;

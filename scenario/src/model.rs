@@ -110,8 +110,10 @@ pub struct D2aOptions {
     pub value_update_retries: u32,
     /// Ablation: keep an hourly plan, rewritten from the desire states at the top of each hour.
     pub hourly_plan: bool,
-    /// How the candidates are asked for: free (the paper's equation 3) or one per company slot.
-    pub proposal: ProposalMode,
+    /// How the candidates are asked for: free (the paper's equation 3) or one per company slot. Left out:
+    /// free on model servers, slots on the embedded 135M model (measured: asked freely it proposed
+    /// "Enjoy Your Life", "Choose the Right Activities", "Select a Fun Activity" at every step).
+    pub proposal: Option<ProposalMode>,
     /// Characters of memory a prompt may carry: the recent steps verbatim plus a model-written summary of
     /// the older ones, together at most this long.
     pub memory_chars: usize,
@@ -138,7 +140,7 @@ impl Default for D2aOptions {
             description: DescriptionMode::Llm,
             value_update_retries: 1,
             hourly_plan: false,
-            proposal: ProposalMode::Free,
+            proposal: None,
             memory_chars: 3000,
         }
     }
@@ -324,12 +326,14 @@ impl std::str::FromStr for KindOverride {
 
 impl Scenario {
     /// Applies `--agent NAME=KIND` overrides; a name that is not a participant is an error naming it.
-    pub fn override_kinds(&mut self, overrides: &[KindOverride]) -> Result<(), String> {
+    pub fn override_kinds(&mut self, overrides: &[KindOverride]) -> Result<(), crate::ScenarioError> {
         for o in overrides {
-            let p =
-                self.participants.iter_mut().find(|p| p.name.as_str() == o.name).ok_or_else(|| {
-                    format!("--agent {}: the scenario has no participant {:?}", o.kind.as_str(), o.name)
-                })?;
+            let p = self.participants.iter_mut().find(|p| p.name.as_str() == o.name).ok_or_else(|| {
+                crate::ScenarioError::invalid(
+                    "--agent",
+                    format!("{}={}: the scenario has no participant {:?}", o.name, o.kind.as_str(), o.name),
+                )
+            })?;
             p.kind = o.kind;
         }
         Ok(())

@@ -71,7 +71,13 @@ fn assert_tracked(trace: &[Value], kind: &str) {
             })
             .sum();
         assert!((r["dissatisfaction"].as_f64().unwrap() - recomputed).abs() < 1e-9, "{kind} step {step}");
-        assert_eq!(r["value_updates"].as_array().unwrap().len(), 10, "the tracker rated every dimension");
+        let updates = r["value_updates"].as_array().unwrap();
+        assert_eq!(updates.len(), 10, "the tracker rated every dimension");
+        for u in updates {
+            let d = u["dimension"].as_str().unwrap();
+            assert_eq!(desires[d], u["value"], "{kind} step {step}: {d} is the value its rating kept");
+            assert_eq!(r["desires_before"][d], u["previous"], "{kind} step {step}: {d} was rated from where it stood");
+        }
     }
     assert_eq!(alice(trace, 1)["initial_dissatisfaction"], 32.0, "delta^0 of the case study");
 }

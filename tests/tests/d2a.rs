@@ -70,7 +70,13 @@ fn selection_picks_the_candidate_whose_imagined_states_are_best_and_unreasonable
     assert_eq!(unchanged["attempts"][0]["reasonable"], true, "and still checked: {unchanged}");
 
     // Every call of Alice's sees her traits, one line per dimension.
-    let alice_calls: Vec<_> = seen.iter().filter(|s| s.body.to_string().contains("You are simulating Alice")).collect();
+    // Every call but the NPCs' and the GM's is Alice's, and each must carry her system message.
+    let alice_calls: Vec<_> = seen
+        .iter()
+        .filter(|s| {
+            s.schema != "resolve" && !s.body["messages"][0]["content"].as_str().unwrap_or("").starts_with("You play")
+        })
+        .collect();
     for schema in ["proposal", "imagine", "select", "value_update", "check"] {
         assert!(alice_calls.iter().any(|s| s.schema == schema), "Alice made {schema} calls");
     }

@@ -304,4 +304,22 @@ fn a_spec_runs_kinds_by_settings_by_trials_and_a_second_run_keeps_what_is_finish
     let again = experiment();
     assert_eq!(again.matches("already finished").count(), 8, "{again}");
     assert_eq!(llm.served(), served, "nothing finished is run again");
+    // The same directory with another initialisation would mix two in one curve: refused, nothing run.
+    let text = std::fs::read_to_string(&spec).unwrap().replace("init_seed = 5", "init_seed = 6");
+    std::fs::write(&spec, text).unwrap();
+    let refused = d2a()
+        .arg("experiment")
+        .arg(&spec)
+        .arg("--out")
+        .arg(out.path())
+        .args(["--llm", "openai", "--base-url", llm.url(), "--listen", &free_endpoint()])
+        .output()
+        .unwrap();
+    assert!(!refused.status.success());
+    assert!(
+        String::from_utf8_lossy(&refused.stderr).contains("another init_seed"),
+        "{}",
+        String::from_utf8_lossy(&refused.stderr)
+    );
+    assert_eq!(llm.served(), served);
 }

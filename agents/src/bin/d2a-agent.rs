@@ -133,7 +133,7 @@ fn from_scenario(cli: &Cli) -> anyhow::Result<(scenario::Scenario, scenario::Par
         anyhow::bail!("--scenario and --name are required without --join");
     };
     let mut scenario = scenario::load(scenario_file)?.furnished(cli.seed);
-    scenario.override_kinds(&cli.kinds).map_err(anyhow::Error::msg)?;
+    scenario.override_kinds(&cli.kinds)?;
     if let Some(width) = cli.width {
         anyhow::ensure!((1..=10).contains(&width), "--width must be between 1 and 10");
         scenario.d2a.width = width;
@@ -147,10 +147,16 @@ fn from_scenario(cli: &Cli) -> anyhow::Result<(scenario::Scenario, scenario::Par
     }
     scenario.d2a.hourly_plan |= cli.plan;
     if let Some(p) = cli.proposal {
-        scenario.d2a.proposal = match p {
+        scenario.d2a.proposal = Some(match p {
             Proposal::Free => scenario::ProposalMode::Free,
             Proposal::Slots => scenario::ProposalMode::Slots,
-        };
+        });
+    }
+    if scenario.d2a.proposal.is_none() {
+        // The measured aid for the small embedded model; the paper's free proposal everywhere else.
+        let embedded = cli.llm.backend == llm::BackendKind::Embedded;
+        scenario.d2a.proposal =
+            Some(if embedded { scenario::ProposalMode::Slots } else { scenario::ProposalMode::Free });
     }
     if let Some(chars) = cli.memory_chars {
         anyhow::ensure!((400..=200_000).contains(&chars), "--memory-chars must be between 400 and 200000");

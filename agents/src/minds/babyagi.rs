@@ -54,6 +54,12 @@ impl Tasks {
         if self.pending.len() > 1 {
             self.prioritize(core, turn).await?;
         }
+        if self.pending.is_empty() {
+            // Only a model that ignores the schema gets here (it asks for at least one task).
+            tracing::warn!("no task to do; staying put this step");
+            self.current = None;
+            return Ok(format!("{} stays put", core.name));
+        }
         let top = self.pending.remove(0);
         self.current = Some(top.clone());
         Ok(top)
@@ -116,7 +122,7 @@ impl Tasks {
         Ok(list.tasks.into_iter().map(|t| t.trim().to_owned()).collect())
     }
 
-    /// Puts the list into a saved state.
+    /// Puts the list into a saved state (the task under way goes where a plan would).
     pub fn save(&self, state: &mut MindState) {
         state.tasks = self.pending.clone();
         state.plan = self.current.clone().unwrap_or_default();

@@ -169,12 +169,13 @@ impl D2aMind {
             self.tracker.roster().iter().map(String::as_str).filter(|n| *n != self.name).collect();
         let mut rng = crate::random::rng_for(self.seed, &self.name, turn.step, "companions");
         others.shuffle(&mut rng);
-        let slots = match self.scenario.d2a.proposal {
+        let mode = self.scenario.d2a.proposal.unwrap_or(ProposalMode::Free);
+        let slots = match mode {
             ProposalMode::Free => proposal::free(width),
             ProposalMode::Slots => proposal::slots(width, &others, rng.random_range(0..=others.len())),
         };
         let labels: Vec<&str> = slots.iter().map(|s| s.key.as_str()).collect();
-        let slotted = self.scenario.d2a.proposal == ProposalMode::Slots && width > 1;
+        let slotted = mode == ProposalMode::Slots && width > 1;
         let recent: Vec<&String> = self.memory.recent().collect();
         let base = context! { name => self.name, start => turn.start, end => turn.end, minutes => turn.step_minutes,
         memory => recent, summary => self.memory.summary(), desires => feelings, width => width, plan => self.plan,

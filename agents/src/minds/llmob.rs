@@ -65,8 +65,9 @@ impl Planner {
             self.plan = Some(self.schedule(core, turn).await?);
             tracing::info!(step = turn.step, motivation = %self.motivation, "LLMob wrote a new plan");
         }
-        let plan = self.plan.as_ref().expect("a plan was just made if there was none");
-        Ok(plan.activity_at(turn.step).unwrap_or_else(|| plan.activities[0].clone()))
+        let plan = self.plan.as_ref();
+        let activity = plan.and_then(|p| p.activity_at(turn.step).or_else(|| p.activities.first().cloned()));
+        Ok(activity.unwrap_or_else(|| format!("{} stays put", core.name)))
     }
 
     async fn should_replan(&self, core: &BaselineCore, turn: &Turn) -> Result<bool, AgentError> {
@@ -102,9 +103,14 @@ impl Planner {
                 core.tracker.ask(prompt)?,
                 &schemas::schedule(SCHEDULE_STEPS),
                 60 * SCHEDULE_STEPS as u32 + 20,
-                |s: &Schedule| match s.plan.iter().find_map(|a| content_problem("a planned activity", a)) {
-                    Some(problem) => Err(problem),
-                    None => Ok(()),
+                |s: &Schedule| {
+                    if s.plan.is_empty() {
+                        return Err(format!("plan {SCHEDULE_STEPS} activities"));
+                    }
+                    match s.plan.iter().find_map(|a| content_problem("a planned activity", a)) {
+                        Some(problem) => Err(problem),
+                        None => Ok(()),
+                    }
                 },
             )
             .await?;

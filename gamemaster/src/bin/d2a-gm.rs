@@ -57,7 +57,7 @@ async fn run(cli: Cli) -> anyhow::Result<()> {
     anyhow::ensure!((1..=MAX_STEPS).contains(&cli.steps), "--steps must be between 1 and {MAX_STEPS}");
     let (scenario, scenario_toml) = scenario::load_with_text(&cli.scenario)?;
     let mut scenario = scenario.furnished(cli.seed);
-    scenario.override_kinds(&cli.kinds).map_err(anyhow::Error::msg)?;
+    scenario.override_kinds(&cli.kinds)?;
     let llm = cli.llm.build(cli.seed).context("setting up the language model")?;
     let config = gamemaster::GmConfig {
         run_dir: cli.out.join(cli.run.as_str()),
