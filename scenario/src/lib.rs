@@ -4,12 +4,13 @@
 //! clock. The launcher, the GM and every agent load the same file, so they agree without talking.
 
 pub mod clock;
+mod document;
 mod error;
 mod model;
 mod validate;
 
 pub use clock::ClockTime;
-pub use error::ScenarioError;
+pub use error::{Problem, ScenarioError};
 pub use model::*;
 
 use std::path::Path;
@@ -27,20 +28,21 @@ pub fn load_with_text(path: &Path) -> Result<(Scenario, String), ScenarioError> 
     Ok((scenario, text))
 }
 
-/// Parses and validates scenario text (the file name is attached by [`load`]).
+/// Parses and validates scenario text (the file name is attached by [`load`]), reporting every problem.
 pub fn parse(text: &str) -> Result<Scenario, ScenarioError> {
-    let scenario: Scenario =
-        toml::from_str(text).map_err(|e| ScenarioError::Parse { path: String::new(), message: e.to_string() })?;
-    validate::scenario(&scenario)?;
-    Ok(scenario)
+    document::read(text, validate::scenario)
+        .map_err(|problems| ScenarioError::Invalid { path: String::new(), problems })
 }
 
-/// Reads and validates a stand-alone NPC file (for NPCs that join a running party).
+/// Reads and validates a stand-alone NPC file (for NPCs that join a running party), reporting every problem.
 pub fn load_npc(path: &Path) -> Result<Participant, ScenarioError> {
     let text = std::fs::read_to_string(path)
         .map_err(|source| ScenarioError::Read { path: path.display().to_string(), source })?;
-    let npc: Participant = toml::from_str(&text)
-        .map_err(|e| ScenarioError::Parse { path: path.display().to_string(), message: e.to_string() })?;
-    validate::npc(&npc, "").map_err(|e| e.in_file(path))?;
-    Ok(npc)
+    let rules = |npc: &Participant| {
+        let mut broken = validate::Broken::default();
+        validate::npc(npc, "", &mut broken);
+        broken
+    };
+    document::read(&text, rules)
+        .map_err(|problems| ScenarioError::Invalid { path: path.display().to_string(), problems })
 }

@@ -1,87 +1,96 @@
-//! Rules a parsed scenario must meet; each failure names its key.
+//! Rules a parsed scenario must meet; each failure names its key, and every failure is reported.
 
-use crate::error::ScenarioError;
 use crate::model::{AgentKind, Participant, Scenario};
 use std::collections::HashSet;
 
-pub(crate) fn scenario(s: &Scenario) -> Result<(), ScenarioError> {
+/// Rules broken so far, as (dotted key, message).
+#[derive(Debug, Default)]
+pub(crate) struct Broken(pub(crate) Vec<(String, String)>);
+
+impl Broken {
+    fn add(&mut self, key: impl Into<String>, message: impl Into<String>) {
+        self.0.push((key.into(), message.into()));
+    }
+}
+
+pub(crate) fn scenario(s: &Scenario) -> Broken {
+    let mut broken = Broken::default();
+    rules(s, &mut broken);
+    broken
+}
+
+fn rules(s: &Scenario, broken: &mut Broken) {
     if s.name.trim().is_empty() {
-        return Err(ScenarioError::invalid("name", "must not be empty"));
+        broken.add("name", "must not be empty");
     }
     if s.facilities.is_empty() {
-        return Err(ScenarioError::invalid("facilities", "list at least one facility"));
+        broken.add("facilities", "list at least one facility");
     }
-    if let Some(i) = s.facilities.iter().position(|f| f.trim().is_empty()) {
-        return Err(ScenarioError::invalid(format!("facilities[{i}]"), "must not be empty"));
+    for (i, _) in s.facilities.iter().enumerate().filter(|(_, f)| f.trim().is_empty()) {
+        broken.add(format!("facilities[{i}]"), "must not be empty");
     }
     if !(1..=24 * 60).contains(&s.step_minutes) {
-        return Err(ScenarioError::invalid("step_minutes", "must be between 1 and 1440"));
+        broken.add("step_minutes", "must be between 1 and 1440");
     }
     if !(1..=10).contains(&s.d2a.width) {
-        return Err(ScenarioError::invalid("d2a.width", "must be between 1 and 10"));
+        broken.add("d2a.width", "must be between 1 and 10");
     }
     if s.d2a.value_update_retries > 5 {
-        return Err(ScenarioError::invalid("d2a.value_update_retries", "must be at most 5"));
+        broken.add("d2a.value_update_retries", "must be at most 5");
     }
     if s.dimensions.is_empty() {
-        return Err(ScenarioError::invalid("dimensions", "list at least one desire dimension"));
+        broken.add("dimensions", "list at least one desire dimension");
     }
     let mut dims = HashSet::new();
     for (i, d) in s.dimensions.iter().enumerate() {
         if d.name.trim().is_empty() {
-            return Err(ScenarioError::invalid(format!("dimensions[{i}].name"), "must not be empty"));
+            broken.add(format!("dimensions[{i}].name"), "must not be empty");
         }
         if !dims.insert(d.name.as_str()) {
-            return Err(ScenarioError::invalid(
-                format!("dimensions[{i}].name"),
-                format!("{:?} is listed twice", d.name),
-            ));
+            broken.add(format!("dimensions[{i}].name"), format!("{:?} is listed twice", d.name));
         }
         if d.description.trim().is_empty() {
-            return Err(ScenarioError::invalid(format!("dimensions[{i}].description"), "must not be empty"));
+            broken.add(format!("dimensions[{i}].description"), "must not be empty");
         }
     }
     if s.participants.is_empty() {
-        return Err(ScenarioError::invalid("participants", "list at least one participant"));
+        broken.add("participants", "list at least one participant");
     }
     let mut names = HashSet::new();
     for (i, p) in s.participants.iter().enumerate() {
         let key = format!("participants[{i}]");
         if !names.insert(p.name.as_str()) {
-            return Err(ScenarioError::invalid(
-                format!("{key}.name"),
-                format!("{:?} is listed twice", p.name.as_str()),
-            ));
+            broken.add(format!("{key}.name"), format!("{:?} is listed twice", p.name.as_str()));
         }
         match p.kind {
-            AgentKind::Npc => npc(p, &key)?,
+            AgentKind::Npc => npc(p, &key, broken),
             AgentKind::D2a => {
                 for dim in p.traits.keys() {
                     if !dims.contains(dim.as_str()) {
-                        return Err(unknown_dimension(&format!("{key}.traits.{dim}"), dim, &dims));
+                        unknown_dimension(broken, format!("{key}.traits.{dim}"), dim, &dims);
                     }
                 }
                 for (dim, v) in &p.initial {
                     if !dims.contains(dim.as_str()) {
-                        return Err(unknown_dimension(&format!("{key}.initial.{dim}"), dim, &dims));
+                        unknown_dimension(broken, format!("{key}.initial.{dim}"), dim, &dims);
                     }
                     if !(0..=10).contains(v) {
-                        return Err(ScenarioError::invalid(format!("{key}.initial.{dim}"), "must be between 0 and 10"));
+                        broken.add(format!("{key}.initial.{dim}"), "must be between 0 and 10");
                     }
                 }
             }
         }
     }
-    Ok(())
 }
 
-fn unknown_dimension(key: &str, dim: &str, dims: &HashSet<&str>) -> ScenarioError {
+fn unknown_dimension(broken: &mut Broken, key: String, dim: &str, dims: &HashSet<&str>) {
     let mut known: Vec<_> = dims.iter().copied().collect();
     known.sort_unstable();
-    ScenarioError::invalid(key, format!("{dim:?} is not a dimension of this scenario (known: {})", known.join(", ")))
+    broken.add(key, format!("{dim:?} is not a dimension of this scenario (known: {})", known.join(", ")));
 }
 
-pub(crate) fn npc(p: &Participant, key: &str) -> Result<(), ScenarioError> {
+/// The rules of an NPC, in a scenario (`key` is its place there) or in its own file (`key` empty).
+pub(crate) fn npc(p: &Participant, key: &str, broken: &mut Broken) {
     let at = |field: &str| {
         if key.is_empty() {
             field.to_owned()
@@ -90,13 +99,12 @@ pub(crate) fn npc(p: &Participant, key: &str) -> Result<(), ScenarioError> {
         }
     };
     if p.kind != AgentKind::Npc {
-        return Err(ScenarioError::invalid(at("kind"), "an NPC file must say kind = \"npc\""));
+        broken.add(at("kind"), "an NPC file must say kind = \"npc\"");
     }
     if p.profile.trim().is_empty() {
-        return Err(ScenarioError::invalid(at("profile"), "an NPC needs a profile"));
+        broken.add(at("profile"), "an NPC needs a profile");
     }
     if !p.traits.is_empty() || !p.initial.is_empty() {
-        return Err(ScenarioError::invalid(at("traits"), "NPCs have no desire values; remove traits and initial"));
+        broken.add(at("traits"), "NPCs have no desire values; remove traits and initial");
     }
-    Ok(())
 }
