@@ -35,14 +35,34 @@ pub async fn shutdown_signal() {
     }
 }
 
+/// Exit code of a participant whose configuration is wrong (bad arguments, an unreadable scenario, a model
+/// that cannot be set up): starting it again cannot help, so `d2a run` fails the run instead of restarting
+/// it. 78 is `EX_CONFIG` of sysexits(3); every other failure exits with 1 and may be restarted.
+pub const EXIT_CONFIG: u8 = 78;
+
 /// The exit code of a binary's `main`: the error, with its causes, goes to the log and to stderr.
 pub fn exit_code<E: std::fmt::Display>(binary: &str, result: Result<(), E>) -> std::process::ExitCode {
+    exit_code_classified(binary, result, |_| false)
+}
+
+/// [`exit_code`], exiting with [`EXIT_CONFIG`] when `is_config` says the error is one no restart can fix.
+pub fn exit_code_classified<E: std::fmt::Display>(
+    binary: &str,
+    result: Result<(), E>,
+    is_config: impl FnOnce(&E) -> bool,
+) -> std::process::ExitCode {
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,
         Err(e) => {
-            tracing::error!("{e:#}");
-            eprintln!("{binary}: {e:#}");
-            std::process::ExitCode::FAILURE
+            let config = is_config(&e);
+            let kind = if config { "configuration error: " } else { "" };
+            tracing::error!("{kind}{e:#}");
+            eprintln!("{binary}: {kind}{e:#}");
+            if config {
+                std::process::ExitCode::from(EXIT_CONFIG)
+            } else {
+                std::process::ExitCode::FAILURE
+            }
         }
     }
 }

@@ -3,6 +3,7 @@
 
 use crate::children::{spawn, Participant};
 use anyhow::Context;
+use bus_schema::process::EXIT_CONFIG;
 use serde::Serialize;
 use std::path::PathBuf;
 use std::process::ExitStatus;
@@ -111,8 +112,17 @@ impl Supervised {
     }
 
     /// Decides, after the child exited with `status`, whether and when it comes back.
+    ///
+    /// A child that exits with [`EXIT_CONFIG`] said its configuration is wrong; the same arguments would fail
+    /// the same way, so whatever the policy it is not restarted and the run fails.
     pub fn exited(&mut self, status: &ExitStatus, options: &RestartOptions) -> Verdict {
         self.process = None;
+        if status.code() == Some(i32::from(EXIT_CONFIG)) {
+            return Verdict::GiveUp(format!(
+                "{} exited with a configuration error (exit code {EXIT_CONFIG}), which no restart can fix",
+                self.label
+            ));
+        }
         let failed = !status.success();
         let restart = match options.policy {
             RestartPolicy::Never => false,
@@ -184,5 +194,43 @@ pub async fn sleep_until(at: Option<Instant>) {
     match at {
         Some(at) => tokio::time::sleep_until(at).await,
         None => std::future::pending().await,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::os::unix::process::ExitStatusExt;
+
+    fn child() -> Supervised {
+        Supervised {
+            label: "Alice".into(),
+            binary: "d2a-agent",
+            args: vec![],
+            log: PathBuf::from("Alice.log"),
+            process: None,
+            restarts: 0,
+            due: None,
+            last_pid: None,
+        }
+    }
+
+    fn exit(code: i32) -> ExitStatus {
+        ExitStatus::from_raw(code << 8)
+    }
+
+    #[test]
+    fn a_configuration_error_is_never_restarted() {
+        for policy in [RestartPolicy::Never, RestartPolicy::OnFailure, RestartPolicy::Always] {
+            let options = RestartOptions { policy, ..RestartOptions::default() };
+            let verdict = child().exited(&exit(i32::from(EXIT_CONFIG)), &options);
+            assert!(matches!(&verdict, Verdict::GiveUp(why) if why.contains("configuration error")), "{verdict:?}");
+        }
+    }
+
+    #[test]
+    fn an_ordinary_failure_is_restarted() {
+        let verdict = child().exited(&exit(1), &RestartOptions::default());
+        assert_eq!(verdict, Verdict::Restart(Duration::from_millis(500)));
     }
 }

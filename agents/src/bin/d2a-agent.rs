@@ -58,7 +58,20 @@ enum Description {
 #[tokio::main(flavor = "multi_thread")]
 async fn main() -> ExitCode {
     bus_schema::process::init_tracing();
-    bus_schema::process::exit_code("d2a-agent", run(Cli::parse()).await)
+    let cli = match Cli::try_parse() {
+        Ok(cli) => cli,
+        Err(e) if e.use_stderr() => {
+            let _ = e.print(); // bad arguments: a restart with the same ones cannot help
+            return ExitCode::from(bus_schema::process::EXIT_CONFIG);
+        }
+        Err(e) => e.exit(), // --help, --version
+    };
+    bus_schema::process::exit_code_classified("d2a-agent", run(cli).await, is_config_error)
+}
+
+/// Errors no restart can fix: the scenario does not load or the model cannot be set up.
+fn is_config_error(e: &anyhow::Error) -> bool {
+    e.is::<scenario::ScenarioError>() || e.is::<llm::LlmError>()
 }
 
 async fn run(cli: Cli) -> anyhow::Result<()> {
