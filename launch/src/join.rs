@@ -2,14 +2,41 @@
 //! so it announces its departure before it exits.
 
 use crate::children::{bin_dir, terminate};
-use anyhow::Context;
+use crate::locate::Target;
+use anyhow::{bail, Context};
 use std::future::Future;
+use std::time::Duration;
 use tokio::process::Command;
 
-/// Runs `d2a-agent` with `args` until it exits; on `shutdown`, asks it to leave and waits for it.
-pub async fn join(args: Vec<String>, shutdown: impl Future<Output = ()>) -> anyhow::Result<()> {
+/// Runs `d2a-agent` with `args` (plus the run and router of `target`) until it exits; on `shutdown`, asks it
+/// to leave and waits for it.
+///
+/// Before starting it, makes sure the run can be joined: its router and GM answer within `wait`, and the run
+/// is not finished (a finished run's directory says so without asking the bus).
+pub async fn join(
+    target: Target,
+    wait: Duration,
+    mut args: Vec<String>,
+    shutdown: impl Future<Output = ()>,
+) -> anyhow::Result<()> {
     let path = bin_dir()?.join("d2a-agent");
     anyhow::ensure!(path.exists(), "{} not found; build the workspace first (cargo build)", path.display());
+    let run = target.run.clone().context("name the run to join: --run ID or --run-dir DIR")?;
+    if target.meta.as_ref().is_some_and(|m| m.finished()) {
+        bail!("run {run} is finished (its meta.json says so); there is no party to join");
+    }
+    let session = crate::locate::connect(&target.endpoint, wait, "join").await?;
+    let status = crate::locate::gm_status(&session, &run, &target.endpoint, wait, "join").await;
+    let _ = session.close().await;
+    let status = status?;
+    if status.finished || status.step >= status.total_steps {
+        bail!(
+            "run {run} is {}; there is no step left to join",
+            if status.finished { "finished".to_owned() } else { format!("in its last step ({})", status.step) }
+        );
+    }
+    eprintln!("join: run {run} is at step {} of {}; entering from the next step", status.step, status.total_steps);
+    args.extend(["--run".to_owned(), run.to_string(), "--connect".to_owned(), target.endpoint.clone()]);
     let mut child = Command::new(&path)
         .args(&args)
         .kill_on_drop(true)

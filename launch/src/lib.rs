@@ -4,6 +4,8 @@
 pub mod children;
 pub mod experiment;
 pub mod join;
+pub mod locate;
+pub mod preflight;
 pub mod progress;
 pub mod run;
 pub mod supervise;

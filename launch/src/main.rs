@@ -2,6 +2,7 @@
 
 use bus_schema::RunId;
 use clap::{Parser, Subcommand};
+use launch::preflight::{ModelServer, ServerApi};
 use launch::DEFAULT_ENDPOINT;
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -33,12 +34,18 @@ enum Command {
     },
     /// Print every message of a live run as JSON lines.
     Tap {
-        /// Router endpoint.
-        #[arg(long, default_value = DEFAULT_ENDPOINT)]
-        connect: String,
+        /// Router endpoint (default: the run directory's, else tcp/127.0.0.1:7447).
+        #[arg(long)]
+        connect: Option<String>,
         /// Only this run.
         #[arg(long)]
         run: Option<RunId>,
+        /// The run's directory (as `d2a run` printed it): its run id and router come from its meta.json.
+        #[arg(long)]
+        run_dir: Option<PathBuf>,
+        /// Seconds to wait for the router and the run's GM before giving up.
+        #[arg(long, default_value_t = 60)]
+        wait_secs: u64,
         /// Key expression below the run (`event`, `state/*`, `act/Alice`), or a full one (`d2a/**`).
         keyexpr: Option<String>,
         /// Exit once the GM announces the end of the run.
@@ -50,11 +57,17 @@ enum Command {
         /// The NPC file: name, kind = "npc", goal, profile, backstory.
         npc: PathBuf,
         /// The run to join (as `d2a run` printed it).
+        #[arg(long, required_unless_present = "run_dir")]
+        run: Option<RunId>,
+        /// The run's directory: its run id and router come from its meta.json.
         #[arg(long)]
-        run: RunId,
-        /// Router endpoint of the run.
-        #[arg(long, default_value = DEFAULT_ENDPOINT)]
-        connect: String,
+        run_dir: Option<PathBuf>,
+        /// Router endpoint of the run (default: the run directory's, else tcp/127.0.0.1:7447).
+        #[arg(long)]
+        connect: Option<String>,
+        /// Seconds to wait for the router and the run's GM before giving up.
+        #[arg(long, default_value_t = 60)]
+        wait_secs: u64,
         /// Directory for the NPC's snapshot journal, so a restarted `d2a join` resumes.
         #[arg(long)]
         state_dir: Option<PathBuf>,
@@ -93,12 +106,18 @@ struct RunArgs {
     /// Directory of run outputs.
     #[arg(long, default_value = "runs")]
     out: PathBuf,
-    /// Where the run's router listens.
-    #[arg(long, default_value = DEFAULT_ENDPOINT)]
-    listen: String,
+    /// Where the run's router listens (default tcp/127.0.0.1:7447, or a free port when that is taken).
+    #[arg(long, conflicts_with = "connect")]
+    listen: Option<String>,
     /// Join this router instead of opening one.
     #[arg(long)]
     connect: Option<String>,
+    /// Seconds to wait for the router at --connect before giving up.
+    #[arg(long, default_value_t = 60)]
+    wait_secs: u64,
+    /// Seconds between the lines that say who is still thinking, when the output is not a terminal.
+    #[arg(long, default_value_t = 30)]
+    heartbeat_secs: u64,
     /// When a child process that exits is started again.
     #[arg(long, value_enum, default_value = "on-failure")]
     restart: launch::supervise::RestartPolicy,
@@ -154,6 +173,16 @@ struct LlmOpts {
 }
 
 impl LlmOpts {
+    /// The server every participant will call, to check before any starts (none for embedded or replay).
+    fn server(&self) -> Option<ModelServer> {
+        let (api, default) = match self.llm.as_str() {
+            "openai" => (ServerApi::OpenAi, launch::preflight::DEFAULT_OPENAI_URL),
+            "ollama" => (ServerApi::Ollama, launch::preflight::DEFAULT_OLLAMA_URL),
+            _ => return None,
+        };
+        (!self.replay).then(|| ModelServer { api, base_url: self.base_url.clone().unwrap_or_else(|| default.into()) })
+    }
+
     fn args(&self, default_cache: PathBuf) -> Vec<String> {
         let mut args = vec!["--llm".to_owned(), self.llm.clone()];
         let mut opt = |flag: &str, value: Option<String>| {
@@ -197,8 +226,11 @@ impl RunArgs {
     fn options(self) -> launch::run::RunOptions {
         launch::run::RunOptions {
             llm_args: self.llm.args(self.out.join("cache")),
+            model_server: self.llm.server(),
             agent_args: self.agent_args(),
             show_progress: true,
+            heartbeat: std::time::Duration::from_secs(self.heartbeat_secs.max(1)),
+            wait: std::time::Duration::from_secs(self.wait_secs),
             restart: launch::supervise::RestartOptions {
                 policy: self.restart,
                 max_restarts: self.max_restarts,
@@ -231,17 +263,29 @@ async fn main() -> ExitCode {
                 _ = shutdown => Err(anyhow::anyhow!("interrupted")),
             }
         }
-        Command::Tap { connect, run, keyexpr, until_finished } => {
-            launch::tap::tap(launch::tap::TapOptions { connect, run, keyexpr, until_finished }, shutdown).await
-        }
-        Command::Join { npc, run, connect, state_dir, llm } => {
-            let mut args = vec!["--join".to_owned(), npc.display().to_string(), "--run".into(), run.to_string()];
-            args.extend(["--connect".to_owned(), connect]);
-            if let Some(dir) = state_dir {
-                args.extend(["--state-dir".to_owned(), dir.display().to_string()]);
+        Command::Tap { connect, run, run_dir, wait_secs, keyexpr, until_finished } => {
+            match launch::locate::Target::resolve(run_dir.as_deref(), run, connect) {
+                Ok(target) => {
+                    let wait = std::time::Duration::from_secs(wait_secs);
+                    let options = launch::tap::TapOptions { target, keyexpr, until_finished, wait };
+                    launch::tap::tap(options, shutdown).await
+                }
+                Err(e) => Err(e.into()),
             }
-            args.extend(llm.args(PathBuf::from("runs/cache")));
-            launch::join::join(args, shutdown).await
+        }
+        Command::Join { npc, run, run_dir, connect, wait_secs, state_dir, llm } => {
+            match launch::locate::Target::resolve(run_dir.as_deref(), run, connect) {
+                Ok(target) => {
+                    let mut args = vec!["--join".to_owned(), npc.display().to_string()];
+                    if let Some(dir) = state_dir {
+                        args.extend(["--state-dir".to_owned(), dir.display().to_string()]);
+                    }
+                    args.extend(llm.args(PathBuf::from("runs/cache")));
+                    let wait = std::time::Duration::from_secs(wait_secs);
+                    launch::join::join(target, wait, args, shutdown).await
+                }
+                Err(e) => Err(e.into()),
+            }
         }
         Command::Validate { file } => launch::validate(&file).map(|summary| println!("{summary}")).map_err(Into::into),
         Command::Router { listen, connect } => launch::router(listen, connect, shutdown).await,
@@ -250,7 +294,9 @@ async fn main() -> ExitCode {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
             eprintln!("d2a: {e:#}");
-            ExitCode::FAILURE
+            // At once: a zenoh session still trying to reach a router that is not there holds a runtime
+            // thread, and shutting the runtime down would wait for it.
+            std::process::exit(1);
         }
     }
 }

@@ -6,13 +6,14 @@
 //! their snapshots.
 
 use crate::children::{tail, terminate};
-use crate::progress::Progress;
+use crate::preflight::ModelServer;
+use crate::progress::{Output, Progress};
 use crate::supervise::{next_restart, sleep_until, wait_any, RestartOptions, RestartRecord, Supervised, Verdict};
 use anyhow::{bail, Context};
 use bus_schema::{RunId, RunKeys};
 use serde_json::json;
 use std::future::Future;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::time::{Duration, SystemTime, UNIX_EPOCH};
 
 /// Everything `d2a run` was asked for.
@@ -28,16 +29,24 @@ pub struct RunOptions {
     pub run_id: Option<RunId>,
     /// Directory of run outputs.
     pub out: PathBuf,
-    /// Where our router listens (when not joining one).
-    pub listen: String,
+    /// Where our router listens (when not joining one). None: the default endpoint, or a free port when
+    /// another process holds it.
+    pub listen: Option<String>,
     /// An existing router to join instead of opening one.
     pub connect: Option<String>,
+    /// How long to wait for the router at `connect` before giving up.
+    pub wait: Duration,
+    /// The model server the participants will call, checked before any of them starts (None: embedded, or
+    /// `--replay`, which calls no model).
+    pub model_server: Option<ModelServer>,
     /// Model options passed through to the GM and every agent (`--llm ...`, `--model ...`).
     pub llm_args: Vec<String>,
     /// Options passed to every agent only (ablations: `--width`, `--description`, `--initial`).
     pub agent_args: Vec<String>,
     /// Draw the progress display (off for experiments' inner runs).
     pub show_progress: bool,
+    /// How often a run without a terminal says who is still thinking.
+    pub heartbeat: Duration,
     /// How children that exit are restarted.
     pub restart: RestartOptions,
     /// Milliseconds the GM waits for a participant that went away before marking it absent for the step.
@@ -46,6 +55,36 @@ pub struct RunOptions {
 
 fn now_secs() -> u64 {
     SystemTime::now().duration_since(UNIX_EPOCH).map(|d| d.as_secs()).unwrap_or(0)
+}
+
+/// How long the model server may take to answer the check before the run starts.
+const PREFLIGHT_TIMEOUT: Duration = Duration::from_secs(4);
+
+/// Removes a run directory this run created, unless disarmed: a run that fails before it starts leaves
+/// nothing behind (a directory that existed before, a run being resumed, is never removed).
+struct NewRunDir {
+    path: Option<PathBuf>,
+}
+
+impl NewRunDir {
+    fn create(path: &Path) -> anyhow::Result<Self> {
+        let existed = path.exists();
+        std::fs::create_dir_all(path.join("logs")).with_context(|| format!("creating {}", path.display()))?;
+        Ok(Self { path: (!existed).then(|| path.to_owned()) })
+    }
+
+    /// The run has started: its directory holds logs worth keeping.
+    fn keep(&mut self) {
+        self.path = None;
+    }
+}
+
+impl Drop for NewRunDir {
+    fn drop(&mut self) {
+        if let Some(path) = &self.path {
+            let _ = std::fs::remove_dir_all(path);
+        }
+    }
 }
 
 /// Runs the party to the end and returns the trace's path.
@@ -58,27 +97,28 @@ pub async fn run_party(options: RunOptions, shutdown: impl Future<Output = ()>) 
         None => RunId::new(format!("{}-{}", scenario.name, &uuid::Uuid::new_v4().simple().to_string()[..8]))
             .context("the scenario name makes no valid run id; pass --run-id")?,
     };
-    let run_dir = options.out.join(run.as_str());
-    let logs = run_dir.join("logs");
-    std::fs::create_dir_all(&logs).with_context(|| format!("creating {}", logs.display()))?;
     let scenario_path =
         options.scenario.canonicalize().with_context(|| format!("resolving {}", options.scenario.display()))?;
+    if let Some(server) = &options.model_server {
+        server
+            .check(PREFLIGHT_TIMEOUT)
+            .await
+            .context("the model server does not answer; no participant was started")?;
+    }
 
     let (session, endpoint) = match &options.connect {
-        Some(e) => (bus_schema::open_client(std::slice::from_ref(e)).await?, e.clone()),
-        None => {
-            let session = bus_schema::open_router(std::slice::from_ref(&options.listen), &[])
-                .await
-                .with_context(|| format!("opening the router at {}", options.listen))?;
-            (session, options.listen.replace("0.0.0.0", "127.0.0.1"))
-        }
+        Some(e) => (crate::locate::connect(e, options.wait, "d2a run").await?, e.clone()),
+        None => open_router(options.listen.as_deref()).await?,
     };
+    let run_dir = options.out.join(run.as_str());
+    let logs = run_dir.join("logs");
+    let mut new_run_dir = NewRunDir::create(&run_dir)?;
     eprintln!(
         "run {run}: router {} {endpoint}; seed {seed}; {} steps",
         if options.connect.is_some() { "joined at" } else { "listening at" },
         options.steps
     );
-    eprintln!("tap it live: d2a tap --connect {endpoint} --run {run}");
+    eprintln!("tap it live: d2a tap --run-dir {}   (or: --connect {endpoint} --run {run})", run_dir.display());
 
     let keys = RunKeys::new(run.clone());
     let tap = session.declare_subscriber(keys.all()).await.map_err(|e| anyhow::anyhow!("zenoh: {e}"))?;
@@ -114,6 +154,7 @@ pub async fn run_party(options: RunOptions, shutdown: impl Future<Output = ()>) 
         extra.extend(options.agent_args.iter().cloned());
         children.push(Supervised::start(&label, "d2a-agent", common(extra), logs.join(format!("{label}.log")))?);
     }
+    new_run_dir.keep();
     let started = now_secs();
     let mut restarts: Vec<RestartRecord> = Vec::new();
     let meta = |status: &str, children: &[Supervised], restarts: &[RestartRecord]| {
@@ -138,12 +179,14 @@ pub async fn run_party(options: RunOptions, shutdown: impl Future<Output = ()>) 
     };
     write_meta(meta("running", &children, &restarts))?;
 
-    let mut progress = Progress::new(options.steps, options.show_progress);
+    let mut progress = Progress::new(options.steps, Output::detect(options.show_progress));
+    let mut heartbeat = tokio::time::interval_at(tokio::time::Instant::now() + options.heartbeat, options.heartbeat);
     tokio::pin!(shutdown);
     let outcome: anyhow::Result<()> = loop {
         let due = next_restart(&children);
         tokio::select! {
             _ = &mut shutdown => break Err(anyhow::anyhow!("interrupted")),
+            _ = heartbeat.tick() => progress.heartbeat(),
             sample = tap.recv_async() => {
                 if let Ok(sample) = sample { progress.observe(&sample); }
             }
@@ -217,4 +260,72 @@ pub async fn run_party(options: RunOptions, shutdown: impl Future<Output = ()>) 
             Err(e.context(format!("run {run} failed; logs in {}", logs.display())))
         }
     }
+}
+
+/// Why the run's own router could not be opened.
+#[derive(Debug, thiserror::Error)]
+pub enum ListenError {
+    /// The endpoint asked for with `--listen` is held by another process.
+    #[error("--listen {endpoint}: the address is already in use (another run or router?); choose another port")]
+    Taken {
+        /// The endpoint.
+        endpoint: String,
+    },
+    /// zenoh could not listen there.
+    #[error("--listen {endpoint}: {source}")]
+    Open {
+        /// The endpoint.
+        endpoint: String,
+        /// zenoh's complaint.
+        source: bus_schema::BusError,
+    },
+}
+
+/// The socket address of a `tcp/HOST:PORT` endpoint.
+fn tcp_address(endpoint: &str) -> Option<std::net::SocketAddr> {
+    endpoint.strip_prefix("tcp/")?.parse().ok()
+}
+
+/// Whether another process listens at `endpoint` (only TCP endpoints can be told).
+fn taken(endpoint: &str) -> bool {
+    tcp_address(endpoint).is_some_and(
+        |addr| matches!(std::net::TcpListener::bind(addr), Err(e) if e.kind() == std::io::ErrorKind::AddrInUse),
+    )
+}
+
+/// Opens the run's router: at `listen` (an error naming `--listen` if that is taken), or at the default
+/// endpoint, moving to a free port (and saying so) when another run holds the default one.
+async fn open_router(listen: Option<&str>) -> anyhow::Result<(zenoh::Session, String)> {
+    let open = |endpoint: String| async move {
+        bus_schema::open_router(std::slice::from_ref(&endpoint), &[])
+            .await
+            .map(|session| (session, endpoint.replace("0.0.0.0", "127.0.0.1")))
+            .map_err(|source| ListenError::Open { endpoint, source })
+    };
+    if let Some(endpoint) = listen {
+        if taken(endpoint) {
+            return Err(ListenError::Taken { endpoint: endpoint.to_owned() }.into());
+        }
+        return Ok(open(endpoint.to_owned()).await?);
+    }
+    let default = crate::DEFAULT_ENDPOINT;
+    if !taken(default) {
+        return Ok(open(default.to_owned()).await?);
+    }
+    // Another process may take the free port between our probe and zenoh's bind: try a few.
+    let mut last = None;
+    for _ in 0..3 {
+        let port = std::net::TcpListener::bind("127.0.0.1:0")
+            .and_then(|l| l.local_addr())
+            .context("finding a free port for the router")?
+            .port();
+        match open(format!("tcp/127.0.0.1:{port}")).await {
+            Ok((session, endpoint)) => {
+                eprintln!("{default} is taken (another run?); the router listens at {endpoint} instead (choose with --listen)");
+                return Ok((session, endpoint));
+            }
+            Err(e) => last = Some(e),
+        }
+    }
+    Err(last.expect("tried at least once").into())
 }

@@ -1,5 +1,6 @@
 //! `d2a tap`: every sample of a run (or of all runs) as one JSON line, for jq and live monitoring.
 
+use crate::locate::Target;
 use bus_schema::{decode_to_json, RunId, StepEvents, WireMessage};
 use serde_json::json;
 use std::future::Future;
@@ -9,10 +10,10 @@ use std::time::Duration;
 /// What to tap.
 #[derive(Debug, Clone)]
 pub struct TapOptions {
-    /// Router endpoint.
-    pub connect: String,
-    /// Only this run (else every run).
-    pub run: Option<RunId>,
+    /// The router, and the run (else every run).
+    pub target: Target,
+    /// How long to wait for the router, and for the run's GM, before giving up.
+    pub wait: Duration,
     /// Key expression below the run (e.g. `event`, `state/*`), or a full one starting with `d2a/`.
     pub keyexpr: Option<String>,
     /// Stop after the GM announces the end of the run.
@@ -28,16 +29,29 @@ pub fn tap_key(run: Option<&RunId>, keyexpr: Option<&str>) -> String {
 }
 
 /// Prints samples to stdout until `shutdown` (or the end of the run with `until_finished`).
+///
+/// With a run it first makes sure the run's GM answers (a wrong run id or a finished run is said at once,
+/// not waited on forever); a run directory whose run finished needs no bus at all.
 pub async fn tap(options: TapOptions, shutdown: impl Future<Output = ()>) -> anyhow::Result<()> {
-    let key = tap_key(options.run.as_ref(), options.keyexpr.as_deref());
-    let session = bus_schema::open_client(std::slice::from_ref(&options.connect)).await?;
-    // A client may return from open before it reaches the router; subscribe once it has.
-    while session.info().routers_zid().await.next().is_none() {
-        tokio::time::sleep(Duration::from_millis(50)).await;
+    let TapOptions { target, wait, .. } = &options;
+    if let Some(meta) = target.meta.as_ref().filter(|m| m.finished()) {
+        eprintln!("tap: run {} is finished; nothing more will be published (its meta.json says so)", meta.run);
+        return Ok(());
     }
+    let key = tap_key(target.run.as_ref(), options.keyexpr.as_deref());
+    let session = crate::locate::connect(&target.endpoint, *wait, "tap").await?;
     let subscriber =
         session.declare_subscriber(&key).await.map_err(|e| anyhow::anyhow!("subscribing to {key}: {e}"))?;
-    eprintln!("tap: subscribed to {key} at {}", options.connect);
+    eprintln!("tap: subscribed to {key} at {}", target.endpoint);
+    if let Some(run) = &target.run {
+        let status = crate::locate::gm_status(&session, run, &target.endpoint, *wait, "tap").await?;
+        if status.finished && options.until_finished {
+            eprintln!("tap: run {run} is finished (its GM says so)");
+            let _ = session.close().await;
+            return Ok(());
+        }
+        eprintln!("tap: run {run} is at step {} of {}", status.step, status.total_steps);
+    }
     let stdout = std::io::stdout();
     tokio::pin!(shutdown);
     loop {
