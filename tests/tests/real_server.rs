@@ -1,17 +1,21 @@
 //! A one-step party through a real OpenAI-compatible server: llama-cpp-python's server on 127.0.0.1
 //! serving the same SmolLM2 GGUF the embedded backend uses. CI installs the server (`.ci/run`).
+//!
+//! The test is ignored by default, so that where the server is not installed cargo reports it as ignored
+//! rather than as passed; `.ci/run` installs the server and then runs it with `--ignored`. When run, a
+//! missing server is a failure, not a skip.
 
 use serde_json::Value;
 use test_support::llama_server::{available, model_dir, LlamaServer};
 use test_support::procs::{d2a, free_endpoint};
 
 #[test]
+#[ignore = "needs python3 -m llama_cpp.server (pip install 'llama-cpp-python[server]'); run with --ignored"]
 fn a_one_step_party_through_llama_cpp_server() {
-    if !available() {
-        assert!(std::env::var_os("CI").is_none(), "CI must install llama-cpp-python[server] (see .ci/run)");
-        eprintln!("SKIPPED: python3 -m llama_cpp.server is not installed (pip install 'llama-cpp-python[server]')");
-        return;
-    }
+    assert!(
+        available(),
+        "python3 -m llama_cpp.server is not installed (pip install 'llama-cpp-python[server]'; .ci/run does)"
+    );
     // The shipped GGUF, fetched by the embedded backend's setup.
     let prepared = llm::embedded::setup::ensure_model(&model_dir()).expect("model setup");
     let shipped = prepared.with_file_name(llm::embedded::setup::SHIPPED);
