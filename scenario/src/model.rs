@@ -329,10 +329,19 @@ impl Scenario {
     pub fn override_kinds(&mut self, overrides: &[KindOverride]) -> Result<(), crate::ScenarioError> {
         for o in overrides {
             let p = self.participants.iter_mut().find(|p| p.name.as_str() == o.name).ok_or_else(|| {
-                crate::ScenarioError::invalid(
-                    "--agent",
-                    format!("{}={}: the scenario has no participant {:?}", o.name, o.kind.as_str(), o.name),
-                )
+                crate::ScenarioError::Invalid {
+                    path: String::new(),
+                    problems: vec![crate::Problem {
+                        line: None,
+                        key: "--agent".into(),
+                        message: format!(
+                            "{}={}: the scenario has no participant {:?}",
+                            o.name,
+                            o.kind.as_str(),
+                            o.name
+                        ),
+                    }],
+                }
             })?;
             p.kind = o.kind;
         }
