@@ -38,6 +38,11 @@ pub struct Snapshot {
     pub mind: MindState,
 }
 
+impl journal::Record for Snapshot {
+    // Unchanged since the unversioned journal layout, whose frames read as format 1.
+    const FORMAT: u16 = 1;
+}
+
 /// One participant's journal of snapshots.
 pub struct SnapshotFile {
     journal: Journal<Snapshot>,

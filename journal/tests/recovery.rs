@@ -1,7 +1,8 @@
-//! Crash recovery of a journal file: torn tails and corrupt records are cut off, intact ones kept, and the
-//! journal is appendable again afterwards.
+//! Crash recovery of a journal file: torn tails are cut off, intact records kept, and the journal is
+//! appendable again afterwards; damage in the middle and records of another format are refused with the
+//! file untouched.
 
-use journal::Journal;
+use journal::{Journal, JournalError, Record};
 use proptest::prelude::*;
 use serde::{Deserialize, Serialize};
 use std::io::Write;
@@ -10,6 +11,21 @@ use std::io::Write;
 struct Step {
     step: u32,
     text: String,
+}
+
+impl Record for Step {
+    const FORMAT: u16 = 1;
+}
+
+/// The same shape under another format version: what a later build would have written.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+struct StepV9 {
+    step: u32,
+    text: String,
+}
+
+impl Record for StepV9 {
+    const FORMAT: u16 = 9;
 }
 
 fn step(n: u32) -> Step {
@@ -55,18 +71,53 @@ fn a_journal_open_elsewhere_is_refused_until_it_is_closed() {
 }
 
 #[test]
-fn a_flipped_byte_cuts_that_record_and_everything_after() {
+fn a_flipped_byte_in_the_middle_is_refused_and_the_file_left_untouched() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("j");
+    write(&path, 3);
+    let mut bytes = std::fs::read(&path).unwrap();
+    let second = bytes.len() / 3 + 16; // inside the second record's payload
+    bytes[second] ^= 0x40;
+    std::fs::write(&path, &bytes).unwrap();
+    let err = Journal::<Step>::open(&path).err().expect("damage followed by intact records is refused");
+    assert!(matches!(err, JournalError::Corrupt { .. }), "{err}");
+    assert!(err.to_string().contains("checksum mismatch"), "{err}");
+    assert_eq!(std::fs::read(&path).unwrap(), bytes, "nothing was cut");
+}
+
+#[test]
+fn a_flipped_byte_in_the_last_record_is_a_torn_tail_and_cut() {
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("j");
     let len = write(&path, 3);
     let mut bytes = std::fs::read(&path).unwrap();
-    let second = bytes.len() / 3 + 14; // inside the second record's payload
-    bytes[second] ^= 0x40;
+    let last = bytes.len() - 2;
+    bytes[last] ^= 0x40;
     std::fs::write(&path, &bytes).unwrap();
     let (_, records, recovery) = Journal::<Step>::open(&path).unwrap();
-    assert_eq!(records, vec![step(0)]);
+    assert_eq!(records, vec![step(0), step(1)]);
     assert!(recovery.reason.as_deref().unwrap().contains("checksum"), "{recovery:?}");
     assert_eq!(std::fs::metadata(&path).unwrap().len(), len - recovery.cut_bytes);
+}
+
+#[test]
+fn a_record_of_an_unknown_format_version_is_refused_and_the_file_left_untouched() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("j");
+    write(&path, 2);
+    // A record a later build wrote (format 9), then one of ours after it: the file as an upgrade leaves it.
+    let other = dir.path().join("later");
+    let (mut later, _, _) = Journal::<StepV9>::open(&other).unwrap();
+    later.append(&StepV9 { step: 2, text: "new".into() }).unwrap();
+    drop(later);
+    let mut bytes = std::fs::read(&path).unwrap();
+    bytes.extend(std::fs::read(&other).unwrap());
+    std::fs::write(&path, &bytes).unwrap();
+    let err = Journal::<Step>::open(&path).err().expect("a record of another format is refused");
+    assert!(matches!(err, JournalError::Format { found: 9, expected: 1, .. }), "{err}");
+    assert_eq!(std::fs::read(&path).unwrap(), bytes, "the journal is byte-identical");
+    let first = journal::read_first::<Step>(&path).unwrap();
+    assert_eq!(first, Some(step(0)), "a read-only look at the first record works");
 }
 
 proptest! {
