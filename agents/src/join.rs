@@ -3,7 +3,7 @@
 
 use crate::error::AgentError;
 use bus_schema::process::new_instance_id;
-use bus_schema::{decode, encode, open_client, JoinReply, JoinRequest, NpcProfile, RunId, RunKeys};
+use bus_schema::{encode, open_client, query_gm, JoinReply, JoinRequest, NpcProfile, RunId, RunKeys};
 use scenario::{AgentKind, Participant, Scenario};
 use std::time::Duration;
 
@@ -50,16 +50,7 @@ pub async fn enter(connect: &[String], run: &RunId, npc: &Participant) -> Result
     Ok(Admission { scenario, seed: reply.seed, first_step: reply.first_step })
 }
 
+/// Only a reply of the live GM counts: a stale process answering `gm/join` cannot admit or refuse anyone.
 async fn ask(session: &zenoh::Session, keys: &RunKeys, request: &JoinRequest) -> Option<JoinReply> {
-    let replies = session.get(keys.gm_join()).payload(encode(request)).timeout(Duration::from_secs(3)).await.ok()?;
-    while let Ok(reply) = replies.recv_async().await {
-        match reply.result() {
-            Ok(sample) => match decode::<JoinReply>(&sample.payload().to_bytes()) {
-                Ok(r) => return Some(r),
-                Err(e) => tracing::warn!(error = %e, "unreadable join reply"),
-            },
-            Err(e) => tracing::warn!(error = ?e, "join query failed"),
-        }
-    }
-    None
+    query_gm::<JoinReply>(session, keys, &keys.gm_join(), Some(encode(request))).await
 }

@@ -11,8 +11,8 @@ use crate::snapshot::{Snapshot, SnapshotFile};
 use crate::Mind;
 use bus_schema::process::new_instance_id;
 use bus_schema::{
-    decode, decode_sample, open_client, publish, Action, ActionId, AgentState, BusError, Departure, HistoryReply,
-    ParticipantName, Role, RunId, RunKeys, StepEvents, Turn,
+    decode_sample, open_client, publish, query_gm, Action, ActionId, AgentState, BusError, Departure, HistoryReply,
+    ParticipantName, Role, RunId, RunKeys, StatusReply, StepEvents, Turn,
 };
 use llm::LlmClient;
 use scenario::{AgentKind, Participant, Scenario};
@@ -129,6 +129,13 @@ pub async fn run(config: AgentConfig, llm: LlmClient, shutdown: impl Future<Outp
                         continue;
                     }
                 }
+                // A turn counts only when the live GM says its run is at that step: a turn from the future
+                // (a stale or buggy process) would otherwise be answered and make the real ones look stale.
+                if !gm_is_at(&session, &keys, &turn).await {
+                    tracing::warn!(step = turn.step, closing = turn.closing,
+                                   "ignoring a turn the live GM has not issued (it re-sends the real one)");
+                    continue;
+                }
                 let known = answered.as_ref().map_or(0, |a| a.id.step);
                 if turn.step > known + 1 {
                     catch_up(&session, &keys, &name, &mut mind, known, turn.step).await;
@@ -143,10 +150,14 @@ pub async fn run(config: AgentConfig, llm: LlmClient, shutdown: impl Future<Outp
                         break Ok(());
                     }
                 };
+                let mut text = decision.text;
+                if bus_schema::limits::truncate_chars(&mut text, bus_schema::limits::MAX_ACTION_CHARS) {
+                    tracing::warn!(step = turn.step, limit = bus_schema::limits::MAX_ACTION_CHARS, "action truncated to the limit");
+                }
                 let action = Action {
                     id: ActionId { run: config.run.clone(), agent: name.clone(), step: turn.step },
                     instance: instance.clone(),
-                    text: decision.text,
+                    text,
                     settled: decision.settled,
                     acted_on: decision.acted_on,
                     usage: llm::usage_delta(&before, &llm.usage()),
@@ -164,7 +175,12 @@ pub async fn run(config: AgentConfig, llm: LlmClient, shutdown: impl Future<Outp
             sample = events.recv_async() => {
                 let sample = sample.map_err(zerr)?;
                 match decode_sample::<StepEvents>(&sample) {
-                    Ok(ev) if ev.finished => { tracing::info!("the run is finished"); break Ok(()); }
+                    // Only the live GM ends the run: a stray "finished" would make every agent leave early.
+                    Ok(ev) if ev.finished => match query_gm::<StatusReply>(&session, &keys, &keys.gm_status(), None).await {
+                        Some(status) if status.finished => { tracing::info!("the run is finished"); break Ok(()); }
+                        Some(_) => tracing::warn!("ignoring an end of run the live GM does not confirm"),
+                        None => tracing::warn!("ignoring an end of run: no live GM confirms it"),
+                    },
                     Ok(_) => {}
                     Err(e) => tracing::warn!(error = %e, "ignoring an unreadable event"),
                 }
@@ -175,27 +191,31 @@ pub async fn run(config: AgentConfig, llm: LlmClient, shutdown: impl Future<Outp
     outcome
 }
 
-/// Asks the GM for this participant's history, a few times (the GM may itself be restarting).
+/// Whether the live GM's run is at `turn`'s step (for the closing turn: past its last step), so the turn is
+/// one the GM issued and still waits on.
+async fn gm_is_at(session: &Session, keys: &RunKeys, turn: &Turn) -> bool {
+    let Some(status) = query_gm::<StatusReply>(session, keys, &keys.gm_status(), None).await else { return false };
+    if status.finished || status.total_steps != turn.total_steps {
+        return false;
+    }
+    if turn.closing {
+        turn.step == status.total_steps.saturating_add(1) && status.step == status.total_steps
+    } else {
+        status.step == turn.step
+    }
+}
+
+/// Asks the GM for this participant's history, a few times (the GM may itself be restarting). Only a reply
+/// of the live GM counts.
 pub async fn fetch_history(session: &Session, keys: &RunKeys, name: &ParticipantName) -> Option<HistoryReply> {
     for attempt in 1..=5u32 {
-        let replies = match session.get(keys.gm_history(name)).timeout(Duration::from_secs(3)).await {
-            Ok(r) => r,
-            Err(e) => {
-                tracing::warn!(error = %e, "cannot ask the GM for history");
-                return None;
-            }
-        };
-        while let Ok(reply) = replies.recv_async().await {
-            match reply.result() {
-                Ok(sample) => match decode::<HistoryReply>(&sample.payload().to_bytes()) {
-                    Ok(h) if &h.agent == name => return Some(h),
-                    Ok(_) => tracing::warn!("the GM answered with another participant's history"),
-                    Err(e) => tracing::warn!(error = %e, "unreadable history reply"),
-                },
-                Err(e) => tracing::warn!(error = ?e, "history query failed"),
-            }
+        match query_gm::<HistoryReply>(session, keys, &keys.gm_history(name), None).await {
+            Some(h) if &h.agent == name => return Some(h),
+            Some(_) => tracing::warn!("the GM answered with another participant's history"),
+            None => {}
         }
         tracing::info!(attempt, "no history from the GM yet");
+        tokio::time::sleep(Duration::from_millis(500)).await;
     }
     None
 }

@@ -109,3 +109,97 @@ pub fn decode_sample<T: WireMessage>(sample: &Sample) -> Result<T, DecodeError> 
     }
     decode(&sample.payload().to_bytes())
 }
+
+/// The incarnations of the run's GM whose liveliness tokens are live now (normally exactly one).
+pub async fn live_gm_instances(
+    session: &Session,
+    keys: &crate::keys::RunKeys,
+) -> Result<std::collections::BTreeSet<crate::ids::InstanceId>, BusError> {
+    let replies = session
+        .liveliness()
+        .get(keys.alive_role(crate::ids::Role::Gm))
+        .timeout(std::time::Duration::from_secs(3))
+        .await
+        .map_err(zerr)?;
+    let mut live = std::collections::BTreeSet::new();
+    while let Ok(reply) = replies.recv_async().await {
+        if let Ok(sample) = reply.result() {
+            if let Some((_, crate::ids::Role::Gm, _, instance)) =
+                crate::keys::RunKeys::parse_alive(sample.key_expr().as_str())
+            {
+                live.insert(instance);
+            }
+        }
+    }
+    Ok(live)
+}
+
+/// A reply of the GM's queryables: it says which GM incarnation answered.
+pub trait FromGm: WireMessage {
+    /// The answering GM incarnation.
+    fn gm(&self) -> &crate::ids::InstanceId;
+}
+
+impl FromGm for crate::messages::StatusReply {
+    fn gm(&self) -> &crate::ids::InstanceId {
+        &self.gm
+    }
+}
+impl FromGm for crate::messages::HistoryReply {
+    fn gm(&self) -> &crate::ids::InstanceId {
+        &self.gm
+    }
+}
+impl FromGm for crate::messages::JoinReply {
+    fn gm(&self) -> &crate::ids::InstanceId {
+        &self.gm
+    }
+}
+
+/// Queries `key` (with `payload`, if any) and returns the first reply that decodes as `T` and comes from
+/// the GM's live incarnation; replies of anyone else (a stale process, a buggy participant answering the
+/// GM's queryables) are skipped with a warning. None when no live GM answered.
+pub async fn query_gm<T: FromGm>(
+    session: &Session,
+    keys: &crate::keys::RunKeys,
+    key: &str,
+    payload: Option<Vec<u8>>,
+) -> Option<T> {
+    let live = match live_gm_instances(session, keys).await {
+        Ok(live) if !live.is_empty() => live,
+        Ok(_) => return None,
+        Err(e) => {
+            tracing::warn!(error = %e, "cannot see the GM's liveliness");
+            return None;
+        }
+    };
+    let mut get = session.get(key).timeout(std::time::Duration::from_secs(3));
+    if let Some(p) = payload {
+        get = get.payload(p);
+    }
+    let replies = match get.await {
+        Ok(r) => r,
+        Err(e) => {
+            tracing::warn!(%key, error = %e, "cannot query the GM");
+            return None;
+        }
+    };
+    let mut found = None;
+    while let Ok(reply) = replies.recv_async().await {
+        match reply.result() {
+            Ok(sample) => match decode::<T>(&sample.payload().to_bytes()) {
+                Ok(r) if live.contains(r.gm()) => {
+                    if found.is_none() {
+                        found = Some(r);
+                    }
+                }
+                Ok(r) => {
+                    tracing::warn!(%key, from = %r.gm(), "ignoring a reply from a process that is not the live GM")
+                }
+                Err(e) => tracing::warn!(%key, error = %e, "ignoring an unreadable reply"),
+            },
+            Err(e) => tracing::warn!(%key, error = ?e, "query failed"),
+        }
+    }
+    found
+}

@@ -7,10 +7,11 @@ pub mod bus;
 pub mod codec;
 pub mod ids;
 pub mod keys;
+pub mod limits;
 pub mod messages;
 pub mod process;
 
-pub use bus::{decode_sample, open_client, open_router, publish, BusError};
+pub use bus::{decode_sample, live_gm_instances, open_client, open_router, publish, query_gm, BusError, FromGm};
 pub use codec::{decode, decode_to_json, encode, DecodeError, WireMessage, MAX_MESSAGE_BYTES, SCHEMA_VERSION};
 pub use ids::{ActionId, IdError, InstanceId, ParticipantName, Role, RunId};
 pub use keys::RunKeys;

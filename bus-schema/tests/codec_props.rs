@@ -148,20 +148,20 @@ proptest! {
     #[test]
     fn status_round_trips(step in any::<u32>(), total in any::<u32>(), finished in any::<bool>(),
                           ms in prop::collection::vec((name(), any::<bool>(), any::<bool>()), 0..4)) {
-        round_trip(StatusReply { step, total_steps: total, finished,
+        round_trip(StatusReply { step, total_steps: total, finished, gm: InstanceId::new("gm1").unwrap(),
             members: ms.into_iter().map(|(name, alive, acted)| MemberStatus { name, alive, acted }).collect() })
     }
     #[test]
     fn history_round_trips(agent in name(), es in prop::collection::vec((turn(), prop::option::of(action()), prop::option::of(outcome())), 0..3),
                            last_state in prop::option::of(state())) {
-        round_trip(HistoryReply { agent, last_state,
+        round_trip(HistoryReply { agent, last_state, gm: InstanceId::new("gm1").unwrap(),
             entries: es.into_iter().map(|(turn, action, outcome)| HistoryEntry { turn, action, outcome }).collect() })
     }
     #[test]
     fn join_round_trips(name in name(), instance in instance(), profile in profile(),
                         accepted in any::<bool>(), reason in text(), first_step in any::<u32>(), seed in any::<u64>()) {
         round_trip(JoinRequest { name: name.clone(), instance: instance.clone(), profile });
-        round_trip(JoinReply { accepted, reason: reason.clone(), first_step, scenario_toml: reason, seed });
+        round_trip(JoinReply { accepted, reason: reason.clone(), first_step, scenario_toml: reason, seed, gm: instance.clone() });
         round_trip(Departure { agent: name, instance, last_step: first_step });
     }
 
@@ -190,6 +190,7 @@ fn wrong_version_is_an_error() {
         first_step: 2,
         scenario_toml: String::new(),
         seed: 1,
+        gm: InstanceId::new("gm1").unwrap(),
     });
     bytes[0] = 7; // varint schema version lives in the first byte
     assert_eq!(decode::<JoinReply>(&bytes), Err(DecodeError::WrongVersion { found: 7, expected: SCHEMA_VERSION }));
@@ -197,8 +198,14 @@ fn wrong_version_is_an_error() {
 
 #[test]
 fn trailing_bytes_are_an_error() {
-    let mut bytes =
-        encode(&JoinReply { accepted: true, reason: "x".into(), first_step: 2, scenario_toml: String::new(), seed: 1 });
+    let mut bytes = encode(&JoinReply {
+        accepted: true,
+        reason: "x".into(),
+        first_step: 2,
+        scenario_toml: String::new(),
+        seed: 1,
+        gm: InstanceId::new("gm1").unwrap(),
+    });
     bytes.push(0);
     assert_eq!(decode::<JoinReply>(&bytes), Err(DecodeError::TrailingBytes(1)));
 }

@@ -4,7 +4,8 @@
 use crate::shared::{lock, SharedRef};
 use crate::state::{GmRecord, Phase};
 use bus_schema::{
-    decode, encode, HistoryReply, JoinReply, JoinRequest, ParticipantName, RunKeys, WireMessage, MAX_MESSAGE_BYTES,
+    decode, encode, HistoryReply, InstanceId, JoinReply, JoinRequest, ParticipantName, RunKeys, WireMessage,
+    MAX_MESSAGE_BYTES,
 };
 use zenoh::handlers::FifoChannelHandler;
 use zenoh::query::{Query, Queryable};
@@ -46,6 +47,7 @@ pub async fn serve_history(queryable: Served, shared: SharedRef) {
                 entries: s.state.history(&agent),
                 last_state: s.last_state.get(&agent).cloned(),
                 agent: agent.clone(),
+                gm: s.gm.clone(),
             }
         };
         let bytes = encode(&reply);
@@ -69,7 +71,7 @@ pub async fn serve_join(queryable: Served, keys: RunKeys, shared: SharedRef, inf
             Ok(request) => admit(&shared, &request, &info),
             Err(e) => {
                 tracing::warn!(error = %e, "ignoring an unreadable join request");
-                refuse(format!("unreadable join request: {e}"), &info)
+                refuse(format!("unreadable join request: {e}"), &info, &lock(&shared).gm)
             }
         };
         if let Err(e) = query.reply(&key, encode(&reply)).encoding(JoinReply::encoding()).await {
@@ -78,8 +80,8 @@ pub async fn serve_join(queryable: Served, keys: RunKeys, shared: SharedRef, inf
     }
 }
 
-fn refuse(reason: String, info: &JoinInfo) -> JoinReply {
-    JoinReply { accepted: false, reason, first_step: 0, scenario_toml: String::new(), seed: info.seed }
+fn refuse(reason: String, info: &JoinInfo, gm: &InstanceId) -> JoinReply {
+    JoinReply { accepted: false, reason, first_step: 0, scenario_toml: String::new(), seed: info.seed, gm: gm.clone() }
 }
 
 fn admit(shared: &SharedRef, request: &JoinRequest, info: &JoinInfo) -> JoinReply {
@@ -87,15 +89,17 @@ fn admit(shared: &SharedRef, request: &JoinRequest, info: &JoinInfo) -> JoinRepl
     let name: &ParticipantName = &request.name;
     let step = s.state.current_step();
     let total = s.state.total_steps();
+    let gm = s.gm.clone();
     let accept = |first_step| JoinReply {
         accepted: true,
         reason: String::new(),
         first_step,
         scenario_toml: info.scenario_toml.clone(),
         seed: info.seed,
+        gm: gm.clone(),
     };
     if s.state.phase() == Phase::Done || step >= total {
-        return refuse(format!("run is in its last step ({step} of {total}); nothing left to join"), info);
+        return refuse(format!("run is in its last step ({step} of {total}); nothing left to join"), info, &gm);
     }
     if s.state.is_member(name) {
         if s.state.joined_profile(name).is_some() {
@@ -104,7 +108,13 @@ fn admit(shared: &SharedRef, request: &JoinRequest, info: &JoinInfo) -> JoinRepl
             tracing::info!(%name, first, "a joined NPC came back");
             return accept(first);
         }
-        return refuse(format!("{name} is already on the roster; pick another name"), info);
+        return refuse(format!("{name} is already on the roster; pick another name"), info, &gm);
+    }
+    // Names are unique ignoring case: "alice" beside "Alice" would confuse every reader of the trace and
+    // every prompt that names her.
+    if let Some(taken) = s.state.name_taken_ignoring_case(name) {
+        tracing::warn!(%name, %taken, "refusing a join whose name differs from a member's only in case");
+        return refuse(format!("{name} differs from {taken} only in case; pick another name"), info, &gm);
     }
     let first_step = step + 1;
     let record = GmRecord::Joined { name: name.clone(), profile: Some(request.profile.clone()), first_step };
@@ -115,7 +125,7 @@ fn admit(shared: &SharedRef, request: &JoinRequest, info: &JoinInfo) -> JoinRepl
         }
         Err(e) => {
             tracing::error!(%name, error = %e, "could not journal a join");
-            refuse(format!("the GM could not record the join: {e}"), info)
+            refuse(format!("the GM could not record the join: {e}"), info, &gm)
         }
     }
 }

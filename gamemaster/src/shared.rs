@@ -21,6 +21,8 @@ pub struct Shared {
     pub acted: BTreeSet<ParticipantName>,
     /// Each participant's last published telemetry.
     pub last_state: BTreeMap<ParticipantName, AgentState>,
+    /// This GM's incarnation (the instance of its liveliness token), named in every reply it gives.
+    pub gm: InstanceId,
 }
 
 /// A handle on [`Shared`].
@@ -28,7 +30,7 @@ pub type SharedRef = Arc<Mutex<Shared>>;
 
 impl Shared {
     /// Wraps a replayed state and its journal.
-    pub fn new(state: RunState, journal: Journal<GmRecord>) -> SharedRef {
+    pub fn new(state: RunState, journal: Journal<GmRecord>, gm: InstanceId) -> SharedRef {
         Arc::new(Mutex::new(Self {
             state,
             journal,
@@ -36,6 +38,7 @@ impl Shared {
             incarnations: BTreeSet::new(),
             acted: BTreeSet::new(),
             last_state: BTreeMap::new(),
+            gm,
         }))
     }
 
@@ -63,6 +66,7 @@ impl Shared {
             step,
             total_steps: self.state.total_steps(),
             finished: self.state.phase() == Phase::Done,
+            gm: self.gm.clone(),
             members: roster
                 .iter()
                 .map(|n| MemberStatus { name: n.clone(), alive: self.is_alive(n), acted: self.acted.contains(n) })

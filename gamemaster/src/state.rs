@@ -15,12 +15,16 @@ use std::collections::BTreeMap;
 /// One journaled change of the run.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub enum GmRecord {
-    /// The run began (always the first record).
+    /// The run began (always the first record, and always variant 0: `d2a run` reads it to check a resume).
     Started {
         /// The run.
         run: RunId,
         /// Steps to simulate.
         steps: u32,
+        /// The run seed: a resume with another seed would draw other decisions.
+        seed: u64,
+        /// [`scenario::text_sha256`] of the scenario file's text: a resume with another scenario is refused.
+        scenario_sha256: String,
     },
     /// A participant entered (a new NPC, or a participant that had left and came back).
     Joined {
@@ -56,6 +60,11 @@ pub enum GmRecord {
         /// What each resolution added to the world record (where the actor is, what it holds, what changed).
         notes: Vec<WorldNote>,
     },
+}
+
+impl journal::Record for GmRecord {
+    // 2: `Started` holds the seed and the scenario's hash.
+    const FORMAT: u16 = 2;
 }
 
 /// What the GM must do next.
@@ -100,6 +109,7 @@ pub struct RunState {
     trace: Vec<TraceRecord>,
     finalized: usize,
     world: World,
+    started: Option<(u64, String)>,
 }
 
 /// Why a record does not fit the state (a journal of another run, or a bug).
@@ -130,6 +140,7 @@ impl RunState {
             trace: Vec::new(),
             finalized: 0,
             world: World::new(&scenario),
+            started: None,
             scenario,
         }
     }
@@ -137,6 +148,11 @@ impl RunState {
     /// What comes next.
     pub fn phase(&self) -> Phase {
         self.phase
+    }
+
+    /// The seed and scenario hash the run started with (None before [`GmRecord::Started`]).
+    pub fn started_with(&self) -> Option<(u64, &str)> {
+        self.started.as_ref().map(|(seed, hash)| (*seed, hash.as_str()))
     }
 
     /// Steps in the run.
@@ -221,6 +237,13 @@ impl RunState {
         self.finalized = self.trace.len();
     }
 
+    /// A participant (of the scenario or joined, left or not) whose name equals `name` ignoring case but
+    /// not exactly: names must be unique ignoring case.
+    pub fn name_taken_ignoring_case(&self, name: &ParticipantName) -> Option<ParticipantName> {
+        let lower = name.as_str().to_lowercase();
+        self.order.iter().find(|n| *n != name && n.as_str().to_lowercase() == lower).cloned()
+    }
+
     /// Whether `name` answered any turn so far.
     pub fn took_part(&self, name: &ParticipantName) -> bool {
         self.steps.values().any(|s| s.actions.contains_key(name))
@@ -245,7 +268,7 @@ impl RunState {
     pub fn apply(&mut self, record: &GmRecord) -> Result<(), RecordMismatch> {
         let bad = |what: String| Err(RecordMismatch(what));
         match record {
-            GmRecord::Started { run, steps } => {
+            GmRecord::Started { run, steps, .. } => {
                 if run != &self.run {
                     return bad(format!("it is of run {run}, this is run {}", self.run));
                 }
@@ -253,6 +276,9 @@ impl RunState {
                     return bad("a second start".into());
                 }
                 self.total = *steps;
+                if let GmRecord::Started { seed, scenario_sha256, .. } = record {
+                    self.started = Some((*seed, scenario_sha256.clone()));
+                }
                 self.begin(1);
             }
             GmRecord::Joined { name, profile, first_step } => match self.members.get_mut(name) {
@@ -438,11 +464,12 @@ fn merge_usage(summary: &UsageSummary, extra: &[PurposeUsage]) -> UsageSummary {
     let mut all: Vec<PurposeUsage> = summary.by_purpose.values().cloned().collect();
     for e in extra {
         match all.iter_mut().find(|u| u.purpose == e.purpose) {
+            // Saturating: the counters come from other processes (see `UsageSummary::from_usage`).
             Some(u) => {
-                u.calls += e.calls;
-                u.prompt_tokens += e.prompt_tokens;
-                u.completion_tokens += e.completion_tokens;
-                u.millis += e.millis;
+                u.calls = u.calls.saturating_add(e.calls);
+                u.prompt_tokens = u.prompt_tokens.saturating_add(e.prompt_tokens);
+                u.completion_tokens = u.completion_tokens.saturating_add(e.completion_tokens);
+                u.millis = u.millis.saturating_add(e.millis);
             }
             None => all.push(e.clone()),
         }

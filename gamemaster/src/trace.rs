@@ -25,14 +25,15 @@ pub struct UsageSummary {
 }
 
 impl UsageSummary {
-    /// Sums per-purpose usage.
+    /// Sums per-purpose usage. The sums saturate: counters come from other processes, and an absurd one
+    /// must not crash the GM (it would crash again on every replay of the journaled step).
     pub fn from_usage(usage: &[PurposeUsage]) -> Self {
         let mut s = Self::default();
         for u in usage {
-            s.calls += u.calls;
-            s.prompt_tokens += u.prompt_tokens;
-            s.completion_tokens += u.completion_tokens;
-            s.millis += u.millis;
+            s.calls = s.calls.saturating_add(u.calls);
+            s.prompt_tokens = s.prompt_tokens.saturating_add(u.prompt_tokens);
+            s.completion_tokens = s.completion_tokens.saturating_add(u.completion_tokens);
+            s.millis = s.millis.saturating_add(u.millis);
             s.by_purpose.insert(u.purpose.clone(), u.clone());
         }
         s
@@ -182,6 +183,8 @@ impl TraceWriter {
         fresh.write_all(&lines(records)).map_err(io)?;
         fresh.sync_all().map_err(io)?;
         std::fs::rename(&tmp, &path).map_err(io)?;
+        // The rename is durable only once the directory is synced.
+        journal::sync_dir(dir).map_err(io)?;
         let file = OpenOptions::new().append(true).open(&path).map_err(io)?;
         Ok(Self { path, file })
     }
@@ -206,4 +209,22 @@ fn lines(records: &[TraceRecord]) -> Vec<u8> {
         buf.push(b'\n');
     }
     buf
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn usage_sums_saturate_instead_of_overflowing() {
+        let huge = |purpose: &str| PurposeUsage {
+            purpose: purpose.into(),
+            calls: u64::MAX,
+            prompt_tokens: u64::MAX,
+            completion_tokens: u64::MAX,
+            millis: u64::MAX,
+        };
+        let s = UsageSummary::from_usage(&[huge("a"), huge("b")]);
+        assert_eq!((s.calls, s.prompt_tokens, s.completion_tokens, s.millis), (u64::MAX, u64::MAX, u64::MAX, u64::MAX));
+    }
 }

@@ -68,6 +68,9 @@ pub struct RunSummary {
 
 type Sub = Subscriber<FifoChannelHandler<Sample>>;
 
+/// Longest the GM stays on the bus after the end of the run, confirming it to participants that ask.
+const LINGER: Duration = Duration::from_secs(10);
+
 struct Gm {
     config: GmConfig,
     llm: LlmClient,
@@ -95,21 +98,46 @@ pub async fn run(config: GmConfig, llm: LlmClient, shutdown: impl Future<Output 
         state.apply(record).map_err(|e| GmError::Journal(e.to_string()))?;
     }
     let recovered = !records.is_empty();
-    if recovered && state.total_steps() != config.steps {
-        return Err(GmError::Journal(format!(
-            "the journal is of a {}-step run, but --steps is {}",
-            state.total_steps(),
-            config.steps
-        )));
+    let scenario_sha256 = scenario::text_sha256(&config.scenario_toml);
+    if recovered {
+        // A resume must be the same run: another seed, scenario or length would mix two runs in one trace.
+        if state.total_steps() != config.steps {
+            return Err(GmError::Journal(format!(
+                "the journal is of a {}-step run, but --steps is {}",
+                state.total_steps(),
+                config.steps
+            )));
+        }
+        match state.started_with() {
+            Some((seed, _)) if seed != config.seed => {
+                return Err(GmError::Journal(format!(
+                    "the journal is of a run with seed {seed}, but --seed is {}",
+                    config.seed
+                )))
+            }
+            Some((_, hash)) if hash != scenario_sha256 => {
+                return Err(GmError::Journal(format!(
+                    "the journal is of a run of another scenario (sha256 {hash}, this one is {scenario_sha256})"
+                )))
+            }
+            Some(_) => {}
+            None => return Err(GmError::Journal("the journal does not start with the run's start record".into())),
+        }
     }
     let trace = TraceWriter::open(&config.run_dir, state.trace())?;
     state.mark_trace_written();
-    let shared = Shared::new(state, journal);
+    let gm_instance = new_instance_id();
+    let shared = Shared::new(state, journal, gm_instance.clone());
     if recovered {
         tracing::info!(records = records.len(), cut_bytes = recovery.cut_bytes, phase = ?lock(&shared).state.phase(),
                        "recovered from the journal");
     } else {
-        lock(&shared).commit(GmRecord::Started { run: config.run.clone(), steps: config.steps })?;
+        lock(&shared).commit(GmRecord::Started {
+            run: config.run.clone(),
+            steps: config.steps,
+            seed: config.seed,
+            scenario_sha256,
+        })?;
     }
 
     let session = open_client(&config.connect).await?;
@@ -134,11 +162,8 @@ pub async fn run(config: GmConfig, llm: LlmClient, shutdown: impl Future<Output 
         tokio::spawn(serve_join(join_q, keys.clone(), shared.clone(), info)),
         tokio::spawn(keep_states(states, shared.clone())),
     ];
-    let _token = session
-        .liveliness()
-        .declare_token(keys.alive(Role::Gm, "gm", &new_instance_id()))
-        .await
-        .map_err(GmError::zenoh)?;
+    let _token =
+        session.liveliness().declare_token(keys.alive(Role::Gm, "gm", &gm_instance)).await.map_err(GmError::zenoh)?;
     tracing::info!(run = %config.run, steps = config.steps, llm = %llm.backend_id(), recovered, "game master up");
 
     let mut gm = Gm {
@@ -171,7 +196,12 @@ async fn keep_states(states: Sub, shared: SharedRef) {
         match decode_sample::<AgentState>(&sample) {
             // Only a participant's own key speaks for it (a "thinking" report holds back re-sent turns).
             Ok(s) if RunKeys::last_chunk(sample.key_expr().as_str()).as_ref() == Some(&s.agent) => {
-                lock(&shared).last_state.insert(s.agent.clone(), s);
+                match bus_schema::limits::state_problem(&s) {
+                    None => {
+                        lock(&shared).last_state.insert(s.agent.clone(), s);
+                    }
+                    Some(problem) => tracing::warn!(agent = %s.agent, %problem, "ignoring unsound telemetry"),
+                }
             }
             Ok(s) => {
                 tracing::warn!(key = %sample.key_expr(), agent = %s.agent, "ignoring telemetry sent under another's key")
@@ -226,6 +256,7 @@ impl Gm {
         }
         self.publish_events(total, true).await?;
         tracing::info!(trace = %self.trace.path().display(), "run finished");
+        self.linger().await;
         Ok(RunSummary { trace: self.trace.path().to_owned(), steps: total })
     }
 
@@ -282,6 +313,24 @@ impl Gm {
         Ok(publish(&self.session, &self.keys.event(), &events).await?)
     }
 
+    /// After the end of the run, keeps answering `gm/status` (finished) until every participant's token is
+    /// gone, for at most [`LINGER`]: a participant believes an end of run only when the live GM confirms it.
+    async fn linger(&mut self) {
+        let until = Instant::now() + LINGER;
+        while lock(&self.shared).alive.values().any(|set| !set.is_empty()) {
+            let Ok(Ok(sample)) = tokio::time::timeout_at(until, self.alive.recv_async()).await else { break };
+            if let Some((_, _, name, instance)) = RunKeys::parse_alive(sample.key_expr().as_str()) {
+                let mut s = lock(&self.shared);
+                let set = s.alive.entry(name).or_default();
+                if sample.kind() == SampleKind::Put {
+                    set.insert(instance);
+                } else {
+                    set.remove(&instance);
+                }
+            }
+        }
+    }
+
     /// When a member still missing must be given up on for this step (None: wait for it).
     fn deadline(&self, s: &Shared, name: &ParticipantName, step: u32, started: Instant) -> Option<Instant> {
         if s.is_alive(name) {
@@ -292,6 +341,11 @@ impl Gm {
         }
         if step > 1 && s.state.absent(step - 1).contains(name) {
             return Some(started); // still away: no second grace period
+        }
+        // A newcomer admitted through gm/join announced itself: if it never shows up, it gets the grace
+        // period like anyone who went away (otherwise the party would wait for it forever).
+        if s.state.joined_profile(name).is_some() {
+            return Some(started + self.config.grace);
         }
         // Never seen and never acted: still starting up (a first model download can take minutes).
         (s.state.took_part(name) || s.was_seen(name)).then_some(started + self.config.grace)
@@ -358,7 +412,7 @@ impl Gm {
                 _ = grace_timer => {}
                 sample = self.actions.recv_async() => {
                     let sample = sample.map_err(GmError::zenoh)?;
-                    let action: Action = match decode_sample(&sample) {
+                    let mut action: Action = match decode_sample(&sample) {
                         Ok(a) => a,
                         Err(e) => { tracing::warn!(key = %sample.key_expr(), error = %e, "ignoring an unreadable action"); continue; }
                     };
@@ -370,6 +424,12 @@ impl Gm {
                     if action.id.step != step || !pending.contains(&action.id.agent) {
                         tracing::debug!(id = ?action.id, "ignoring an action not awaited (a re-send or another step)");
                         continue; // a re-sent action is a no-op
+                    }
+                    // Within the limits before it is journaled: an oversized text would overflow the
+                    // resolution prompt, a NaN desire the trace, and either would repeat on every replay.
+                    let notes = bus_schema::limits::contain_action(&mut action);
+                    if !notes.is_empty() {
+                        tracing::warn!(agent = %action.id.agent, step, notes = ?notes, "action contained: {}", notes.join("; "));
                     }
                     lock(&self.shared).acted.insert(action.id.agent.clone());
                     got.insert(action.id.agent.clone(), action);
@@ -410,6 +470,11 @@ impl Gm {
                         Ok(d) => d,
                         Err(e) => { tracing::warn!(error = %e, "ignoring an unreadable departure"); continue; }
                     };
+                    if RunKeys::last_chunk(sample.key_expr().as_str()).as_ref() != Some(&departure.agent) {
+                        tracing::warn!(key = %sample.key_expr(), agent = %departure.agent,
+                                       "ignoring a departure sent under another's key");
+                        continue;
+                    }
                     let mut s = lock(&self.shared);
                     // Only an incarnation the GM has seen can leave, and only while no newer one runs: a forged
                     // departure, or an old incarnation's while a new one is up, is ignored.

@@ -5,6 +5,7 @@ pub mod children;
 pub mod experiment;
 pub mod join;
 pub mod progress;
+pub mod resume;
 pub mod run;
 pub mod supervise;
 pub mod tap;

@@ -50,15 +50,24 @@ fn now_secs() -> u64 {
 
 /// Runs the party to the end and returns the trace's path.
 pub async fn run_party(options: RunOptions, shutdown: impl Future<Output = ()>) -> anyhow::Result<PathBuf> {
-    let scenario = scenario::load(&options.scenario)?;
+    let (scenario, scenario_text) = scenario::load_with_text(&options.scenario)?;
     anyhow::ensure!((1..=10_080).contains(&options.steps), "--steps must be between 1 and 10080");
-    let seed = options.seed.unwrap_or_else(|| u64::from(uuid::Uuid::new_v4().as_fields().0));
     let run = match &options.run_id {
         Some(id) => id.clone(),
         None => RunId::new(format!("{}-{}", scenario.name, &uuid::Uuid::new_v4().simple().to_string()[..8]))
             .context("the scenario name makes no valid run id; pass --run-id")?,
     };
     let run_dir = options.out.join(run.as_str());
+    // A resume must be the same run; checked before anything is started or written.
+    let resumed = crate::resume::existing_start(&run_dir)
+        .with_context(|| format!("reading the journal of run {run} in {}", run_dir.display()))?;
+    let seed = match &resumed {
+        Some(start) => crate::resume::check_resume(start, options.seed, options.steps, &scenario_text)?,
+        None => options.seed.unwrap_or_else(|| u64::from(uuid::Uuid::new_v4().as_fields().0)),
+    };
+    if resumed.is_some() {
+        eprintln!("run {run}: resuming from its journal (seed {seed})");
+    }
     let logs = run_dir.join("logs");
     std::fs::create_dir_all(&logs).with_context(|| format!("creating {}", logs.display()))?;
     let scenario_path =

@@ -28,6 +28,13 @@ pub fn load_with_text(path: &Path) -> Result<(Scenario, String), ScenarioError> 
     Ok((scenario, text))
 }
 
+/// The SHA-256 of a scenario file's text, in hex: what a run's journal records, so that resuming the run
+/// with another scenario is refused.
+pub fn text_sha256(text: &str) -> String {
+    use sha2::Digest;
+    sha2::Sha256::digest(text.as_bytes()).iter().map(|b| format!("{b:02x}")).collect()
+}
+
 /// Parses and validates scenario text (the file name is attached by [`load`]).
 pub fn parse(text: &str) -> Result<Scenario, ScenarioError> {
     let scenario: Scenario =

@@ -29,6 +29,9 @@ pub struct StatusReply {
     pub finished: bool,
     /// Every roster member.
     pub members: Vec<MemberStatus>,
+    /// The GM incarnation that answers (the instance of its liveliness token): a reader believes a reply
+    /// only from a GM whose token is live, so a stale or buggy process cannot answer for it.
+    pub gm: InstanceId,
 }
 
 /// One step of one participant's history.
@@ -51,6 +54,8 @@ pub struct HistoryReply {
     pub entries: Vec<HistoryEntry>,
     /// The participant's last published telemetry.
     pub last_state: Option<AgentState>,
+    /// The GM incarnation that answers (see [`StatusReply::gm`]).
+    pub gm: InstanceId,
 }
 
 /// The in-character description of an NPC.
@@ -88,4 +93,6 @@ pub struct JoinReply {
     pub scenario_toml: String,
     /// The run seed, from which the newcomer derives its random draws.
     pub seed: u64,
+    /// The GM incarnation that answers (see [`StatusReply::gm`]).
+    pub gm: InstanceId,
 }
