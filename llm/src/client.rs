@@ -9,7 +9,7 @@ use crate::usage::Accounting;
 use backon::{ExponentialBuilder, Retryable};
 use bus_schema::PurposeUsage;
 use serde::de::DeserializeOwned;
-use std::sync::atomic::{AtomicU32, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU32, AtomicUsize, Ordering};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 use tokio::sync::Semaphore;
@@ -21,6 +21,9 @@ pub struct ClientOptions {
     pub timeout: Duration,
     /// Retries after the first attempt, for transient failures only.
     pub max_retries: usize,
+    /// Retries this process may make over all its calls together: once spent, a failing call fails at
+    /// once with [`LlmError::RetryBudget`] (a dead server should not cost every call its full backoff).
+    pub retry_budget: usize,
     /// Calls in flight at once to this backend.
     pub concurrency: usize,
     /// Sampling temperature; 0 is greedy.
@@ -40,6 +43,7 @@ impl Default for ClientOptions {
         Self {
             timeout: Duration::from_secs(180),
             max_retries: 4,
+            retry_budget: 100,
             concurrency: 4,
             temperature: 0.0,
             seed: None,
@@ -57,13 +61,16 @@ pub struct LlmClient {
     options: Arc<ClientOptions>,
     limit: Arc<Semaphore>,
     accounting: Arc<Accounting>,
+    /// Retries left of the process's budget, shared by every clone.
+    retries_left: Arc<AtomicUsize>,
 }
 
 impl LlmClient {
     /// Wraps a backend.
     pub fn new(backend: Arc<dyn Backend>, options: ClientOptions) -> Self {
         let limit = Arc::new(Semaphore::new(options.concurrency.max(1)));
-        Self { backend, options: Arc::new(options), limit, accounting: Arc::default() }
+        let retries_left = Arc::new(AtomicUsize::new(options.retry_budget));
+        Self { backend, options: Arc::new(options), limit, accounting: Arc::default(), retries_left }
     }
 
     /// The backend's id (for logs and run metadata).
@@ -84,7 +91,9 @@ impl LlmClient {
         max_tokens: u32,
     ) -> Result<String, LlmError> {
         let request = self.request(purpose, messages, None, max_tokens);
-        Ok(self.complete(&request).await?.text.trim().to_owned())
+        let answer = self.complete(&request).await?;
+        self.remember(&request, &answer);
+        Ok(answer.text.trim().to_owned())
     }
 
     /// A structured answer following `schema`, parsed into `T`.
@@ -112,12 +121,23 @@ impl LlmClient {
     ) -> Result<T, LlmError> {
         let mut request = self.request(purpose, messages, Some(schema.clone()), max_tokens);
         let mut last = (String::new(), String::new());
+        // Cached only once the call succeeds: a call that ended in failure would otherwise replay the same
+        // bad answers into the same failure after every restart. (A re-asked call caches both answers, so
+        // a rerun and `--replay` take the same path.)
+        let mut answered: Vec<(ChatRequest, RawCompletion)> = Vec::new();
         for attempt in 0..2 {
             let answer = self.complete(&request).await?;
             match parse_answer(&answer.text, &check) {
-                Ok(value) => return Ok(value),
+                Ok(value) => {
+                    for (asked, earlier) in &answered {
+                        self.remember(asked, earlier);
+                    }
+                    self.remember(&request, &answer);
+                    return Ok(value);
+                }
                 Err(reason) => {
                     tracing::warn!(purpose = purpose.as_str(), attempt, %reason, "answer not in the requested format");
+                    answered.push((request.clone(), answer.clone()));
                     if attempt == 0 {
                         request.messages.push(ChatMessage::assistant(answer.text.clone()));
                         request.messages.push(ChatMessage::user(format!(
@@ -150,7 +170,23 @@ impl LlmClient {
         }
     }
 
-    /// One completion: from the cache if there, else from the backend with retries.
+    /// Keeps an answer that passed its checks in the cache (a no-op without one, or for a cached answer).
+    fn remember(&self, request: &ChatRequest, answer: &RawCompletion) {
+        if let Some(cache) = &self.options.cache {
+            let key = CompletionCache::key(&self.backend.id(), request);
+            if cache.get(&key).is_none() {
+                cache.put(&key, answer);
+            }
+        }
+    }
+
+    /// Takes one retry from the process's budget; false when it is spent.
+    fn take_retry(&self) -> bool {
+        self.retries_left.fetch_update(Ordering::Relaxed, Ordering::Relaxed, |n| n.checked_sub(1)).is_ok()
+    }
+
+    /// One completion: from the cache if there, else from the backend with retries. Not cached here: the
+    /// caller caches it once it passed its checks ([`Self::remember`]).
     async fn complete(&self, request: &ChatRequest) -> Result<RawCompletion, LlmError> {
         let purpose = request.purpose.as_str();
         let key = self.options.cache.as_ref().map(|_| CompletionCache::key(&self.backend.id(), request));
@@ -192,20 +228,36 @@ impl LlmClient {
             .with_max_delay(Duration::from_secs(10))
             .with_max_times(self.options.max_retries)
             .with_jitter();
+        let budget_spent = AtomicBool::new(false);
         let completion = attempt
             .retry(backoff)
-            .when(BackendError::is_transient)
+            .when(|e| {
+                if !e.is_transient() {
+                    return false;
+                }
+                let granted = self.take_retry();
+                budget_spent.store(!granted, Ordering::Relaxed);
+                granted
+            })
             .notify(|e, wait| tracing::warn!(purpose, error = %e, ?wait, "model call failed; retrying"))
             .await
-            .map_err(|e| LlmError::Backend {
-                purpose,
-                backend: self.backend.id(),
-                attempts: attempts.load(Ordering::Relaxed),
-                message: e.to_string(),
+            .map_err(|e| {
+                if budget_spent.load(Ordering::Relaxed) {
+                    LlmError::RetryBudget {
+                        purpose,
+                        backend: self.backend.id(),
+                        budget: self.options.retry_budget,
+                        message: e.to_string(),
+                    }
+                } else {
+                    LlmError::Backend {
+                        purpose,
+                        backend: self.backend.id(),
+                        attempts: attempts.load(Ordering::Relaxed),
+                        message: e.to_string(),
+                    }
+                }
             })?;
-        if let (Some(cache), Some(key)) = (&self.options.cache, &key) {
-            cache.put(key, &completion);
-        }
         Ok(completion)
     }
 }

@@ -33,6 +33,21 @@ pub enum LlmError {
         /// The cache key.
         key: String,
     },
+    /// The process spent its whole retry budget (see `ClientOptions::retry_budget`): the backend has been
+    /// failing for a while, so calls fail at once instead of piling up more waits.
+    #[error(
+        "{purpose} call to {backend} failed and this process's retry budget of {budget} retries is spent: {message}"
+    )]
+    RetryBudget {
+        /// The purpose label of the call.
+        purpose: &'static str,
+        /// The backend id.
+        backend: String,
+        /// The budget that was spent.
+        budget: usize,
+        /// The last error.
+        message: String,
+    },
     /// The backend could not be set up (bad URL, missing model file).
     #[error("cannot set up the language model: {0}")]
     Setup(String),

@@ -22,7 +22,7 @@ pub use client::LlmClient;
 pub use config::{BackendKind, LlmArgs};
 pub use error::LlmError;
 pub use ollama::OllamaBackend;
-pub use openai::{OpenAiBackend, StructuredFormat};
+pub use openai::{OpenAiBackend, StructuredFormat, MAX_BODY_BYTES};
 pub use parse::{content_problem, extract_json, is_placeholder};
 pub use request::{ChatMessage, ChatRequest, Purpose, Role, Schema};
 pub use usage::{usage_delta, Accounting};

@@ -78,6 +78,28 @@ pub(crate) fn classify(status: reqwest::StatusCode, body: &str) -> BackendError 
     }
 }
 
+/// Largest response body read from a server: a chat answer is a few KiB; a server (or something posing as
+/// one) that sends more is refused instead of filling the memory.
+pub const MAX_BODY_BYTES: usize = 8 << 20;
+
+/// Reads a response body of at most [`MAX_BODY_BYTES`], chunk by chunk (never trusting Content-Length).
+async fn read_body(mut response: reqwest::Response, url: &str) -> Result<String, BackendError> {
+    let too_big = || BackendError::Permanent(format!("{url}: the answer is larger than {MAX_BODY_BYTES} bytes"));
+    if response.content_length().is_some_and(|n| n > MAX_BODY_BYTES as u64) {
+        return Err(too_big());
+    }
+    let mut body = Vec::new();
+    while let Some(chunk) =
+        response.chunk().await.map_err(|e| BackendError::Transient(format!("{url}: reading body: {e}")))?
+    {
+        if body.len() + chunk.len() > MAX_BODY_BYTES {
+            return Err(too_big());
+        }
+        body.extend_from_slice(&chunk);
+    }
+    String::from_utf8(body).map_err(|e| BackendError::Transient(format!("{url}: the answer is not UTF-8 ({e})")))
+}
+
 /// Sends a JSON body and returns the parsed JSON answer, classifying every failure.
 pub(crate) async fn post_json(
     http: &reqwest::Client,
@@ -91,7 +113,7 @@ pub(crate) async fn post_json(
     }
     let response = req.send().await.map_err(|e| BackendError::Transient(format!("{url}: {e}")))?;
     let status = response.status();
-    let text = response.text().await.map_err(|e| BackendError::Transient(format!("{url}: reading body: {e}")))?;
+    let text = read_body(response, url).await?;
     if !status.is_success() {
         return Err(classify(status, &text));
     }

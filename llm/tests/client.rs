@@ -158,3 +158,54 @@ async fn ollama_native_chat_sends_the_schema_as_format_and_its_options() {
     let select = usage.iter().find(|u| u.purpose == "select").unwrap();
     assert_eq!((select.prompt_tokens, select.completion_tokens), (11, 7), "Ollama's eval counts are accounted");
 }
+
+#[tokio::test(flavor = "multi_thread")]
+async fn a_call_that_fails_its_checks_leaves_nothing_in_the_cache() {
+    let llm = ScriptedLlm::start();
+    let dir = tempfile::tempdir().unwrap();
+    let cached = || ClientOptions { cache: Some(CompletionCache::new(dir.path())), seed: Some(3), ..fast() };
+    llm.inject([Fault::BadContent, Fault::BadContent]);
+    let err = ask(&client(&llm, cached())).await.unwrap_err();
+    assert!(matches!(err, LlmError::Malformed { .. }), "two bad answers fail the call: {err}");
+    // A restarted process must ask the model again, not replay the bad answers into the same failure.
+    let replay = ask(&client(&llm, ClientOptions { replay: true, ..cached() })).await.unwrap_err();
+    assert!(matches!(replay, LlmError::ReplayMiss { .. }), "the bad answer was not cached: {replay}");
+    assert_eq!(ask(&client(&llm, cached())).await.unwrap().choice, 1, "the next attempt asks the model");
+    assert_eq!(ask(&client(&llm, ClientOptions { replay: true, ..cached() })).await.unwrap().choice, 1);
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn a_re_asked_call_is_cached_whole_so_replay_takes_the_same_path() {
+    let llm = ScriptedLlm::start();
+    let dir = tempfile::tempdir().unwrap();
+    let cached = || ClientOptions { cache: Some(CompletionCache::new(dir.path())), seed: Some(3), ..fast() };
+    llm.inject([Fault::BadContent]);
+    assert_eq!(ask(&client(&llm, cached())).await.unwrap().choice, 1, "the re-ask is usable");
+    let served = llm.served();
+    assert_eq!(ask(&client(&llm, ClientOptions { replay: true, ..cached() })).await.unwrap().choice, 1);
+    assert_eq!(llm.served(), served, "replayed from the cache");
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn the_retry_budget_is_shared_by_every_call_of_a_process() {
+    let llm = ScriptedLlm::start();
+    llm.inject([Fault::Status(500), Fault::Status(500), Fault::Status(500), Fault::Status(500)]);
+    let c = client(&llm, ClientOptions { retry_budget: 2, ..fast() });
+    let err = ask(&c).await.unwrap_err();
+    assert!(matches!(err, LlmError::RetryBudget { budget: 2, .. }), "{err}");
+    assert_eq!(llm.served(), 3, "the first attempt and the two retries of the budget");
+    let again = ask(&c.clone()).await.unwrap_err();
+    assert!(matches!(again, LlmError::RetryBudget { .. }), "a clone shares the spent budget: {again}");
+    assert!(again.to_string().contains("retry budget"), "{again}");
+    assert_eq!(llm.served(), 4, "one attempt, no retry: the call failed fast");
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn an_oversized_response_body_is_refused() {
+    let llm = ScriptedLlm::start();
+    llm.inject([Fault::Content("x".repeat(llm::MAX_BODY_BYTES + 1))]);
+    let c = client(&llm, fast());
+    let err = ask(&c).await.unwrap_err();
+    assert!(err.to_string().contains("larger than"), "{err}");
+    assert_eq!(llm.served(), 1, "refused, not retried");
+}

@@ -122,8 +122,18 @@ impl Engine {
         }
     }
 
-    /// Generates an answer; with a schema, only tokens the grammar allows are ever chosen.
-    pub fn generate(&mut self, request: &ChatRequest) -> Result<RawCompletion, BackendError> {
+    /// Generates an answer; with a schema, only tokens the grammar allows are ever chosen. `cancel` is
+    /// checked before every token: a call whose caller gave up (its timeout passed) stops generating at
+    /// once instead of holding the model for the rest of its tokens.
+    pub fn generate(
+        &mut self,
+        request: &ChatRequest,
+        cancel: &std::sync::atomic::AtomicBool,
+    ) -> Result<RawCompletion, BackendError> {
+        let cancelled = || cancel.load(std::sync::atomic::Ordering::Relaxed);
+        if cancelled() {
+            return Err(BackendError::Transient("embedded model: the call was cancelled before it started".into()));
+        }
         let ids = self.encode(&Self::chatml(request))?;
         // The fixed context is the first message (the system prompt): snapshot right after it.
         let fixed = ids.iter().position(|&t| t == IM_END).map_or(0, |i| i + 1);
@@ -158,6 +168,12 @@ impl Engine {
         );
         let mut generated: Vec<u32> = Vec::new();
         for _ in 0..request.max_tokens.max(1) {
+            if cancelled() {
+                return Err(BackendError::Transient(format!(
+                    "embedded model: the call was cancelled after {} tokens",
+                    generated.len()
+                )));
+            }
             let recent = &generated[generated.len().saturating_sub(REPEAT_WINDOW)..];
             let mut scores: Vec<f32> = logits
                 .squeeze(0)

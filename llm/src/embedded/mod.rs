@@ -18,6 +18,7 @@ use candle_core::Device;
 use candle_transformers::models::quantized_llama::ModelWeights;
 use engine::Engine;
 use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 
 /// SmolLM2-135M-Instruct in-process. Calls are served one at a time (the CPU is the limit).
@@ -65,8 +66,22 @@ impl Backend for EmbeddedBackend {
     async fn chat(&self, request: &ChatRequest) -> Result<RawCompletion, BackendError> {
         let engine = self.engine.clone();
         let request = request.clone();
-        tokio::task::spawn_blocking(move || engine.lock().unwrap_or_else(|e| e.into_inner()).generate(&request))
-            .await
-            .map_err(|e| BackendError::Permanent(format!("embedded model task: {e}")))?
+        // Set when this future is dropped (the client's timeout gave up on it): the blocking task stops.
+        let guard = CancelOnDrop(Arc::new(AtomicBool::new(false)));
+        let cancel = guard.0.clone();
+        tokio::task::spawn_blocking(move || {
+            engine.lock().unwrap_or_else(|e| e.into_inner()).generate(&request, &cancel)
+        })
+        .await
+        .map_err(|e| BackendError::Permanent(format!("embedded model task: {e}")))?
+    }
+}
+
+/// Raises its flag when dropped: how an abandoned call tells the generating thread to stop.
+struct CancelOnDrop(Arc<AtomicBool>);
+
+impl Drop for CancelOnDrop {
+    fn drop(&mut self) {
+        self.0.store(true, Ordering::Relaxed);
     }
 }
