@@ -1,9 +1,10 @@
 //! Supervision of a run's child processes: each is restarted according to a policy, with exponential
-//! backoff and a cap on restarts, and every restart is recorded.
+//! backoff and a cap on restarts per time window ([`RESTART_WINDOW`]), and every restart is recorded.
 
 use crate::children::{spawn, Participant};
 use anyhow::Context;
 use serde::Serialize;
+use std::collections::VecDeque;
 use std::path::PathBuf;
 use std::process::ExitStatus;
 use std::time::{Duration, SystemTime, UNIX_EPOCH};
@@ -21,12 +22,16 @@ pub enum RestartPolicy {
     Always,
 }
 
+/// The window `max_restarts` counts in: a child may be restarted that many times within any such window,
+/// so a week-long run survives a crash a day while a crash loop still fails fast.
+pub const RESTART_WINDOW: Duration = Duration::from_secs(600);
+
 /// How restarts are paced and bounded.
 #[derive(Debug, Clone, Copy, Serialize)]
 pub struct RestartOptions {
     /// The policy.
     pub policy: RestartPolicy,
-    /// Restarts allowed per child; past them, a failing child fails the run.
+    /// Restarts allowed per child within [`RESTART_WINDOW`]; past them, a failing child fails the run.
     pub max_restarts: u32,
     /// Delay before the first restart; doubled for each further one, up to ten times it.
     #[serde(with = "millis")]
@@ -72,6 +77,8 @@ pub struct Supervised {
     pub process: Option<Participant>,
     /// Restarts so far.
     pub restarts: u32,
+    /// When the restarts within the last [`RESTART_WINDOW`] were scheduled.
+    recent: VecDeque<Instant>,
     /// When a scheduled restart is due, and how the previous process ended.
     due: Option<(Instant, String)>,
     last_pid: Option<u32>,
@@ -100,6 +107,7 @@ impl Supervised {
             log,
             process: Some(process),
             restarts: 0,
+            recent: VecDeque::new(),
             due: None,
             last_pid,
         })
@@ -112,6 +120,11 @@ impl Supervised {
 
     /// Decides, after the child exited with `status`, whether and when it comes back.
     pub fn exited(&mut self, status: &ExitStatus, options: &RestartOptions) -> Verdict {
+        self.exited_at(status, options, Instant::now())
+    }
+
+    /// [`Self::exited`] at the moment `now`.
+    fn exited_at(&mut self, status: &ExitStatus, options: &RestartOptions, now: Instant) -> Verdict {
         self.process = None;
         let failed = !status.success();
         let restart = match options.policy {
@@ -127,14 +140,21 @@ impl Supervised {
             };
             return Verdict::StayDown(why);
         }
-        if self.restarts >= options.max_restarts {
+        while self.recent.front().is_some_and(|at| now.duration_since(*at) >= RESTART_WINDOW) {
+            self.recent.pop_front();
+        }
+        let recent = self.recent.len() as u32;
+        if recent >= options.max_restarts {
             return Verdict::GiveUp(format!(
-                "{} exited with {status} after {} restarts (--max-restarts {})",
-                self.label, self.restarts, options.max_restarts
+                "{} exited with {status} after {recent} restarts within {} s (--max-restarts {})",
+                self.label,
+                RESTART_WINDOW.as_secs(),
+                options.max_restarts
             ));
         }
-        let delay = options.backoff.saturating_mul(1 << self.restarts.min(16)).min(options.backoff * 10);
-        self.due = Some((Instant::now() + delay, status.to_string()));
+        let delay = options.backoff.saturating_mul(1 << recent.min(16)).min(options.backoff * 10);
+        self.recent.push_back(now);
+        self.due = Some((now + delay, status.to_string()));
         Verdict::Restart(delay)
     }
 
@@ -184,5 +204,40 @@ pub async fn sleep_until(at: Option<Instant>) {
     match at {
         Some(at) => tokio::time::sleep_until(at).await,
         None => std::future::pending().await,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::os::unix::process::ExitStatusExt;
+
+    fn child() -> Supervised {
+        Supervised {
+            label: "Bob".into(),
+            binary: "d2a-agent",
+            args: Vec::new(),
+            log: PathBuf::new(),
+            process: None,
+            restarts: 0,
+            recent: VecDeque::new(),
+            due: None,
+            last_pid: None,
+        }
+    }
+
+    #[test]
+    fn the_restart_budget_is_per_time_window() {
+        let options = RestartOptions { max_restarts: 2, ..RestartOptions::default() };
+        let failed = ExitStatus::from_raw(256);
+        let mut c = child();
+        let t0 = Instant::now();
+        assert!(matches!(c.exited_at(&failed, &options, t0), Verdict::Restart(_)));
+        assert!(matches!(c.exited_at(&failed, &options, t0 + Duration::from_secs(1)), Verdict::Restart(_)));
+        assert!(matches!(c.exited_at(&failed, &options, t0 + Duration::from_secs(2)), Verdict::GiveUp(_)));
+        // Once the first restart is out of the window, the child may be restarted once more.
+        let later = t0 + RESTART_WINDOW + Duration::from_millis(500);
+        assert!(matches!(c.exited_at(&failed, &options, later), Verdict::Restart(_)));
+        assert!(matches!(c.exited_at(&failed, &options, later + Duration::from_millis(200)), Verdict::GiveUp(_)));
     }
 }
