@@ -173,7 +173,13 @@ pub async fn query_gm<T: FromGm>(
             return None;
         }
     };
-    let mut get = session.get(key).timeout(std::time::Duration::from_secs(3));
+    // Every queryable gets the query and every reply comes back: with zenoh's defaults (one best-matching
+    // queryable, replies consolidated per key) a stray queryable could take the query or hide the GM's reply.
+    let mut get = session
+        .get(key)
+        .target(zenoh::query::QueryTarget::All)
+        .consolidation(zenoh::query::ConsolidationMode::None)
+        .timeout(std::time::Duration::from_secs(3));
     if let Some(p) = payload {
         get = get.payload(p);
     }

@@ -458,3 +458,57 @@ async fn a_gm_journal_with_a_record_of_an_unknown_version_is_refused_and_left_un
     assert!(stderr.contains("format 99") && stderr.contains("format 2"), "{stderr}");
     assert_eq!(std::fs::read(&path).unwrap(), bytes, "the journal is byte-identical");
 }
+
+/// TEST DOUBLE of a stale or buggy process serving the GM's `gm/status`: it says the run is finished.
+async fn rogue_status(session: zenoh::Session, keys: RunKeys) {
+    let queryable = session.declare_queryable(keys.gm_status()).await.unwrap();
+    while let Ok(query) = queryable.recv_async().await {
+        let reply = bus_schema::StatusReply {
+            step: STEPS,
+            total_steps: STEPS,
+            finished: true,
+            members: Vec::new(),
+            gm: bus_schema::InstanceId::new("not-the-gm").unwrap(),
+        };
+        let _ = query
+            .reply(keys.gm_status(), bus_schema::encode(&reply))
+            .encoding(<bus_schema::StatusReply as bus_schema::WireMessage>::encoding())
+            .await;
+    }
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn a_forged_end_of_run_and_a_rogue_status_are_ignored_and_the_trace_is_undisturbed() {
+    let llm = ScriptedLlm::start();
+    let expected = reference(&llm, "calm-end").await;
+
+    let out = tempfile::tempdir().unwrap();
+    let endpoint = free_endpoint();
+    let _router = start_router(&endpoint);
+    let run = "forged-end";
+    let session = bus_schema::open_client(std::slice::from_ref(&endpoint)).await.unwrap();
+    let keys = RunKeys::new(RunId::new(run).unwrap());
+    let events = session.declare_subscriber(keys.event()).await.unwrap();
+    let rogue = tokio::spawn(rogue_status(session.clone(), keys.clone()));
+    let child = run_cmd(&llm, out.path(), run, Some(&endpoint), &["--steps", "3", "--seed", SEED]).spawn().unwrap();
+
+    let first = loop {
+        let ev: StepEvents = decode_sample(&events.recv_async().await.unwrap()).unwrap();
+        if ev.step == 1 && !ev.finished {
+            break ev;
+        }
+    };
+    // "The run is finished", from someone who is not the GM.
+    let forged = StepEvents { finished: true, ..first };
+    for _ in 0..3 {
+        publish(&session, &keys.event(), &forged).await.unwrap();
+    }
+
+    let output = finish(child).await;
+    rogue.abort();
+    assert_clean(&output, out.path(), run);
+    assert_eq!(essentials(&out.path().join(run).join("trace.jsonl")), expected, "the trace is undisturbed");
+    let alice = log(out.path(), run, "Alice");
+    assert!(alice.contains("ignoring an end of run the live GM does not confirm"), "{alice}");
+    assert!(alice.contains("ignoring a reply from a process that is not the live GM"), "{alice}");
+}
