@@ -3,7 +3,7 @@
 //! oversized action would overflow the GM's resolution prompt, a NaN or out-of-range desire would corrupt
 //! the trace, a list of thousands of entries would slow every later step.
 
-use crate::messages::{Action, AgentState, DesireReport, PurposeUsage, Reasoning};
+use crate::messages::{Action, AgentState, DesireReport, JoinRequest, PurposeUsage, Reasoning};
 
 /// Longest action text, in characters: a longer one is truncated (and the GM's log says so). Long enough
 /// for any sentence a model writes for a 20-minute activity, short enough to keep a resolution prompt small.
@@ -118,6 +118,19 @@ pub fn contain_action(action: &mut Action) -> Vec<String> {
         notes.push("reasoning truncated".into());
     }
     notes
+}
+
+/// Why a join request cannot be admitted (an NPC's goal, profile or backstory over the limits: they go
+/// into every prompt of the newcomer and of the GM), or None when it is sound.
+pub fn join_problem(request: &JoinRequest) -> Option<String> {
+    let p = &request.profile;
+    if p.goal.chars().count() > MAX_TEXT_CHARS || p.profile.chars().count() > MAX_TEXT_CHARS {
+        return Some(format!("goal and profile may have at most {MAX_TEXT_CHARS} characters each"));
+    }
+    if p.backstory.len() > MAX_ITEMS || p.backstory.iter().any(|b| b.chars().count() > MAX_TEXT_CHARS) {
+        return Some(format!("the backstory may have at most {MAX_ITEMS} entries of {MAX_TEXT_CHARS} characters"));
+    }
+    None
 }
 
 /// Why a telemetry report cannot be kept (unsound desires, oversized fields), or None when it is sound.

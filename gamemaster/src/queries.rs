@@ -110,6 +110,10 @@ fn admit(shared: &SharedRef, request: &JoinRequest, info: &JoinInfo) -> JoinRepl
         }
         return refuse(format!("{name} is already on the roster; pick another name"), info, &gm);
     }
+    if let Some(problem) = bus_schema::limits::join_problem(request) {
+        tracing::warn!(%name, %problem, "refusing an oversized join request");
+        return refuse(format!("the join request is over the limits: {problem}"), info, &gm);
+    }
     // Names are unique ignoring case: "alice" beside "Alice" would confuse every reader of the trace and
     // every prompt that names her.
     if let Some(taken) = s.state.name_taken_ignoring_case(name) {

@@ -1,6 +1,6 @@
 //! `d2a tap`: every sample of a run (or of all runs) as one JSON line, for jq and live monitoring.
 
-use bus_schema::{decode_to_json, RunId, StepEvents, WireMessage};
+use bus_schema::{decode_to_json, query_gm, RunId, RunKeys, StatusReply, StepEvents, WireMessage};
 use serde_json::json;
 use std::future::Future;
 use std::io::Write;
@@ -25,6 +25,18 @@ pub fn tap_key(run: Option<&RunId>, keyexpr: Option<&str>) -> String {
         Some(k) if k.starts_with("d2a/") => k.to_owned(),
         other => format!("d2a/{}/{}", run.map_or("*", |r| r.as_str()), other.unwrap_or("**")),
     }
+}
+
+/// Whether an end of run announced on `event_key` (`d2a/<run>/event`) stands: the live GM says the run is
+/// finished, or no GM is live any more (a finished GM leaves once its participants have; a tap may ask
+/// later). A stray "finished" while the GM runs does not end a tap that waits for the real end.
+async fn gm_confirms_the_end(session: &zenoh::Session, event_key: &str) -> bool {
+    let Some(run) = event_key.split('/').nth(1).and_then(|r| RunId::new(r).ok()) else { return false };
+    let keys = RunKeys::new(run);
+    if let Some(status) = query_gm::<StatusReply>(session, &keys, &keys.gm_status(), None).await {
+        return status.finished;
+    }
+    bus_schema::live_gm_instances(session, &keys).await.is_ok_and(|live| live.is_empty())
 }
 
 /// Prints samples to stdout until `shutdown` (or the end of the run with `until_finished`).
@@ -61,7 +73,10 @@ pub async fn tap(options: TapOptions, shutdown: impl Future<Output = ()>) -> any
         let finished = encoding == StepEvents::encoding()
             && bus_schema::decode::<StepEvents>(&bytes).map(|e| e.finished).unwrap_or(false);
         if options.until_finished && finished {
-            break;
+            if gm_confirms_the_end(&session, sample.key_expr().as_str()).await {
+                break;
+            }
+            eprintln!("tap: ignoring an end of run the live GM does not confirm");
         }
     }
     let _ = session.close().await;

@@ -42,6 +42,9 @@ pub struct LlmArgs {
     /// Retries of a failed call (429, 5xx, timeouts, connection errors).
     #[arg(long, default_value_t = 4)]
     pub llm_retries: usize,
+    /// Retries this process may make over all its calls together; once spent, a failing call fails at once.
+    #[arg(long, default_value_t = 100)]
+    pub llm_retry_budget: usize,
     /// Model calls in flight at once from this process.
     #[arg(long, default_value_t = 4)]
     pub llm_concurrency: usize,
@@ -98,6 +101,7 @@ impl LlmArgs {
         let options = ClientOptions {
             timeout,
             max_retries: self.llm_retries,
+            retry_budget: self.llm_retry_budget,
             // The embedded model serves one call at a time: queue on the client's semaphore, where waiting is
             // not timed, rather than on the model's lock, where a queued call would time out and be re-sent.
             concurrency: if self.backend == BackendKind::Embedded { 1 } else { self.llm_concurrency },

@@ -512,3 +512,46 @@ async fn a_forged_end_of_run_and_a_rogue_status_are_ignored_and_the_trace_is_und
     assert!(alice.contains("ignoring an end of run the live GM does not confirm"), "{alice}");
     assert!(alice.contains("ignoring a reply from a process that is not the live GM"), "{alice}");
 }
+
+#[tokio::test(flavor = "multi_thread")]
+async fn the_gm_itself_refuses_a_journal_of_another_seed_and_leaves_it_untouched() {
+    let llm = ScriptedLlm::start();
+    let out = tempfile::tempdir().unwrap();
+    let run = "gm-seed";
+    let first = finish(run_cmd(&llm, out.path(), run, None, &["--steps", "1", "--seed", "5"]).spawn().unwrap()).await;
+    assert!(first.status.success(), "{}", String::from_utf8_lossy(&first.stderr));
+    let before = files(&out.path().join(run));
+
+    // Started by hand, past the launcher's check.
+    let mut gm = std::process::Command::new(bin_dir().join("d2a-gm"));
+    gm.args(["--connect", &free_endpoint(), "--run", run, "--steps", "1", "--seed", "6", "--scenario", OUTDOOR]);
+    gm.args(["--llm", "openai", "--base-url", llm.url(), "--out"]).arg(out.path());
+    let output = gm.output().unwrap();
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert!(!output.status.success() && stderr.contains("seed 5, but --seed is 6"), "{stderr}");
+    assert_eq!(files(&out.path().join(run)), before, "the run directory is byte-identical");
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn an_oversized_join_request_is_refused() {
+    let llm = ScriptedLlm::start();
+    let out = tempfile::tempdir().unwrap();
+    let endpoint = free_endpoint();
+    let _router = start_router(&endpoint);
+    let run = "big-join";
+    let session = bus_schema::open_client(std::slice::from_ref(&endpoint)).await.unwrap();
+    let keys = RunKeys::new(RunId::new(run).unwrap());
+    let child = run_cmd(&llm, out.path(), run, Some(&endpoint), &["--steps", "2", "--seed", SEED]).spawn().unwrap();
+
+    wait_for_gm(&session, &keys).await;
+    let mut request = join_request("Dave");
+    request.profile.profile = "Dave talks a lot. ".repeat(1_000);
+    let reply = query_gm::<JoinReply>(&session, &keys, &keys.gm_join(), Some(bus_schema::encode(&request)))
+        .await
+        .expect("the GM answers gm/join");
+    assert!(!reply.accepted && reply.reason.contains("over the limits"), "{reply:?}");
+
+    let output = finish(child).await;
+    assert_clean(&output, out.path(), run);
+    assert_eq!(essentials(&out.path().join(run).join("trace.jsonl")).len(), 6, "2 steps x 3 participants");
+}
