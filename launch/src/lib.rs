@@ -7,6 +7,7 @@ pub mod join;
 pub mod locate;
 pub mod preflight;
 pub mod progress;
+pub mod resume;
 pub mod run;
 pub mod supervise;
 pub mod tap;

@@ -91,15 +91,25 @@ impl Drop for NewRunDir {
 
 /// Runs the party to the end and returns the trace's path.
 pub async fn run_party(options: RunOptions, shutdown: impl Future<Output = ()>) -> anyhow::Result<PathBuf> {
-    let mut scenario = scenario::load(&options.scenario)?;
+    let (mut scenario, scenario_text) = scenario::load_with_text(&options.scenario)?;
     scenario.override_kinds(&options.kinds)?;
     anyhow::ensure!((1..=10_080).contains(&options.steps), "--steps must be between 1 and 10080");
-    let seed = options.seed.unwrap_or_else(|| u64::from(uuid::Uuid::new_v4().as_fields().0));
     let run = match &options.run_id {
         Some(id) => id.clone(),
         None => RunId::new(format!("{}-{}", scenario.name, &uuid::Uuid::new_v4().simple().to_string()[..8]))
             .context("the scenario name makes no valid run id; pass --run-id")?,
     };
+    let run_dir = options.out.join(run.as_str());
+    // A resume must be the same run; checked before anything is started or written.
+    let resumed = crate::resume::existing_start(&run_dir)
+        .with_context(|| format!("reading the journal of run {run} in {}", run_dir.display()))?;
+    let seed = match &resumed {
+        Some(start) => crate::resume::check_resume(start, options.seed, options.steps, &scenario_text)?,
+        None => options.seed.unwrap_or_else(|| u64::from(uuid::Uuid::new_v4().as_fields().0)),
+    };
+    if resumed.is_some() {
+        eprintln!("run {run}: resuming from its journal (seed {seed})");
+    }
     let scenario_path =
         options.scenario.canonicalize().with_context(|| format!("resolving {}", options.scenario.display()))?;
     if let Some(server) = &options.model_server {
@@ -113,7 +123,6 @@ pub async fn run_party(options: RunOptions, shutdown: impl Future<Output = ()>) 
         Some(e) => (crate::locate::connect(e, options.wait, "d2a run").await?, e.clone()),
         None => open_router(options.listen.as_deref()).await?,
     };
-    let run_dir = options.out.join(run.as_str());
     let logs = run_dir.join("logs");
     let mut new_run_dir = NewRunDir::create(&run_dir)?;
     eprintln!(
