@@ -208,6 +208,12 @@ struct LlmOpts {
     /// Seconds to wait for one model answer.
     #[arg(long)]
     llm_timeout_secs: Option<u64>,
+    /// Retries a process may spend in all (on 429, 5xx, time-outs); once spent, a failing call fails at once.
+    #[arg(long)]
+    llm_retry_budget: Option<usize>,
+    /// Model calls in flight at once from each process (embedded: always 1).
+    #[arg(long)]
+    llm_concurrency: Option<usize>,
     /// Completion cache directory (default: OUT/cache for runs, runs/cache for join; shared by runs).
     #[arg(long)]
     cache_dir: Option<PathBuf>,
@@ -239,6 +245,8 @@ impl LlmOpts {
         opt("--model", self.model.clone());
         opt("--temperature", self.temperature.map(|t| t.to_string()));
         opt("--llm-timeout-secs", self.llm_timeout_secs.map(|t| t.to_string()));
+        opt("--llm-retry-budget", self.llm_retry_budget.map(|t| t.to_string()));
+        opt("--llm-concurrency", self.llm_concurrency.map(|t| t.to_string()));
         let cache = self.cache_dir.clone().unwrap_or(default_cache);
         opt("--cache-dir", Some(cache.display().to_string()));
         if self.replay {
