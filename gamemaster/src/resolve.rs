@@ -5,7 +5,7 @@ use crate::error::GmError;
 use crate::prompts::render;
 use crate::world::{WorldNote, WorldView};
 use bus_schema::{Outcome, ParticipantName};
-use llm::{content_problem, is_placeholder, ChatMessage, LlmClient, LlmError, Purpose, Schema};
+use llm::{content_problem, is_placeholder, placeholder_fragment, ChatMessage, LlmClient, LlmError, Purpose, Schema};
 use minijinja::context;
 use scenario::Scenario;
 use serde::{Deserialize, Serialize};
@@ -139,7 +139,10 @@ pub async fn resolve(
 fn fact(text: &str) -> String {
     let t = text.trim();
     let nothing = ["none", "nothing", "empty", "n/a", "unknown", "unchanged"];
-    if is_placeholder(t) || nothing.contains(&t.trim_end_matches('.').to_lowercase().as_str()) {
+    if is_placeholder(t)
+        || placeholder_fragment(t).is_some()
+        || nothing.contains(&t.trim_end_matches('.').to_lowercase().as_str())
+    {
         String::new()
     } else {
         t.to_owned()

@@ -23,6 +23,6 @@ pub use config::{BackendKind, LlmArgs};
 pub use error::LlmError;
 pub use ollama::OllamaBackend;
 pub use openai::{OpenAiBackend, StructuredFormat, MAX_BODY_BYTES};
-pub use parse::{content_problem, extract_json, is_placeholder};
+pub use parse::{content_problem, extract_json, is_placeholder, placeholder_fragment};
 pub use request::{ChatMessage, ChatRequest, Purpose, Role, Schema};
 pub use usage::{usage_delta, Accounting};

@@ -7,8 +7,17 @@ pub fn is_placeholder(text: &str) -> bool {
     (t.starts_with('<') && t.ends_with('>')) || t.chars().all(|c| c.is_ascii_punctuation() || c.is_whitespace())
 }
 
-/// What is wrong with a text field of an answer, if anything: empty, or a copied placeholder. `what` names the
-/// field in the reason, which the re-ask shows the model.
+/// The first piece of a template's placeholder copied into a text (`... or<the place where Alice is>`,
+/// `</one sentence ...`): small models weave the example's slots into their answers.
+pub fn placeholder_fragment(text: &str) -> Option<&str> {
+    let open = text.find('<')?;
+    let rest = &text[open..];
+    let close = rest.find('>')?;
+    (close > 1).then(|| &rest[..=close])
+}
+
+/// What is wrong with a text field of an answer, if anything: empty, a copied placeholder, or a text with a
+/// placeholder woven in. `what` names the field in the reason, which the re-ask shows the model.
 pub fn content_problem(what: &str, text: &str) -> Option<String> {
     let t = text.trim();
     if t.is_empty() {
@@ -16,7 +25,7 @@ pub fn content_problem(what: &str, text: &str) -> Option<String> {
     } else if is_placeholder(t) {
         Some(format!("{what} is a placeholder ({t:?})"))
     } else {
-        None
+        placeholder_fragment(t).map(|f| format!("{what} copies the placeholder {f:?} instead of saying what happens"))
     }
 }
 
@@ -101,6 +110,21 @@ fn find_object(text: &str) -> Option<serde_json::Value> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn placeholders_woven_into_a_text_are_found() {
+        assert_eq!(
+            placeholder_fragment("Alice dances; or<the place where Alice is>"),
+            Some("<the place where Alice is>")
+        );
+        assert_eq!(
+            placeholder_fragment("Bob waits.</one sentence in the third person, starting with Bob>"),
+            Some("</one sentence in the third person, starting with Bob>")
+        );
+        assert_eq!(placeholder_fragment("Bob dances with Alice by the stage."), None);
+        assert_eq!(placeholder_fragment("a <> b"), None);
+        assert!(content_problem("the outcome", "x <where Bob is at>").unwrap().contains("copies the placeholder"));
+    }
 
     #[test]
     fn finds_json_in_prose_and_fences() {
