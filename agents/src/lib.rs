@@ -9,6 +9,7 @@ mod error;
 pub mod join;
 pub mod memory;
 pub mod minds;
+pub mod phase;
 pub mod prompts;
 pub mod proposal;
 pub mod random;
@@ -98,9 +99,10 @@ impl Mind {
         seed: u64,
         draws: u64,
         human: &minds::human::HumanOptions,
+        phase: phase::PhaseReporter,
     ) -> Self {
         use scenario::AgentKind;
-        match me.kind {
+        let mut mind = match me.kind {
             AgentKind::D2a => Mind::D2a(Box::new(d2a::D2aMind::new(scenario, me, llm, seed, draws))),
             AgentKind::Npc => Mind::Npc(Box::new(npc::NpcMind::new(scenario, me.clone(), llm))),
             AgentKind::React | AgentKind::Babyagi | AgentKind::Llmob => {
@@ -109,6 +111,18 @@ impl Mind {
             AgentKind::Human => {
                 Mind::Human(Box::new(minds::human::HumanMind::new(scenario, me, llm, seed, draws, human)))
             }
+        };
+        mind.report_phases_to(phase);
+        mind
+    }
+
+    /// Where the mind reports what it is doing within a turn.
+    fn report_phases_to(&mut self, phase: phase::PhaseReporter) {
+        match self {
+            Mind::D2a(m) => m.report_phases_to(phase),
+            Mind::Npc(_) => {}
+            Mind::Baseline(m) => m.report_phases_to(phase),
+            Mind::Human(m) => m.report_phases_to(phase),
         }
     }
 

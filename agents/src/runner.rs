@@ -50,8 +50,16 @@ pub async fn run(config: AgentConfig, llm: LlmClient, shutdown: impl Future<Outp
     let name: ParticipantName = config.me.name.clone();
     let keys = RunKeys::new(config.run.clone());
     let instance = new_instance_id();
-    let mut mind =
-        Mind::new(config.scenario.clone(), &config.me, llm.clone(), config.seed, config.init_seed, &config.human);
+    let (phases, mut phase_rx) = crate::phase::PhaseReporter::channel();
+    let mut mind = Mind::new(
+        config.scenario.clone(),
+        &config.me,
+        llm.clone(),
+        config.seed,
+        config.init_seed,
+        &config.human,
+        phases,
+    );
 
     let mut snapshots = match &config.state_dir {
         Some(dir) => Some(SnapshotFile::open(dir, name.as_str())?),
@@ -94,7 +102,7 @@ pub async fn run(config: AgentConfig, llm: LlmClient, shutdown: impl Future<Outp
         instance: instance.clone(),
         last_step: answered.as_ref().map_or(0, |a| a.id.step),
     };
-    let outcome = loop {
+    let outcome = 'run: loop {
         tokio::select! {
             _ = &mut shutdown => {
                 tracing::info!("leaving the party");
@@ -134,13 +142,25 @@ pub async fn run(config: AgentConfig, llm: LlmClient, shutdown: impl Future<Outp
                 }
                 publish(&session, &keys.state(&name), &state(turn.step, AgentState::THINKING, &mind)).await?;
                 let before = llm.usage();
-                let decision = tokio::select! {
-                    d = mind.answer(&turn) => d?,
-                    _ = &mut shutdown => {
-                        tracing::info!("leaving the party");
-                        publish(&session, &keys.leave(&name), &leave(&answered)).await?;
-                        break Ok(());
+                let decision = {
+                let answer = mind.answer(&turn);
+                tokio::pin!(answer);
+                loop {
+                    tokio::select! {
+                        d = &mut answer => break d?,
+                        _ = &mut shutdown => {
+                            tracing::info!("leaving the party");
+                            publish(&session, &keys.leave(&name), &leave(&answered)).await?;
+                            break 'run Ok(());
+                        }
+                        Ok(()) = phase_rx.changed() => {
+                            // What the mind is doing now, for progress displays and taps.
+                            let phase = format!("{}: {}", AgentState::THINKING, *phase_rx.borrow_and_update());
+                            let report = AgentState { agent: name.clone(), step: turn.step, phase, desires: None, usage: llm.usage() };
+                            publish(&session, &keys.state(&name), &report).await?;
+                        }
                     }
+                }
                 };
                 let mut text = decision.text;
                 if bus_schema::limits::truncate_chars(&mut text, bus_schema::limits::MAX_ACTION_CHARS) {

@@ -50,6 +50,7 @@ pub struct ValueTracker {
     roster: Vec<String>,
     descriptions: Vec<String>,
     description_cache: HashMap<(String, i32), String>,
+    phase: crate::phase::PhaseReporter,
 }
 
 /// What a tracker needs to resume after a restart.
@@ -76,7 +77,18 @@ impl ValueTracker {
             seed,
             descriptions: Vec::new(),
             description_cache: HashMap::new(),
+            phase: crate::phase::PhaseReporter::default(),
         }
+    }
+
+    /// Where the tracker (and the mind that owns it) reports what it is doing.
+    pub fn report_phases_to(&mut self, phase: crate::phase::PhaseReporter) {
+        self.phase = phase;
+    }
+
+    /// The reporter of this tracker's owner.
+    pub fn phase(&self) -> &crate::phase::PhaseReporter {
+        &self.phase
     }
 
     /// Who is present now (the system message names them).
@@ -180,6 +192,7 @@ impl ValueTracker {
     /// Describes every value in words as the scenario's description mode says (model calls are cached per
     /// dimension and value).
     pub async fn describe(&mut self) -> Result<(), AgentError> {
+        self.phase.set("describing desires");
         let mode = self.scenario.d2a.description;
         let this = &*self;
         let missing: Vec<&DesireState> = this
@@ -219,7 +232,13 @@ impl ValueTracker {
     /// Settles an outcome into every value; returns how each was rated.
     pub async fn settle(&mut self, outcome: &Outcome) -> Result<Vec<ValueUpdateRecord>, AgentError> {
         let retries = self.scenario.d2a.value_update_retries;
-        let updated = try_join_all(self.values.desires.iter().map(|d| self.update_one(d, outcome, retries))).await?;
+        let counter = self.phase.counter("value update", self.values.desires.len());
+        let updated = try_join_all(self.values.desires.iter().map(|d| async {
+            let update = self.update_one(d, outcome, retries).await;
+            counter.tick();
+            update
+        }))
+        .await?;
         for (d, update) in self.values.desires.iter_mut().zip(&updated) {
             d.value = update.value;
         }

@@ -77,6 +77,17 @@ fn three_steps_as_four_processes_watched_by_a_tap() {
         .collect();
     assert_eq!(event_steps, BTreeSet::from([1, 2, 3]), "the tap saw every step's events");
     assert!(tapped.iter().any(|s| s["key"] == format!("d2a/{run_id}/act/Alice")), "the tap saw Alice's actions");
+    // Alice says what she is doing within her turn, as progress displays show it.
+    let phases: BTreeSet<String> = tapped
+        .iter()
+        .filter(|s| s["key"] == format!("d2a/{run_id}/state/Alice"))
+        .filter_map(|s| {
+            s["message"]["phase"].as_str().map(|p| p.split(|c: char| c.is_ascii_digit()).next().unwrap().to_owned())
+        })
+        .collect();
+    for phase in ["thinking: value update ", "thinking: proposing", "thinking: imagining ", "thinking: selecting"] {
+        assert!(phases.contains(phase), "Alice reported {phase:?}: {phases:?}");
+    }
 
     // Four real processes with distinct PIDs (and none of them the launcher).
     let meta: Value = serde_json::from_slice(&std::fs::read(trace_path.with_file_name("meta.json")).unwrap()).unwrap();

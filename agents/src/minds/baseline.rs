@@ -78,6 +78,11 @@ impl Baseline {
         Self { core: BaselineCore { name: me.name.to_string(), scenario, llm, memory, tracker }, procedure }
     }
 
+    /// Where the baseline reports what it is doing within a turn.
+    pub fn report_phases_to(&mut self, phase: crate::phase::PhaseReporter) {
+        self.core.tracker.report_phases_to(phase);
+    }
+
     /// Answers one turn: the hidden tracker settles the last outcome, then the procedure decides.
     pub async fn answer(&mut self, turn: &Turn) -> Result<Decision, AgentError> {
         let core = &mut self.core;
@@ -96,6 +101,7 @@ impl Baseline {
         }
         core.tracker.decay(turn.step);
         let acted_on = Some(core.tracker.bare_report());
+        core.tracker.phase().set("deciding");
         let text = match &mut self.procedure {
             Procedure::React => react::decide(core, turn).await?,
             Procedure::BabyAgi(tasks) => tasks.decide(core, turn).await?,

@@ -64,6 +64,11 @@ impl D2aMind {
         }
     }
 
+    /// Where the agent reports what it is doing within a turn.
+    pub fn report_phases_to(&mut self, phase: crate::phase::PhaseReporter) {
+        self.tracker.report_phases_to(phase);
+    }
+
     /// The value system (for inspection and tests).
     pub fn values(&self) -> &ValueSystem {
         &self.tracker.values
@@ -134,6 +139,7 @@ impl D2aMind {
     /// Folds the oldest memories into the running summary when the memory has outgrown its budget.
     async fn consolidate(&mut self) -> Result<(), AgentError> {
         let Some(fold) = self.memory.to_fold() else { return Ok(()) };
+        self.tracker.phase().set("summarizing memory");
         let summary = if fold.lines.is_empty() {
             fold.summary.clone()
         } else {
@@ -181,6 +187,8 @@ impl D2aMind {
         memory => recent, summary => self.memory.summary(), desires => feelings, width => width, plan => self.plan,
         others => others, labels => labels, slotted => slotted, example => proposal::example(&slots) };
 
+        let phase = self.tracker.phase();
+        phase.set("proposing");
         let proposal: Proposal = self
             .llm
             .json_checked(
@@ -203,6 +211,8 @@ impl D2aMind {
         let dims: Vec<&str> = self.tracker.values.desires.iter().map(|d| d.dimension.name.as_str()).collect();
         let imagine_schema = schemas::imagine(&dims);
         let keys = format!("{{{}}}", dims.iter().map(|d| format!("\"{d}\": \"...\"")).collect::<Vec<_>>().join(", "));
+        let imagining = phase.counter("imagining", candidates.len());
+        let imagining = &imagining;
         let imagined: Vec<HashMap<String, String>> = try_join_all(candidates.iter().map(|activity| {
             let prompt =
                 render("imagine", context! { ..base.clone(), ..context! { activity => activity, keys => keys } });
@@ -211,6 +221,7 @@ impl D2aMind {
             async move {
                 let messages = self.tracker.ask(prompt?)?;
                 let states = self.llm.json(Purpose::Imagine, messages, schema, 28 * dims.len() as u32 + 30).await?;
+                imagining.tick();
                 Ok::<_, AgentError>(states)
             }
         }))
@@ -231,6 +242,7 @@ impl D2aMind {
                 json!({"activity": c.activity, "states": states})
             })
             .collect();
+        phase.set("selecting");
         let select_schema = schemas::select(candidates.len());
         let prompt = render("select", context! { ..base, ..context! { candidates => candidates_ctx } })?;
         let selection: Selection = self

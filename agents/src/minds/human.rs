@@ -56,6 +56,11 @@ impl HumanMind {
         }
     }
 
+    /// Where the player's process reports what it is doing within a turn.
+    pub fn report_phases_to(&mut self, phase: crate::phase::PhaseReporter) {
+        self.tracker.report_phases_to(phase);
+    }
+
     /// Shows the turn and reads the action.
     pub async fn answer(&mut self, turn: &Turn) -> Result<Decision, AgentError> {
         self.tracker.set_roster(turn.roster.iter().map(|n| n.to_string()).collect());
@@ -76,6 +81,7 @@ impl HumanMind {
         self.tracker.describe().await?;
         let acted_on = Some(self.tracker.report());
         say(&self.screen(turn));
+        self.tracker.phase().set("waiting for the player");
         let typed = match self.timeout {
             Some(limit) => tokio::time::timeout(limit, self.input.next_line()).await.ok(),
             None => Some(self.input.next_line().await),

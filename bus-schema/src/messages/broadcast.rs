@@ -43,7 +43,8 @@ pub struct AgentState {
     pub agent: ParticipantName,
     /// The step being worked on.
     pub step: u32,
-    /// What the participant is doing right now: [`AgentState::THINKING`] or [`AgentState::IDLE`].
+    /// What the participant is doing right now: [`AgentState::IDLE`], [`AgentState::THINKING`], or
+    /// `thinking: <what>` while it works on its turn ("thinking: value update 4/10", "thinking: proposing").
     pub phase: String,
     /// Current desires, for desire-driven agents.
     pub desires: Option<DesireReport>,
@@ -59,6 +60,6 @@ impl AgentState {
 
     /// Whether this report says the participant has the turn of `step` and is working on it.
     pub fn is_working_on(&self, step: u32) -> bool {
-        self.step == step && self.phase == Self::THINKING
+        self.step == step && self.phase.starts_with(Self::THINKING)
     }
 }
