@@ -9,7 +9,7 @@ use crate::error::AgentError;
 use crate::prompts::render;
 use crate::schemas;
 use crate::values::{DesireState, ValueSystem};
-use bus_schema::{DesireReport, Outcome, RatingAttempt, ValueUpdateRecord};
+use bus_schema::{DesireReport, Outcome, RatingAttempt, Reasoning, Turn, ValueUpdateRecord};
 use futures::future::try_join_all;
 use llm::{ChatMessage, LlmClient, LlmError, Purpose};
 use minijinja::context;
@@ -228,6 +228,20 @@ impl ValueTracker {
     }
 
     // ---- Value update ----
+
+    /// The start of every tracked turn: who is present now, and the last outcome settled into the values.
+    /// Returns the reasoning so far (the value updates) and the settled state, on step 1 the initial one
+    /// (the paper's delta^0).
+    pub async fn begin_turn(&mut self, turn: &Turn) -> Result<(Reasoning, DesireReport), AgentError> {
+        self.set_roster(turn.roster.iter().map(|n| n.to_string()).collect());
+        let mut reasoning = Reasoning::default();
+        if turn.step > 1 {
+            if let Some(outcome) = &turn.last_outcome {
+                reasoning.updates = self.settle(outcome).await?;
+            }
+        }
+        Ok((reasoning, self.bare_report()))
+    }
 
     /// Settles an outcome into every value; returns how each was rated.
     pub async fn settle(&mut self, outcome: &Outcome) -> Result<Vec<ValueUpdateRecord>, AgentError> {

@@ -13,7 +13,7 @@ use crate::memory::{observe, Memory};
 use crate::snapshot::MindState;
 use crate::tracker::ValueTracker;
 use crate::Decision;
-use bus_schema::{Reasoning, Turn};
+use bus_schema::Turn;
 use llm::LlmClient;
 use minijinja::context;
 use scenario::{AgentKind, Participant, Scenario};
@@ -86,14 +86,8 @@ impl Baseline {
     /// Answers one turn: the hidden tracker settles the last outcome, then the procedure decides.
     pub async fn answer(&mut self, turn: &Turn) -> Result<Decision, AgentError> {
         let core = &mut self.core;
-        core.tracker.set_roster(turn.roster.iter().map(|n| n.to_string()).collect());
-        let mut reasoning = Reasoning::default();
-        if turn.step > 1 {
-            if let Some(outcome) = &turn.last_outcome {
-                reasoning.updates = core.tracker.settle(outcome).await?;
-            }
-        }
-        let settled = Some(core.tracker.bare_report());
+        let (reasoning, settled) = core.tracker.begin_turn(turn).await?;
+        let settled = Some(settled);
         observe(&mut core.memory, &core.scenario, turn);
         core.memory.forget_overflow();
         if turn.closing {

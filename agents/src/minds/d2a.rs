@@ -6,7 +6,7 @@
 //! decay, describe every value in words, propose N activities, imagine the desire state after each (in
 //! parallel), select one. Every call sees the agent's profile p: its environment, profile, goal and one
 //! line per trait ("Alice is extremely sociable"), so it can tell how far each desire is from its target.
-//! What it proposed, imagined, chose and rated goes into the answer's [`Reasoning`], and so into the trace.
+//! What it proposed, imagined, chose and rated goes into the answer's [`bus_schema::Reasoning`], and so into the trace.
 
 use crate::error::AgentError;
 use crate::memory::{observe, Memory};
@@ -17,7 +17,7 @@ use crate::snapshot::MindState;
 use crate::tracker::ValueTracker;
 use crate::values::ValueSystem;
 use crate::Decision;
-use bus_schema::{CandidateRecord, DesireReport, PlanRecord, Reasoning, Turn};
+use bus_schema::{CandidateRecord, DesireReport, PlanRecord, Turn};
 use futures::future::try_join_all;
 use llm::{LlmClient, Purpose};
 use minijinja::context;
@@ -109,15 +109,8 @@ impl D2aMind {
 
     /// Answers one turn.
     pub async fn answer(&mut self, turn: &Turn) -> Result<Decision, AgentError> {
-        self.tracker.set_roster(turn.roster.iter().map(|n| n.to_string()).collect());
-        let mut reasoning = Reasoning::default();
-        // Step 1 reports the initial state (the paper's delta^0); later steps the state after the outcome.
-        if turn.step > 1 {
-            if let Some(outcome) = &turn.last_outcome {
-                reasoning.updates = self.tracker.settle(outcome).await?;
-            }
-        }
-        let settled = Some(self.tracker.bare_report());
+        let (mut reasoning, settled) = self.tracker.begin_turn(turn).await?;
+        let settled = Some(settled);
         observe(&mut self.memory, &self.scenario, turn);
         if turn.closing {
             return Ok(Decision { text: String::new(), settled, acted_on: None, reasoning: Some(reasoning) });

@@ -8,7 +8,7 @@ use crate::memory::{observe, Memory};
 use crate::snapshot::MindState;
 use crate::tracker::ValueTracker;
 use crate::Decision;
-use bus_schema::{DesireReport, Reasoning, Turn};
+use bus_schema::{DesireReport, Turn};
 use llm::LlmClient;
 use scenario::{Participant, Scenario};
 use std::io::Write;
@@ -63,14 +63,8 @@ impl HumanMind {
 
     /// Shows the turn and reads the action.
     pub async fn answer(&mut self, turn: &Turn) -> Result<Decision, AgentError> {
-        self.tracker.set_roster(turn.roster.iter().map(|n| n.to_string()).collect());
-        let mut reasoning = Reasoning::default();
-        if turn.step > 1 {
-            if let Some(outcome) = &turn.last_outcome {
-                reasoning.updates = self.tracker.settle(outcome).await?;
-            }
-        }
-        let settled = Some(self.tracker.bare_report());
+        let (reasoning, settled) = self.tracker.begin_turn(turn).await?;
+        let settled = Some(settled);
         observe(&mut self.memory, &self.scenario, turn);
         self.memory.forget_overflow();
         if turn.closing {
