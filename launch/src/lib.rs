@@ -5,6 +5,7 @@ pub mod children;
 pub mod experiment;
 pub mod join;
 pub mod locate;
+pub mod play;
 pub mod preflight;
 pub mod progress;
 pub mod resume;

@@ -83,18 +83,22 @@ enum Command {
     Play {
         /// The participant to play (as named in the scenario).
         name: String,
-        /// The run to play in (as `d2a run` printed it).
+        /// The run's directory (as `d2a run` printed it): run id, router, scenario, seed and the agents' options
+        /// come from its meta.json.
         #[arg(long)]
-        run: RunId,
-        /// Router endpoint of the run.
-        #[arg(long, default_value = DEFAULT_ENDPOINT)]
-        connect: String,
-        /// The run's scenario file.
+        run_dir: Option<PathBuf>,
+        /// The run to play in (as `d2a run` printed it), without --run-dir.
         #[arg(long)]
-        scenario: PathBuf,
-        /// The run's seed (as `d2a run` printed it).
+        run: Option<RunId>,
+        /// Router endpoint of the run (default: the run directory's, else tcp/127.0.0.1:7447).
         #[arg(long)]
-        seed: u64,
+        connect: Option<String>,
+        /// The run's scenario file, without --run-dir.
+        #[arg(long)]
+        scenario: Option<PathBuf>,
+        /// The run's seed (as `d2a run` printed it), without --run-dir.
+        #[arg(long)]
+        seed: Option<u64>,
         /// Seconds to answer a turn; past them the participant stays put and the party goes on (default: wait).
         #[arg(long)]
         timeout_secs: Option<u64>,
@@ -373,18 +377,16 @@ async fn main() -> ExitCode {
                 Err(e) => Err(e.into()),
             }
         }
-        Command::Play { name, run, connect, scenario, seed, timeout_secs, state_dir, llm } => {
-            let mut args = vec!["--name".to_owned(), name.clone(), "--agent".into(), format!("{name}=human")];
-            args.extend(["--run".to_owned(), run.to_string(), "--connect".into(), connect]);
-            args.extend(["--scenario".to_owned(), scenario.display().to_string(), "--seed".into(), seed.to_string()]);
-            if let Some(t) = timeout_secs {
-                args.extend(["--human-timeout-secs".to_owned(), t.to_string()]);
+        Command::Play { name, run_dir, run, connect, scenario, seed, timeout_secs, state_dir, llm } => {
+            let options =
+                launch::play::PlayOptions { name, run_dir, run, connect, scenario, seed, timeout_secs, state_dir };
+            match launch::play::agent_args(&options) {
+                Ok(mut args) => {
+                    args.extend(llm.args(PathBuf::from("runs/cache")));
+                    launch::join::foreground(args, "the player's process", shutdown).await
+                }
+                Err(e) => Err(e),
             }
-            if let Some(dir) = state_dir {
-                args.extend(["--state-dir".to_owned(), dir.display().to_string()]);
-            }
-            args.extend(llm.args(PathBuf::from("runs/cache")));
-            launch::join::foreground(args, "the player's process", shutdown).await
         }
         Command::Validate { file } => launch::validate(&file).map(|summary| println!("{summary}")).map_err(Into::into),
         Command::Router { listen, connect } => launch::router(listen, connect, shutdown).await,

@@ -166,13 +166,10 @@ pub async fn run_party(options: RunOptions, shutdown: impl Future<Output = ()>) 
         let label = p.name.to_string();
         if p.kind == scenario::AgentKind::Human {
             // A person plays this one from their own terminal; the GM waits for them as for anyone.
-            // The agents' options (initial values, traits, ablations) apply to the player's desires too.
-            let same: Vec<String> = options.agent_args.iter().chain(&options.llm_args).cloned().collect();
+            // `d2a play --run-dir` takes the scenario, seed and the agents' options from meta.json.
             eprintln!(
-                "{label} is played by a person: in another terminal, run\n  d2a-agent --name {label} --agent {label}=human --run {run} --connect {endpoint} --scenario {} --seed {seed} {}\n(or d2a play {label} --run {run} --connect {endpoint} --scenario {} --seed {seed} with the same model options)",
-                scenario_path.display(),
-                same.join(" "),
-                scenario_path.display()
+                "{label} is played by a person: in another terminal, run\n  d2a play {label} --run-dir {} (with the same model options)",
+                run_dir.display()
             );
             continue;
         }
