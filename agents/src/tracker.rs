@@ -135,11 +135,6 @@ impl ValueTracker {
         self.values.report(&[])
     }
 
-    /// The descriptions last made, in dimension order.
-    pub fn descriptions(&self) -> &[String] {
-        &self.descriptions
-    }
-
     /// Each dimension with its description, as the planner's prompts list them.
     pub fn feelings(&self) -> Vec<Feeling<'_>> {
         self.values

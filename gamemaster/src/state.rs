@@ -461,13 +461,7 @@ fn merge_usage(summary: &UsageSummary, extra: &[PurposeUsage]) -> UsageSummary {
     let mut all: Vec<PurposeUsage> = summary.by_purpose.values().cloned().collect();
     for e in extra {
         match all.iter_mut().find(|u| u.purpose == e.purpose) {
-            // Saturating: the counters come from other processes (see `UsageSummary::from_usage`).
-            Some(u) => {
-                u.calls = u.calls.saturating_add(e.calls);
-                u.prompt_tokens = u.prompt_tokens.saturating_add(e.prompt_tokens);
-                u.completion_tokens = u.completion_tokens.saturating_add(e.completion_tokens);
-                u.millis = u.millis.saturating_add(e.millis);
-            }
+            Some(u) => u.add(e),
             None => all.push(e.clone()),
         }
     }

@@ -28,15 +28,14 @@ impl UsageSummary {
     /// Sums per-purpose usage. The sums saturate: counters come from other processes, and an absurd one
     /// must not crash the GM (it would crash again on every replay of the journaled step).
     pub fn from_usage(usage: &[PurposeUsage]) -> Self {
-        let mut s = Self::default();
+        let mut total = PurposeUsage::default();
+        let mut by_purpose = BTreeMap::new();
         for u in usage {
-            s.calls = s.calls.saturating_add(u.calls);
-            s.prompt_tokens = s.prompt_tokens.saturating_add(u.prompt_tokens);
-            s.completion_tokens = s.completion_tokens.saturating_add(u.completion_tokens);
-            s.millis = s.millis.saturating_add(u.millis);
-            s.by_purpose.insert(u.purpose.clone(), u.clone());
+            total.add(u);
+            by_purpose.insert(u.purpose.clone(), u.clone());
         }
-        s
+        let PurposeUsage { calls, prompt_tokens, completion_tokens, millis, .. } = total;
+        Self { calls, prompt_tokens, completion_tokens, millis, by_purpose }
     }
 }
 

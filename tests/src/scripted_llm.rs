@@ -174,11 +174,6 @@ impl ScriptedLlm {
         self.state.started.elapsed()
     }
 
-    /// The fixed time every answer takes.
-    pub fn latency(&self) -> Duration {
-        self.state.latency
-    }
-
     /// The server's address.
     pub fn address(&self) -> std::net::SocketAddr {
         self.address

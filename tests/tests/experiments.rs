@@ -2,6 +2,7 @@
 
 use serde_json::Value;
 use std::path::{Path, PathBuf};
+use std::process::Output;
 use test_support::procs::{d2a, free_endpoint};
 use test_support::scripted_llm::ScriptedLlm;
 
@@ -11,18 +12,27 @@ fn jsonl(path: &Path) -> Vec<Value> {
     std::fs::read_to_string(path).unwrap().lines().map(|l| serde_json::from_str(l).unwrap()).collect()
 }
 
-/// `d2a run SCENARIO` against the scripted double, with `args`, into `out`; returns on success.
-fn run_scripted(llm: &ScriptedLlm, scenario: &str, out: &Path, args: &[&str]) {
-    let output = d2a()
-        .arg("run")
-        .arg(scenario)
+/// `d2a ARGS --out OUT` against the scripted double, on a router of its own.
+fn scripted<S: AsRef<std::ffi::OsStr>>(llm: &ScriptedLlm, out: &Path, args: impl IntoIterator<Item = S>) -> Output {
+    d2a()
         .args(args)
         .arg("--out")
         .arg(out)
         .args(["--llm", "openai", "--base-url", llm.url(), "--listen", &free_endpoint()])
         .output()
-        .unwrap();
+        .unwrap()
+}
+
+/// [`scripted`], which must succeed.
+fn succeeds<S: AsRef<std::ffi::OsStr>>(llm: &ScriptedLlm, out: &Path, args: impl IntoIterator<Item = S>) -> Output {
+    let output = scripted(llm, out, args);
     assert!(output.status.success(), "{}", String::from_utf8_lossy(&output.stderr));
+    output
+}
+
+/// `d2a run SCENARIO` against the scripted double, with `args`, into `out`; returns on success.
+fn run_scripted(llm: &ScriptedLlm, scenario: &str, out: &Path, args: &[&str]) {
+    succeeds(llm, out, ["run", scenario].iter().chain(args));
 }
 
 /// Calls that asked the model to put a desire value into words.
@@ -37,15 +47,8 @@ fn description_calls(llm: &ScriptedLlm) -> usize {
 fn fixed_12_runs_every_trial_under_one_directory_with_a_dissatisfaction_curve() {
     let llm = ScriptedLlm::start();
     let out = tempfile::tempdir().unwrap();
-    let output = d2a()
-        .args(["experiment", "fixed-12", "--trials", "2", "--first-seed", "40"])
-        .arg(SCENARIO)
-        .arg("--out")
-        .arg(out.path())
-        .args(["--llm", "openai", "--base-url", llm.url(), "--listen", &free_endpoint()])
-        .output()
-        .unwrap();
-    assert!(output.status.success(), "{}", String::from_utf8_lossy(&output.stderr));
+    let output =
+        succeeds(&llm, out.path(), ["experiment", "fixed-12", "--trials", "2", "--first-seed", "40", SCENARIO]);
     let summary_path = PathBuf::from(String::from_utf8_lossy(&output.stdout).trim());
     let summary: Value = serde_json::from_slice(&std::fs::read(&summary_path).unwrap()).unwrap();
     let dir = summary_path.parent().unwrap();
@@ -81,16 +84,8 @@ fn fixed_12_runs_every_trial_under_one_directory_with_a_dissatisfaction_curve() 
 fn random_8_trials_share_one_random_initialisation_and_differ_in_seed() {
     let llm = ScriptedLlm::start();
     let out = tempfile::tempdir().unwrap();
-    let output = d2a()
-        .args(["experiment", "random-8", "--trials", "2", "--steps", "2", "--seed", "10", "--init-seed", "77"])
-        .args(["--run-id", "r8"])
-        .arg(SCENARIO)
-        .arg("--out")
-        .arg(out.path())
-        .args(["--llm", "openai", "--base-url", llm.url(), "--listen", &free_endpoint()])
-        .output()
-        .unwrap();
-    assert!(output.status.success(), "{}", String::from_utf8_lossy(&output.stderr));
+    let r8 = ["experiment", "random-8", "--trials", "2", "--steps", "2", "--seed", "10", "--init-seed", "77"];
+    succeeds(&llm, out.path(), r8.iter().chain(&["--run-id", "r8", SCENARIO]));
     let dir = out.path().join("r8");
     let summary: Value = serde_json::from_slice(&std::fs::read(dir.join("experiment.json")).unwrap()).unwrap();
     assert_eq!((summary["init_seed"].as_u64(), summary["steps"].as_u64()), (Some(77), Some(2)));
@@ -270,18 +265,8 @@ fn a_spec_runs_kinds_by_settings_by_trials_and_a_second_run_keeps_what_is_finish
         ),
     )
     .unwrap();
-    let experiment = || {
-        let output = d2a()
-            .arg("experiment")
-            .arg(&spec)
-            .arg("--out")
-            .arg(out.path())
-            .args(["--llm", "openai", "--base-url", llm.url(), "--listen", &free_endpoint()])
-            .output()
-            .unwrap();
-        assert!(output.status.success(), "{}", String::from_utf8_lossy(&output.stderr));
-        String::from_utf8_lossy(&output.stderr).into_owned()
-    };
+    let spec_args = [std::ffi::OsStr::new("experiment"), spec.as_os_str()];
+    let experiment = || String::from_utf8_lossy(&succeeds(&llm, out.path(), spec_args).stderr).into_owned();
     experiment();
     let dir = out.path().join("small");
     let summary: Value = serde_json::from_slice(&std::fs::read(dir.join("experiment.json")).unwrap()).unwrap();
@@ -307,14 +292,7 @@ fn a_spec_runs_kinds_by_settings_by_trials_and_a_second_run_keeps_what_is_finish
     // The same directory with another initialisation would mix two in one curve: refused, nothing run.
     let text = std::fs::read_to_string(&spec).unwrap().replace("init_seed = 5", "init_seed = 6");
     std::fs::write(&spec, text).unwrap();
-    let refused = d2a()
-        .arg("experiment")
-        .arg(&spec)
-        .arg("--out")
-        .arg(out.path())
-        .args(["--llm", "openai", "--base-url", llm.url(), "--listen", &free_endpoint()])
-        .output()
-        .unwrap();
+    let refused = scripted(&llm, out.path(), spec_args);
     assert!(!refused.status.success());
     assert!(
         String::from_utf8_lossy(&refused.stderr).contains("another init_seed"),

@@ -56,3 +56,13 @@ pub struct PurposeUsage {
     /// Wall time spent waiting for the model, in milliseconds.
     pub millis: u64,
 }
+
+impl PurposeUsage {
+    /// Adds `other`'s counts, saturating: the counts come from other processes and must not overflow.
+    pub fn add(&mut self, other: &PurposeUsage) {
+        self.calls = self.calls.saturating_add(other.calls);
+        self.prompt_tokens = self.prompt_tokens.saturating_add(other.prompt_tokens);
+        self.completion_tokens = self.completion_tokens.saturating_add(other.completion_tokens);
+        self.millis = self.millis.saturating_add(other.millis);
+    }
+}
