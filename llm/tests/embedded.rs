@@ -45,3 +45,34 @@ async fn prose_and_constrained_json_from_the_real_model() {
     eprintln!("prose: {:?}\njson: {}\n{:?} in {:?}", prose.text, answer.text, backend.stats(), started.elapsed());
     assert!(backend.stats().reused > 0, "the second call reused the system prompt's prefix");
 }
+
+/// Prompts that part ways after the system message (the ten ratings of one step share the event they rate)
+/// resume from the shared prefix, and answer exactly as a fresh model asked the same prompt does.
+#[tokio::test(flavor = "multi_thread")]
+async fn a_prompt_resumed_from_a_shared_prefix_answers_as_a_fresh_one() {
+    let event = "Alice's action: Alice walks to the grill and eats a burger with Bob.\n\
+                 What happened: Alice eats a warm burger beside Bob, who tells her about his garden.\n";
+    let rating = |dimension: &str| {
+        request(None, &format!("{event}Rate Alice's {dimension} after this event, from 0 to 10, in a sentence."), 20)
+    };
+    let warm = EmbeddedBackend::load(&model_dir()).expect("the embedded model loads");
+    warm.chat(&rating("hunger")).await.unwrap();
+    let resumed = warm.chat(&rating("thirst")).await.unwrap();
+    let second = warm.stats();
+    let again = warm.chat(&rating("social connectivity")).await.unwrap();
+    let third = warm.stats();
+
+    let system_tokens = warm.count_tokens("<|im_start|>system\nYou are Alice, a guest at a party in Central Park.<|im_end|>\n").unwrap() as u64;
+    let event_tokens = warm.count_tokens(event).unwrap() as u64;
+    assert!(
+        third.reused - second.reused >= system_tokens + event_tokens - 2,
+        "the third rating resumed after the shared event: reused {} of {} + {} tokens",
+        third.reused - second.reused,
+        system_tokens,
+        event_tokens
+    );
+
+    let fresh = EmbeddedBackend::load(&model_dir()).expect("the embedded model loads");
+    assert_eq!(fresh.chat(&rating("thirst")).await.unwrap().text, resumed.text, "resumed and fresh answers differ");
+    assert!(!again.text.trim().is_empty());
+}

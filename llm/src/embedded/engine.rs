@@ -2,8 +2,11 @@
 //! share a prompt prefix, and constrained decoding (llguidance) from the same JSON schemas the servers get.
 //!
 //! Prefix reuse: the model keeps its key/value cache inside the weights struct, and cloning it is cheap
-//! (tensors are shared), so after prefilling a prompt's fixed part (the system message) we keep a clone;
-//! a later call whose prompt starts with the same tokens resumes from it instead of prefilling again.
+//! (tensors are shared), so we keep clones (snapshots) at the points where prompts part ways: the end of
+//! the system message, and the longest prefix a new prompt shares with any recent one (the ten ratings of a
+//! step share the event, a rating and its check share the desire's anchor, a proposal, its imaginations
+//! and the selection share the whole context). A later call that starts with a snapshot's tokens resumes
+//! from it instead of prefilling them again.
 
 use crate::backend::{BackendError, RawCompletion};
 use crate::request::{ChatRequest, Role};
@@ -20,8 +23,10 @@ use tokenizers::Tokenizer;
 pub const IM_END: u32 = 2;
 /// `<|endoftext|>`.
 pub const END_OF_TEXT: u32 = 0;
-/// Prefix snapshots kept.
-const SNAPSHOTS: usize = 6;
+/// Prefix snapshots kept (each holds its prefix's key/value cache: about 46 KB a token for this model).
+const SNAPSHOTS: usize = 10;
+/// Recent prompts remembered (as token ids) to find where a new prompt parts from them.
+const RECENT_PROMPTS: usize = 24;
 /// Tokens per prefill chunk (bounds the attention matrices' size).
 const CHUNK: usize = 256;
 /// Penalty on recently generated tokens: a 135M model decoding greedily otherwise loops on a phrase.
@@ -46,6 +51,7 @@ pub struct Engine {
     vocab: usize,
     device: Device,
     snapshots: Vec<(Vec<u32>, ModelWeights)>,
+    recent: std::collections::VecDeque<Vec<u32>>,
     /// Running counters.
     pub stats: EngineStats,
 }
@@ -69,6 +75,7 @@ impl Engine {
             vocab,
             device: Device::Cpu,
             snapshots: Vec::new(),
+            recent: std::collections::VecDeque::new(),
             stats: EngineStats::default(),
         })
     }
@@ -122,6 +129,26 @@ impl Engine {
         }
     }
 
+    /// Prefix lengths of `ids` worth a snapshot, in order: the end of the system message, and the longest
+    /// prefix shared with a recent prompt. Both leave at least one token to run (the answer needs logits).
+    fn split_points(&self, ids: &[u32]) -> Vec<usize> {
+        let fixed = ids.iter().position(|&t| t == IM_END).map_or(0, |i| i + 1);
+        let shared = self.recent.iter().map(|r| common_prefix(r, ids)).max().unwrap_or(0).min(ids.len() - 1);
+        let mut points: Vec<usize> = [fixed, shared].into_iter().filter(|&p| p > 0 && p < ids.len()).collect();
+        points.sort_unstable();
+        points.dedup();
+        points
+    }
+
+    /// Keeps a snapshot of `model` (whose cache holds exactly `prefix`), dropping the least recently used.
+    fn keep_snapshot(&mut self, prefix: Vec<u32>, model: &ModelWeights) {
+        self.snapshots.retain(|(p, _)| *p != prefix);
+        if self.snapshots.len() >= SNAPSHOTS {
+            self.snapshots.remove(0);
+        }
+        self.snapshots.push((prefix, model.clone()));
+    }
+
     /// Generates an answer; with a schema, only tokens the grammar allows are ever chosen. `cancel` is
     /// checked before every token: a call whose caller gave up (its timeout passed) stops generating at
     /// once instead of holding the model for the rest of its tokens.
@@ -135,19 +162,22 @@ impl Engine {
             return Err(BackendError::Transient("embedded model: the call was cancelled before it started".into()));
         }
         let ids = self.encode(&Self::chatml(request))?;
-        // The fixed context is the first message (the system prompt): snapshot right after it.
-        let fixed = ids.iter().position(|&t| t == IM_END).map_or(0, |i| i + 1);
         let (mut model, mut pos) = self.resume(&ids);
         self.stats.reused += pos as u64;
-        if pos < fixed && fixed < ids.len() {
-            Self::forward(&mut model, &ids[pos..fixed], pos, &self.device)?;
-            self.stats.prefilled += (fixed - pos) as u64;
-            pos = fixed;
-            if self.snapshots.len() >= SNAPSHOTS {
-                self.snapshots.remove(0);
+        // Where to keep snapshots: after the system message, and where this prompt parts from a recent one.
+        for split in self.split_points(&ids) {
+            if split <= pos {
+                continue;
             }
-            self.snapshots.push((ids[..fixed].to_vec(), model.clone()));
+            Self::forward(&mut model, &ids[pos..split], pos, &self.device)?;
+            self.stats.prefilled += (split - pos) as u64;
+            pos = split;
+            self.keep_snapshot(ids[..split].to_vec(), &model);
         }
+        if self.recent.len() >= RECENT_PROMPTS {
+            self.recent.pop_front();
+        }
+        self.recent.push_back(ids.clone());
         let mut logits = Self::forward(&mut model, &ids[pos..], pos, &self.device)?;
         self.stats.prefilled += (ids.len() - pos) as u64;
         pos = ids.len();
@@ -212,6 +242,11 @@ impl Engine {
             completion_tokens: Some(generated.len() as u64),
         })
     }
+}
+
+/// How many leading tokens two prompts share.
+fn common_prefix(a: &[u32], b: &[u32]) -> usize {
+    a.iter().zip(b).take_while(|(x, y)| x == y).count()
 }
 
 /// Greedy at temperature 0, otherwise seeded sampling from the softmax.
