@@ -21,10 +21,15 @@ use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 
-/// SmolLM2-135M-Instruct in-process. Calls are served one at a time (the CPU is the limit).
+/// SmolLM2-135M-Instruct in-process. Calls are served one at a time (the CPU is the limit), and one at a
+/// time per host: every participant of a run loads its own copy, and four processes decoding at once on
+/// two cores each ran its threads against the others' (an NPC's one 1,100-token call took 150 s beside
+/// Alice's). A file lock beside the model (`.generate.lock`) lets one generation run at a time; the lock
+/// goes with its process, however it dies.
 pub struct EmbeddedBackend {
     engine: Arc<Mutex<Engine>>,
     path: PathBuf,
+    host_lock: PathBuf,
 }
 
 impl EmbeddedBackend {
@@ -43,7 +48,8 @@ impl EmbeddedBackend {
         let vocab = tokenizer.get_vocab_size(true);
         let model = ModelWeights::from_gguf(content, &mut file, &Device::Cpu).map_err(|e| err(&e))?;
         let engine = Engine::new(model, tokenizer, vocab).map_err(|e| err(&e))?;
-        Ok(Self { engine: Arc::new(Mutex::new(engine)), path: path.to_owned() })
+        let host_lock = path.parent().unwrap_or(Path::new(".")).join(".generate.lock");
+        Ok(Self { engine: Arc::new(Mutex::new(engine)), path: path.to_owned(), host_lock })
     }
 
     /// Prompt tokens prefilled and reused so far (for the prefix-reuse benchmark).
@@ -69,11 +75,41 @@ impl Backend for EmbeddedBackend {
         // Set when this future is dropped (the client's timeout gave up on it): the blocking task stops.
         let guard = CancelOnDrop(Arc::new(AtomicBool::new(false)));
         let cancel = guard.0.clone();
+        let host_lock = self.host_lock.clone();
         tokio::task::spawn_blocking(move || {
-            engine.lock().unwrap_or_else(|e| e.into_inner()).generate(&request, &cancel)
+            let mut engine = engine.lock().unwrap_or_else(|e| e.into_inner());
+            let _host = HostTurn::take(&host_lock)?;
+            engine.generate(&request, &cancel)
         })
         .await
         .map_err(|e| BackendError::Permanent(format!("embedded model task: {e}")))?
+    }
+}
+
+/// This host's turn at the model: an exclusive lock on a file beside it, released on drop (or by the
+/// kernel when the process dies). A lock that cannot be taken (a read-only model directory) is logged and
+/// skipped: generation still works, only without the host-wide turn-taking.
+struct HostTurn(Option<std::fs::File>);
+
+impl HostTurn {
+    fn take(path: &Path) -> Result<Self, BackendError> {
+        let file = match std::fs::OpenOptions::new().create(true).truncate(false).write(true).open(path) {
+            Ok(file) => file,
+            Err(e) => {
+                tracing::warn!(lock = %path.display(), error = %e, "cannot open the host's model lock; generating without it");
+                return Ok(Self(None));
+            }
+        };
+        file.lock().map_err(|e| BackendError::Transient(format!("locking {}: {e}", path.display())))?;
+        Ok(Self(Some(file)))
+    }
+}
+
+impl Drop for HostTurn {
+    fn drop(&mut self) {
+        if let Some(file) = &self.0 {
+            let _ = file.unlock();
+        }
     }
 }
 
