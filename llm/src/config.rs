@@ -45,8 +45,11 @@ pub struct LlmArgs {
     /// Retries this process may make over all its calls together; once spent, a failing call fails at once.
     #[arg(long, default_value_t = 100)]
     pub llm_retry_budget: usize,
-    /// Model calls in flight at once from this process.
-    #[arg(long, default_value_t = 4)]
+    /// Model calls in flight at once from this process. 16 lets a step's independent calls (ten ratings,
+    /// then ten checks; three imaginations) all go out together, so the step waits for its chain of
+    /// dependent calls, not for queues: at 4 the ratings went in three waves. A server that serves fewer at
+    /// once queues the rest itself.
+    #[arg(long, default_value_t = 16)]
     pub llm_concurrency: usize,
     /// Sampling temperature; 0 is greedy. Default: 0.5 for servers (the reference's), 0 for the embedded
     /// model (greedy decoding is what keeps the 135M model's answers usable).
