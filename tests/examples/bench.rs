@@ -3,8 +3,13 @@
 //! delay), reporting per step: wall time, model calls per purpose, the longest chain of dependent calls,
 //! prompt characters, and orchestration overhead (wall time minus the latency of the critical chain).
 //!
+//! With `--embedded` it runs the party on the embedded model instead and reports per step the wall time
+//! and the participants' calls, tokens and model time per purpose from the trace; `--d2a PATH` runs another
+//! build of d2a (an older one kept aside), to compare before and after a change in one sitting.
+//!
 //! Run by hand (no timing is asserted anywhere):
 //!   cargo build && cargo run -p d2a-tests --example bench -- --latency-ms 200 --steps 6
+//!   cargo build && cargo run -p d2a-tests --example bench -- --embedded --steps 5
 //! It prints a table and writes the figures as JSON (`--json FILE`, default bench.json).
 
 use bus_schema::{decode_sample, RunId, RunKeys, StepEvents};
@@ -15,6 +20,10 @@ use test_support::procs::{d2a, free_endpoint};
 use test_support::scripted_llm::{ScriptedLlm, Seen};
 
 struct Args {
+    /// Run on the embedded model instead of the stand-in.
+    embedded: bool,
+    /// The d2a binary to run (another build, to compare before and after a change in one sitting).
+    d2a: Option<String>,
     latency_ms: u64,
     steps: u32,
     scenario: String,
@@ -24,6 +33,8 @@ struct Args {
 
 fn args() -> Args {
     let mut a = Args {
+        embedded: false,
+        d2a: None,
         latency_ms: 200,
         steps: 6,
         scenario: concat!(env!("CARGO_MANIFEST_DIR"), "/../scenarios/outdoor-party.toml").to_owned(),
@@ -34,6 +45,8 @@ fn args() -> Args {
     while let Some(flag) = it.next() {
         let mut value = || it.next().unwrap_or_else(|| panic!("{flag} needs a value"));
         match flag.as_str() {
+            "--embedded" => a.embedded = true,
+            "--d2a" => a.d2a = Some(value()),
             "--latency-ms" => a.latency_ms = value().parse().expect("a number of milliseconds"),
             "--steps" => a.steps = value().parse().expect("a number of steps"),
             "--scenario" => a.scenario = value(),
@@ -59,6 +72,23 @@ fn longest_chain(calls: &[&Seen], latency: Duration) -> usize {
     chain.into_iter().max().unwrap_or(0)
 }
 
+/// Who made a call, read off its system message (each participant kind opens its own way).
+fn caller(call: &Seen) -> String {
+    let system = call.body["messages"][0]["content"].as_str().unwrap_or("");
+    let name_after = |prefix: &str| {
+        system.strip_prefix(prefix).map(|rest| rest.split([',', ' ']).next().unwrap_or("").to_owned())
+    };
+    if system.starts_with("You are the Game Master") {
+        "gm".to_owned()
+    } else {
+        name_after("You are simulating ").or_else(|| name_after("You play ")).unwrap_or_else(|| "?".to_owned())
+    }
+}
+
+fn prompt_chars(call: &Seen) -> usize {
+    call.body["messages"].as_array().map_or(0, |ms| ms.iter().map(|m| m["content"].as_str().map_or(0, str::len)).sum())
+}
+
 fn median(mut v: Vec<f64>) -> f64 {
     v.sort_by(|a, b| a.total_cmp(b));
     if v.is_empty() {
@@ -68,15 +98,98 @@ fn median(mut v: Vec<f64>) -> f64 {
     }
 }
 
+fn d2a_command(a: &Args) -> std::process::Command {
+    match &a.d2a {
+        Some(path) => std::process::Command::new(path),
+        None => d2a(),
+    }
+}
+
+/// The party on the embedded model: wall time per step (between the GM's step events, on this clock),
+/// and each participant's calls, tokens and model time per purpose from the trace. A fresh cache, so
+/// nothing is answered from an earlier run.
+async fn embedded(a: &Args) {
+    let endpoint = free_endpoint();
+    let out = tempfile::tempdir().expect("a temporary directory");
+    let models = concat!(env!("CARGO_MANIFEST_DIR"), "/../models");
+    let mut run = tokio::process::Command::from({
+        let mut c = d2a_command(a);
+        c.arg("run").arg(&a.scenario).args(["--steps", &a.steps.to_string(), "--seed", "1", "--run-id", "bench"]);
+        c.arg("--out").arg(out.path()).args(["--model-dir", models, "--listen", &endpoint]);
+        c.arg("--cache-dir").arg(out.path().join("cache"));
+        c.args(&a.extra).stdout(std::process::Stdio::null()).stderr(std::process::Stdio::null());
+        c
+    });
+    let started = std::time::Instant::now();
+    let mut child = run.spawn().expect("start d2a run");
+    let session = bus_schema::open_client(std::slice::from_ref(&endpoint)).await.expect("a session");
+    let events = session
+        .declare_subscriber(RunKeys::new(RunId::new("bench").unwrap()).event())
+        .await
+        .expect("subscribe to the events");
+    let mut resolved: BTreeMap<u32, Duration> = BTreeMap::new();
+    while let Ok(sample) = events.recv_async().await {
+        let Ok(ev) = decode_sample::<StepEvents>(&sample) else { continue };
+        if ev.finished {
+            break;
+        }
+        resolved.entry(ev.step).or_insert(started.elapsed());
+    }
+    assert!(child.wait().await.expect("d2a run ends").success(), "d2a run failed");
+    let total = started.elapsed();
+    let trace = std::fs::read_to_string(out.path().join("bench/trace.jsonl")).expect("the trace");
+    let records: Vec<serde_json::Value> = trace.lines().filter_map(|l| serde_json::from_str(l).ok()).collect();
+    let mut rows = Vec::new();
+    let mut from = Duration::ZERO;
+    for (step, until) in &resolved {
+        let mut by: BTreeMap<String, serde_json::Value> = BTreeMap::new();
+        let (mut calls, mut prompt_tokens, mut completion_tokens) = (0u64, 0u64, 0u64);
+        for r in records.iter().filter(|r| r["step"].as_u64() == Some(u64::from(*step))) {
+            let who = r["agent"].as_str().unwrap_or("?");
+            for (purpose, u) in r["llm"]["by_purpose"].as_object().into_iter().flatten() {
+                calls += u["calls"].as_u64().unwrap_or(0);
+                prompt_tokens += u["prompt_tokens"].as_u64().unwrap_or(0);
+                completion_tokens += u["completion_tokens"].as_u64().unwrap_or(0);
+                by.insert(format!("{who}/{purpose}"), u.clone());
+            }
+        }
+        let wall = until.saturating_sub(from);
+        rows.push(json!({"step": step, "wall_s": wall.as_secs_f64(), "calls": calls, "prompt_tokens": prompt_tokens,
+                         "completion_tokens": completion_tokens, "by_purpose": by}));
+        from = *until;
+    }
+    println!("embedded model, {} steps ({}), {:.1} s in all (start-up and model load in step 1)", a.steps, a.scenario, total.as_secs_f64());
+    println!("{:>4} {:>8} {:>6} {:>14} {:>18}", "step", "wall s", "calls", "prompt tokens", "completion tokens");
+    for r in &rows {
+        println!(
+            "{:>4} {:>8.1} {:>6} {:>14} {:>18}",
+            r["step"], r["wall_s"].as_f64().unwrap(), r["calls"], r["prompt_tokens"], r["completion_tokens"]
+        );
+    }
+    let col = |k: &str| rows.iter().map(|r| r[k].as_f64().unwrap()).collect::<Vec<_>>();
+    let medians = json!({"wall_s": median(col("wall_s")), "calls": median(col("calls")),
+                         "prompt_tokens": median(col("prompt_tokens")), "total_s": total.as_secs_f64()});
+    println!("median: {medians}");
+    for r in &rows {
+        println!("step {} agents' calls by purpose: {}", r["step"], r["by_purpose"]);
+    }
+    let report = json!({"embedded": true, "steps": rows, "median": medians});
+    std::fs::write(&a.json, serde_json::to_vec_pretty(&report).unwrap()).expect("write the JSON");
+}
+
 #[tokio::main(flavor = "multi_thread")]
 async fn main() {
     let a = args();
+    if a.embedded {
+        embedded(&a).await;
+        return;
+    }
     let latency = Duration::from_millis(a.latency_ms);
     let llm = ScriptedLlm::start_with_latency(latency);
     let endpoint = free_endpoint();
     let out = tempfile::tempdir().expect("a temporary directory");
     let mut run = tokio::process::Command::from({
-        let mut c = d2a();
+        let mut c = d2a_command(&a);
         c.arg("run").arg(&a.scenario).args(["--steps", &a.steps.to_string(), "--seed", "1", "--run-id", "bench"]);
         c.arg("--out").arg(out.path()).args(["--llm", "openai", "--base-url", llm.url(), "--listen", &endpoint]);
         c.args(&a.extra).stdout(std::process::Stdio::null()).stderr(std::process::Stdio::null());
@@ -104,16 +217,17 @@ async fn main() {
     let mut from = first;
     for (step, until) in &resolved {
         let calls: Vec<&Seen> = seen.iter().filter(|s| s.arrived >= from && s.arrived < *until).collect();
-        let mut purposes: BTreeMap<String, usize> = BTreeMap::new();
+        // (participant, purpose) -> (calls, prompt characters)
+        let mut purposes: BTreeMap<String, (usize, usize)> = BTreeMap::new();
         for c in &calls {
             let name = if c.schema.is_empty() { "prose".to_owned() } else { c.schema.clone() };
-            *purposes.entry(name).or_default() += 1;
+            let entry = purposes.entry(format!("{}/{name}", caller(c))).or_default();
+            entry.0 += 1;
+            entry.1 += prompt_chars(c);
         }
-        let chars: usize = calls
-            .iter()
-            .flat_map(|c| c.body["messages"].as_array().cloned().unwrap_or_default())
-            .map(|m| m["content"].as_str().map_or(0, str::len))
-            .sum();
+        let purposes: BTreeMap<String, serde_json::Value> =
+            purposes.into_iter().map(|(k, (n, chars))| (k, json!({"calls": n, "prompt_chars": chars}))).collect();
+        let chars: usize = calls.iter().map(|c| prompt_chars(c)).sum();
         let chain = longest_chain(&calls, latency);
         let wall = until.saturating_sub(from);
         let overhead = wall.as_secs_f64() - chain as f64 * latency.as_secs_f64();
@@ -138,6 +252,18 @@ async fn main() {
     let medians = json!({"wall_s": median(col("wall_s")), "calls": median(col("calls")), "chain": median(col("chain")),
                          "prompt_chars": median(col("prompt_chars")), "overhead_s": median(col("overhead_s"))});
     println!("median: {medians}");
+    // The reference implementation at 200 ms a call (figures from the issue that asked for this bench:
+    // 14-15 s a step, about 108 calls of which 72 in sequence, 310k prompt characters).
+    if a.latency_ms == 200 {
+        let ratio = |k: &str, reference: f64| medians[k].as_f64().unwrap_or(0.0) / reference;
+        println!(
+            "against the reference at 200 ms: wall {:.2}x (of 14.5 s), calls {:.2}x (of 108), chain {:.2}x (of 72), prompt chars {:.2}x (of 310k)",
+            ratio("wall_s", 14.5),
+            ratio("calls", 108.0),
+            ratio("chain", 72.0),
+            ratio("prompt_chars", 310_000.0)
+        );
+    }
     for r in &rows {
         println!("step {} calls by purpose: {}", r["step"], r["by_purpose"]);
     }
