@@ -7,6 +7,7 @@ use std::sync::OnceLock;
 
 const TEMPLATES: &[(&str, &str)] = &[
     ("d2a_system", include_str!("../prompts/d2a_system.j2")),
+    ("d2a_value_system", include_str!("../prompts/d2a_value_system.j2")),
     ("context", include_str!("../prompts/context.j2")),
     ("describe", include_str!("../prompts/describe.j2")),
     ("propose", include_str!("../prompts/propose.j2")),

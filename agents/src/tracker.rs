@@ -125,6 +125,22 @@ impl ValueTracker {
         Ok(vec![self.system()?, ChatMessage::user(user)])
     }
 
+    /// The profile p without the place (environment, facilities, who is present): what the value system's
+    /// own calls (describe, rate, check, reflect) need to judge a desire. They are two thirds of a step's
+    /// calls, and the place was most of each one's prompt (about 2,000 of 3,300 characters).
+    pub fn value_system(&self) -> Result<ChatMessage, AgentError> {
+        let goal = &self.scenario.d2a.goal;
+        Ok(ChatMessage::system(render(
+            "d2a_value_system",
+            context! { name => self.name, profile => self.profile, traits => self.trait_lines(), goal => goal },
+        )?))
+    }
+
+    /// The value system's system message and one user message.
+    fn ask_about_values(&self, user: String) -> Result<Vec<ChatMessage>, AgentError> {
+        Ok(vec![self.value_system()?, ChatMessage::user(user)])
+    }
+
     /// Current desires with the descriptions last made.
     pub fn report(&self) -> DesireReport {
         self.values.report(&self.descriptions)
@@ -204,7 +220,7 @@ impl ValueTracker {
                 "describe",
                 context! { anchor => d.dimension.description, name => this.name, dimension => d.dimension.name, value => d.value },
             )?;
-            let text = this.llm.text(Purpose::Describe, this.ask(prompt)?, 48).await?;
+            let text = this.llm.text(Purpose::Describe, this.ask_about_values(prompt)?, 48).await?;
             Ok::<_, AgentError>(((d.dimension.name.clone(), d.value), first_sentence(&text)))
         }))
         .await?;
@@ -302,7 +318,7 @@ impl ValueTracker {
         let schema = schemas::value_update();
         let rating = self
             .llm
-            .json_checked(Purpose::ValueUpdate, self.ask(prompt)?, &schema, 90, |r: &Rating| {
+            .json_checked(Purpose::ValueUpdate, self.ask_about_values(prompt)?, &schema, 90, |r: &Rating| {
                 (0..=10)
                     .contains(&r.value)
                     .then_some(())
@@ -335,7 +351,7 @@ impl ValueTracker {
         let schema = schemas::check();
         let answer = self
             .llm
-            .json_checked(Purpose::Check, self.ask(prompt)?, &schema, 16, |a: &YesNo| yes_or_no(&a.answer).map(|_| ()))
+            .json_checked(Purpose::Check, self.ask_about_values(prompt)?, &schema, 16, |a: &YesNo| yes_or_no(&a.answer).map(|_| ()))
             .await;
         match answer {
             Ok(a) => Ok(yes_or_no(&a.answer) == Ok(true)),
@@ -358,7 +374,7 @@ impl ValueTracker {
             "reflect",
             context! { ..self.event_context(d, outcome), ..context! { previous => previous, current => current } },
         )?;
-        Ok(self.llm.text(Purpose::Reflect, self.ask(prompt)?, 80).await?)
+        Ok(self.llm.text(Purpose::Reflect, self.ask_about_values(prompt)?, 80).await?)
     }
 }
 
