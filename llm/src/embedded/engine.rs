@@ -1,17 +1,17 @@
 //! Text generation with the embedded model: ChatML prompts, a key/value cache reused across calls that
 //! share a prompt prefix, and constrained decoding (llguidance) from the same JSON schemas the servers get.
 //!
-//! Prefix reuse: the model keeps its key/value cache inside the weights struct, and cloning it is cheap
-//! (tensors are shared), so we keep clones (snapshots) at the points where prompts part ways: the end of
-//! the system message, and the longest prefix a new prompt shares with any recent one (the ten ratings of a
-//! step share the event, a rating and its check share the desire's anchor, a proposal, its imaginations
-//! and the selection share the whole context). A later call that starts with a snapshot's tokens resumes
-//! from it instead of prefilling them again.
+//! Prefix reuse: the working key/value cache keeps what the last call left in it, and a new call whose
+//! prompt starts the same way cuts it back to the shared part and goes on from there. Copies (snapshots)
+//! are kept at the points where prompts part ways: the end of the system message, and the longest prefix
+//! a new prompt shares with any recent one (the ten ratings of a step share the event, a rating and its
+//! check share the desire's anchor, a proposal, its imaginations and the selection share the whole
+//! context). A call that starts with a snapshot's tokens resumes from it instead of prefilling them.
 
 use crate::backend::{BackendError, RawCompletion};
 use crate::request::{ChatRequest, Role};
-use candle_core::{Device, Tensor};
-use candle_transformers::models::quantized_llama::ModelWeights;
+use super::model::{KvCache, Llama};
+use candle_core::Tensor;
 use llguidance::api::TopLevelGrammar;
 use llguidance::{Matcher, ParserFactory};
 use rand::distr::{weighted::WeightedIndex, Distribution};
@@ -24,7 +24,7 @@ pub const IM_END: u32 = 2;
 /// `<|endoftext|>`.
 pub const END_OF_TEXT: u32 = 0;
 /// Prefix snapshots kept (each holds its prefix's key/value cache: about 46 KB a token for this model).
-const SNAPSHOTS: usize = 10;
+const SNAPSHOTS: usize = 8;
 /// Recent prompts remembered (as token ids) to find where a new prompt parts from them.
 const RECENT_PROMPTS: usize = 24;
 /// Tokens per prefill chunk (bounds the attention matrices' size).
@@ -45,12 +45,14 @@ pub struct EngineStats {
 
 /// The model, its tokenizer and grammar machinery, and the prefix snapshots.
 pub struct Engine {
-    base: ModelWeights,
+    model: Llama,
+    /// The working cache, and the tokens it holds.
+    cache: KvCache,
+    cached: Vec<u32>,
     tokenizer: Tokenizer,
     factory: ParserFactory,
     vocab: usize,
-    device: Device,
-    snapshots: Vec<(Vec<u32>, ModelWeights)>,
+    snapshots: Vec<(Vec<u32>, KvCache)>,
     recent: std::collections::VecDeque<Vec<u32>>,
     /// Running counters.
     pub stats: EngineStats,
@@ -62,18 +64,20 @@ fn fail(what: &str, e: impl std::fmt::Display) -> BackendError {
 
 impl Engine {
     /// Wraps a loaded model.
-    pub fn new(base: ModelWeights, tokenizer: Tokenizer, vocab: usize) -> Result<Self, String> {
+    pub fn new(model: Llama, tokenizer: Tokenizer, vocab: usize) -> Result<Self, String> {
         let mut bytes =
             toktrie_hf_tokenizers::ByteTokenizer::from_tokenizer(tokenizer.clone()).map_err(|e| e.to_string())?;
         bytes.set_eos_tokens(&[IM_END, END_OF_TEXT]);
         let env = bytes.into_tok_env(Some(vocab)).map_err(|e| e.to_string())?;
         let factory = ParserFactory::new_simple(&env).map_err(|e| e.to_string())?;
+        let cache = model.new_cache().map_err(|e| e.to_string())?;
         Ok(Self {
-            base,
+            model,
+            cache,
+            cached: Vec::new(),
             tokenizer,
             factory,
             vocab,
-            device: Device::Cpu,
             snapshots: Vec::new(),
             recent: std::collections::VecDeque::new(),
             stats: EngineStats::default(),
@@ -100,33 +104,41 @@ impl Engine {
         Ok(self.tokenizer.encode(text, false).map_err(|e| fail("tokenizing", e))?.get_ids().to_vec())
     }
 
-    fn forward(model: &mut ModelWeights, ids: &[u32], pos: usize, device: &Device) -> Result<Tensor, BackendError> {
+    /// Runs `ids` after what the working cache holds; the logits after the last one.
+    fn forward(&mut self, ids: &[u32]) -> Result<Tensor, BackendError> {
         let mut logits = None;
-        for (i, chunk) in ids.chunks(CHUNK).enumerate() {
-            let input = Tensor::new(chunk, device).and_then(|t| t.unsqueeze(0)).map_err(|e| fail("input", e))?;
-            logits = Some(model.forward(&input, pos + i * CHUNK).map_err(|e| fail("forward pass", e))?);
+        for chunk in ids.chunks(CHUNK) {
+            logits = Some(self.model.forward(chunk, &mut self.cache).map_err(|e| fail("forward pass", e))?);
+            self.cached.extend_from_slice(chunk);
         }
         logits.ok_or_else(|| fail("forward pass", "no tokens"))
     }
 
-    /// A model whose cache holds the longest known prefix of `ids`, and that prefix's length.
-    fn resume(&mut self, ids: &[u32]) -> (ModelWeights, usize) {
+    /// Brings the working cache to the longest known prefix of `ids` (what it holds already, or a
+    /// snapshot), always leaving at least one token to run; returns that prefix's length.
+    fn resume(&mut self, ids: &[u32]) -> Result<usize, BackendError> {
+        let working = common_prefix(&self.cached, ids).min(ids.len().saturating_sub(1));
         let best = self
             .snapshots
             .iter()
             .enumerate()
-            .filter(|(_, (p, _))| p.len() < ids.len() && ids.starts_with(p))
+            .filter(|(_, (p, _))| p.len() < ids.len() && p.len() > working && ids.starts_with(p))
             .max_by_key(|(_, (p, _))| p.len())
             .map(|(i, _)| i);
         match best {
             Some(i) => {
                 let snap = self.snapshots.remove(i);
-                let resumed = (snap.1.clone(), snap.0.len());
+                let room = self.cache.capacity();
+                self.cache = snap.1.copy_prefix(snap.0.len(), room).map_err(|e| fail("restoring a prefix", e))?;
+                self.cached = snap.0.clone();
                 self.snapshots.push(snap); // most recently used last
-                resumed
             }
-            None => (self.base.clone(), 0),
+            None => {
+                self.cache.truncate(working);
+                self.cached.truncate(working);
+            }
         }
+        Ok(self.cached.len())
     }
 
     /// Prefix lengths of `ids` worth a snapshot, in order: the end of the system message, and the longest
@@ -140,13 +152,17 @@ impl Engine {
         points
     }
 
-    /// Keeps a snapshot of `model` (whose cache holds exactly `prefix`), dropping the least recently used.
-    fn keep_snapshot(&mut self, prefix: Vec<u32>, model: &ModelWeights) {
-        self.snapshots.retain(|(p, _)| *p != prefix);
+    /// Keeps a copy of the working cache, which holds exactly `prefix`, dropping the least recently used.
+    fn keep_snapshot(&mut self, prefix: Vec<u32>) -> Result<(), BackendError> {
+        if self.snapshots.iter().any(|(p, _)| *p == prefix) {
+            return Ok(());
+        }
         if self.snapshots.len() >= SNAPSHOTS {
             self.snapshots.remove(0);
         }
-        self.snapshots.push((prefix, model.clone()));
+        let copy = self.cache.copy_prefix(prefix.len(), prefix.len()).map_err(|e| fail("keeping a prefix", e))?;
+        self.snapshots.push((prefix, copy));
+        Ok(())
     }
 
     /// Generates an answer; with a schema, only tokens the grammar allows are ever chosen. `cancel` is
@@ -162,25 +178,24 @@ impl Engine {
             return Err(BackendError::Transient("embedded model: the call was cancelled before it started".into()));
         }
         let ids = self.encode(&Self::chatml(request))?;
-        let (mut model, mut pos) = self.resume(&ids);
+        let mut pos = self.resume(&ids)?;
         self.stats.reused += pos as u64;
         // Where to keep snapshots: after the system message, and where this prompt parts from a recent one.
         for split in self.split_points(&ids) {
             if split <= pos {
                 continue;
             }
-            Self::forward(&mut model, &ids[pos..split], pos, &self.device)?;
+            self.forward(&ids[pos..split])?;
             self.stats.prefilled += (split - pos) as u64;
             pos = split;
-            self.keep_snapshot(ids[..split].to_vec(), &model);
+            self.keep_snapshot(ids[..split].to_vec())?;
         }
         if self.recent.len() >= RECENT_PROMPTS {
             self.recent.pop_front();
         }
         self.recent.push_back(ids.clone());
-        let mut logits = Self::forward(&mut model, &ids[pos..], pos, &self.device)?;
+        let mut logits = self.forward(&ids[pos..])?;
         self.stats.prefilled += (ids.len() - pos) as u64;
-        pos = ids.len();
 
         let mut matcher = match &request.schema {
             Some(schema) => {
@@ -197,7 +212,7 @@ impl Engine {
             request.seed.unwrap_or(0) ^ (ids.len() as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15),
         );
         let mut generated: Vec<u32> = Vec::new();
-        for _ in 0..request.max_tokens.max(1) {
+        while generated.len() < request.max_tokens.max(1) as usize {
             if cancelled() {
                 return Err(BackendError::Transient(format!(
                     "embedded model: the call was cancelled after {} tokens",
@@ -226,14 +241,23 @@ impl Engine {
                 break;
             }
             generated.push(next);
+            let mut run = vec![next];
             if let Some(m) = matcher.as_mut() {
                 m.consume_token(next).map_err(|e| fail("grammar", e))?;
                 if m.is_stopped() {
                     break;
                 }
+                // Tokens the grammar leaves no choice about (a JSON key, the quotes and colon after it)
+                // are taken at once and run in one pass: decoding reads every weight once per pass, so a
+                // pass of several tokens costs about what one costs.
+                let forced = m.consume_ff_tokens();
+                generated.extend_from_slice(&forced);
+                run.extend_from_slice(&forced);
+                if m.is_stopped() {
+                    break;
+                }
             }
-            logits = Self::forward(&mut model, &[next], pos, &self.device)?;
-            pos += 1;
+            logits = self.forward(&run)?;
         }
         let text = self.tokenizer.decode(&generated, true).map_err(|e| fail("decoding", e))?;
         Ok(RawCompletion {

@@ -4,6 +4,7 @@
 //! Meaningful behaviour needs a capable model behind the OpenAI-compatible or Ollama backend.
 
 mod engine;
+pub mod model;
 pub mod setup;
 mod tokenizer;
 
@@ -15,7 +16,6 @@ use crate::request::ChatRequest;
 use async_trait::async_trait;
 use candle_core::quantized::gguf_file;
 use candle_core::Device;
-use candle_transformers::models::quantized_llama::ModelWeights;
 use engine::Engine;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -46,7 +46,7 @@ impl EmbeddedBackend {
         let content = gguf_file::Content::read(&mut file).map_err(|e| err(&e))?;
         let tokenizer = tokenizer::from_gguf(&content)?;
         let vocab = tokenizer.get_vocab_size(true);
-        let model = ModelWeights::from_gguf(content, &mut file, &Device::Cpu).map_err(|e| err(&e))?;
+        let model = model::Llama::from_gguf(&content, &mut file, &Device::Cpu).map_err(|e| err(&e))?;
         let engine = Engine::new(model, tokenizer, vocab).map_err(|e| err(&e))?;
         let host_lock = path.parent().unwrap_or(Path::new(".")).join(".generate.lock");
         Ok(Self { engine: Arc::new(Mutex::new(engine)), path: path.to_owned(), host_lock })
