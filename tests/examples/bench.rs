@@ -76,7 +76,7 @@ fn longest_chain(calls: &[&Seen], latency: Duration) -> usize {
 fn caller(call: &Seen) -> String {
     let system = call.body["messages"][0]["content"].as_str().unwrap_or("");
     let name_after = |prefix: &str| {
-        system.strip_prefix(prefix).map(|rest| rest.split([',', ' ']).next().unwrap_or("").to_owned())
+        system.strip_prefix(prefix).map(|rest| rest.split([',', ' ', '.']).next().unwrap_or("").to_owned())
     };
     if system.starts_with("You are the Game Master") {
         "gm".to_owned()
