@@ -3,7 +3,9 @@
 
 use crate::error::AgentError;
 use bus_schema::process::new_instance_id;
-use bus_schema::{encode, open_client, query_gm, JoinReply, JoinRequest, NpcProfile, RunId, RunKeys};
+use bus_schema::{
+    encode, open_client_secure, query_gm, ClientSecurity, JoinReply, JoinRequest, NpcProfile, RunId, RunKeys,
+};
 use scenario::{AgentKind, Participant, Scenario};
 use std::time::Duration;
 
@@ -20,11 +22,16 @@ pub struct Admission {
 
 /// Asks the GM of `run` to admit `npc`, waiting for the GM as long as it takes; a refusal is an error that
 /// says why.
-pub async fn enter(connect: &[String], run: &RunId, npc: &Participant) -> Result<Admission, AgentError> {
+pub async fn enter(
+    connect: &[String],
+    security: &ClientSecurity,
+    run: &RunId,
+    npc: &Participant,
+) -> Result<Admission, AgentError> {
     if npc.kind != AgentKind::Npc {
         return Err(AgentError::Config(format!("{}: only NPCs (kind = \"npc\") can join a running party", npc.name)));
     }
-    let session = open_client(connect).await?;
+    let session = open_client_secure(connect, security).await?;
     let keys = RunKeys::new(run.clone());
     let request = JoinRequest {
         name: npc.name.clone(),

@@ -9,8 +9,8 @@ use crate::snapshot::{Snapshot, SnapshotFile};
 use crate::Mind;
 use bus_schema::process::new_instance_id;
 use bus_schema::{
-    decode_sample, open_client, publish, query_gm, Action, ActionId, AgentState, BusError, Departure, HistoryReply,
-    ParticipantName, Role, RunId, RunKeys, StatusReply, StepEvents, Turn,
+    decode_sample, open_client_secure, publish, query_gm, Action, ActionId, AgentState, BusError, Departure,
+    HistoryReply, ParticipantName, Role, RunId, RunKeys, StatusReply, StepEvents, Turn,
 };
 use llm::LlmClient;
 use scenario::{Participant, Scenario};
@@ -37,6 +37,8 @@ pub struct AgentConfig {
     pub human: crate::minds::human::HumanOptions,
     /// Router endpoints.
     pub connect: Vec<String>,
+    /// How the session authenticates to a `--secure` router (default: it does not).
+    pub security: bus_schema::ClientSecurity,
     /// Where the participant's snapshot is kept, so a restart resumes (none: nothing is saved).
     pub state_dir: Option<std::path::PathBuf>,
 }
@@ -78,7 +80,7 @@ pub async fn run(config: AgentConfig, llm: LlmClient, shutdown: impl Future<Outp
         }
     }
 
-    let session = open_client(&config.connect).await?;
+    let session = open_client_secure(&config.connect, &config.security).await?;
     let turns = session.declare_subscriber(keys.turn(&name)).await.map_err(zerr)?;
     let events = session.declare_subscriber(keys.event()).await.map_err(zerr)?;
     // Declared last: the GM sends turns once it sees this token, and by then we are subscribed.

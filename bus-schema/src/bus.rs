@@ -4,6 +4,8 @@
 //! router forever and retry fast, so start order never matters and a restarted router is rejoined.
 
 use crate::codec::{decode, encode, DecodeError, WireMessage};
+use crate::credentials::{Credential, CredentialError};
+use std::path::{Path, PathBuf};
 use zenoh::qos::CongestionControl;
 use zenoh::sample::Sample;
 use zenoh::Session;
@@ -22,6 +24,9 @@ pub enum BusError {
     /// zenoh refused an operation.
     #[error("zenoh: {0}")]
     Zenoh(String),
+    /// A credential or secret file of a `--secure` run is missing, unreadable or too widely readable.
+    #[error(transparent)]
+    Credential(#[from] CredentialError),
 }
 
 fn zerr(e: impl std::fmt::Display) -> BusError {
@@ -30,9 +35,6 @@ fn zerr(e: impl std::fmt::Display) -> BusError {
 
 fn base_config(mode: &str) -> Result<zenoh::Config, BusError> {
     let mut config = zenoh::Config::default();
-    let set = |config: &mut zenoh::Config, key: &str, value: &str| {
-        config.insert_json5(key, value).map_err(|e| BusError::Zenoh(format!("config {key}: {e}")))
-    };
     set(&mut config, "mode", &format!("{mode:?}"))?;
     // Hermetic: only explicit endpoints, never whatever else is on the LAN.
     set(&mut config, "scouting/multicast/enabled", "false")?;
@@ -49,8 +51,63 @@ fn endpoints_json(endpoints: &[String]) -> Result<String, BusError> {
     Ok(serde_json::to_string(endpoints).expect("strings serialise"))
 }
 
-/// Opens a client session to the router(s) at `endpoints`, waiting for them as long as it takes.
-pub async fn open_client(endpoints: &[String]) -> Result<Session, BusError> {
+/// How a client proves who it is to a `--secure` router, and which certificate authority its TLS links trust.
+///
+/// Only paths: the secret stays in its 0600 file and is read here, by the process it belongs to.
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub struct ClientSecurity {
+    /// This process's credential file (`user:password`); None: no authentication (a plain run).
+    pub credentials: Option<PathBuf>,
+    /// The certificate authority that signed the router's TLS certificate (for `tls/...` endpoints).
+    pub tls_ca: Option<PathBuf>,
+}
+
+/// How a `--secure` router checks who connects and what each may do, and how its TLS links are set up.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RouterSecurity {
+    /// The user dictionary (`user:password` lines, 0600): whoever is not in it cannot open a session.
+    pub users: PathBuf,
+    /// zenoh's `access_control` section (see [`crate::acl::access_control`]).
+    pub access_control: serde_json::Value,
+    /// This router's own credential, presented when it links to another router.
+    pub credentials: Option<PathBuf>,
+    /// TLS files, for `tls/...` listeners and links to other routers.
+    pub tls: Option<RouterTls>,
+}
+
+/// A router's TLS files. With them, other routers must present a certificate signed by `ca` (mutual TLS).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct RouterTls {
+    /// The certificate authority both ends trust.
+    pub ca: PathBuf,
+    /// This router's certificate (signed by `ca`), shown to whoever connects and to routers it connects to.
+    pub cert: PathBuf,
+    /// Its private key.
+    pub key: PathBuf,
+}
+
+fn set(config: &mut zenoh::Config, key: &str, value: &str) -> Result<(), BusError> {
+    config.insert_json5(key, value).map_err(|e| BusError::Zenoh(format!("config {key}: {e}")))
+}
+
+fn json_str(value: &str) -> String {
+    serde_json::Value::String(value.to_owned()).to_string()
+}
+
+fn path_str(path: &Path) -> String {
+    json_str(&path.display().to_string())
+}
+
+/// Puts this process's user and password into `config`, read from its credential file.
+fn authenticate(config: &mut zenoh::Config, credentials: &Path) -> Result<(), BusError> {
+    let credential = Credential::read(credentials)?;
+    set(config, "transport/auth/usrpwd/user", &json_str(&credential.user))?;
+    set(config, "transport/auth/usrpwd/password", &json_str(&credential.password))
+}
+
+/// The configuration of a client session to the router(s) at `endpoints`: it waits for them as long as it
+/// takes. Public so that tests can derive a session that gives up instead.
+pub fn client_config(endpoints: &[String], security: &ClientSecurity) -> Result<zenoh::Config, BusError> {
     let mut config = base_config("client")?;
     let list = endpoints_json(endpoints)?;
     config
@@ -61,13 +118,39 @@ pub async fn open_client(endpoints: &[String]) -> Result<Session, BusError> {
         ("connect/exit_on_failure", "false"),
         ("connect/retry", r#"{ period_init_ms: 100, period_max_ms: 1000, period_increase_factor: 2 }"#),
     ] {
-        config.insert_json5(key, value).map_err(|e| BusError::Zenoh(format!("config {key}: {e}")))?;
+        set(&mut config, key, value)?;
     }
-    zenoh::open(config).await.map_err(zerr)
+    if let Some(path) = &security.credentials {
+        authenticate(&mut config, path)?;
+    }
+    if let Some(ca) = &security.tls_ca {
+        set(&mut config, "transport/link/tls/root_ca_certificate", &path_str(ca))?;
+    }
+    Ok(config)
+}
+
+/// Opens a client session to the router(s) at `endpoints`, waiting for them as long as it takes.
+pub async fn open_client(endpoints: &[String]) -> Result<Session, BusError> {
+    open_client_secure(endpoints, &ClientSecurity::default()).await
+}
+
+/// As [`open_client`], authenticating with (and trusting) what `security` names.
+pub async fn open_client_secure(endpoints: &[String], security: &ClientSecurity) -> Result<Session, BusError> {
+    zenoh::open(client_config(endpoints, security)?).await.map_err(zerr)
 }
 
 /// Opens a router listening at `listen`, optionally linked to other routers at `connect`.
 pub async fn open_router(listen: &[String], connect: &[String]) -> Result<Session, BusError> {
+    open_router_secure(listen, connect, None).await
+}
+
+/// As [`open_router`]; with `security`, only known users may open a session and each may do only what
+/// the access-control list allows.
+pub async fn open_router_secure(
+    listen: &[String],
+    connect: &[String],
+    security: Option<&RouterSecurity>,
+) -> Result<Session, BusError> {
     let mut config = base_config("router")?;
     let list = endpoints_json(listen)?;
     config
@@ -79,10 +162,45 @@ pub async fn open_router(listen: &[String], connect: &[String]) -> Result<Sessio
             .insert_json5("connect/endpoints", &list)
             .map_err(|e| BusError::Endpoint { endpoint: list.clone(), message: e.to_string() })?;
         for (key, value) in [("connect/timeout_ms", "-1"), ("connect/exit_on_failure", "false")] {
-            config.insert_json5(key, value).map_err(|e| BusError::Zenoh(format!("config {key}: {e}")))?;
+            set(&mut config, key, value)?;
+        }
+    }
+    if let Some(security) = security {
+        // zenoh reads the dictionary itself; refuse one others can read before handing it over.
+        check_private(&security.users)?;
+        set(&mut config, "transport/auth/usrpwd/dictionary_file", &path_str(&security.users))?;
+        if let Some(path) = &security.credentials {
+            authenticate(&mut config, path)?;
+        }
+        set(&mut config, "access_control", &security.access_control.to_string())?;
+        if let Some(tls) = &security.tls {
+            for (key, path) in [
+                ("root_ca_certificate", &tls.ca),
+                ("listen_certificate", &tls.cert),
+                ("listen_private_key", &tls.key),
+                ("connect_certificate", &tls.cert),
+                ("connect_private_key", &tls.key),
+            ] {
+                set(&mut config, &format!("transport/link/tls/{key}"), &path_str(path))?;
+            }
+            set(&mut config, "transport/link/tls/enable_mtls", "true")?;
         }
     }
     zenoh::open(config).await.map_err(|e| BusError::Endpoint { endpoint: listen.join(","), message: e.to_string() })
+}
+
+/// Refuses a secret file that group or others may access.
+fn check_private(path: &Path) -> Result<(), BusError> {
+    use std::os::unix::fs::PermissionsExt;
+    let mode = std::fs::metadata(path)
+        .map_err(|source| CredentialError::Io { path: path.to_owned(), source })?
+        .permissions()
+        .mode()
+        & 0o777;
+    if mode & 0o077 != 0 {
+        return Err(CredentialError::WrongMode { path: path.to_owned(), mode }.into());
+    }
+    Ok(())
 }
 
 /// Publishes a message reliably (congestion control Block) with its typed encoding.

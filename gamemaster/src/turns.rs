@@ -17,8 +17,8 @@ use crate::trace::TraceWriter;
 use crate::world::WorldNote;
 use bus_schema::process::new_instance_id;
 use bus_schema::{
-    decode_sample, open_client, publish, Action, AgentState, Departure, EventEntry, Outcome, ParticipantName, Role,
-    RunId, RunKeys, StepEvents, Turn,
+    decode_sample, open_client_secure, publish, Action, AgentState, Departure, EventEntry, Outcome, ParticipantName,
+    Role, RunId, RunKeys, StepEvents, Turn,
 };
 use futures::future::try_join_all;
 use journal::Journal;
@@ -50,6 +50,8 @@ pub struct GmConfig {
     pub steps: u32,
     /// Router endpoints.
     pub connect: Vec<String>,
+    /// How the session authenticates to a `--secure` router (default: it does not).
+    pub security: bus_schema::ClientSecurity,
     /// Where the run's files go (`trace.jsonl`, `gm.journal`).
     pub run_dir: PathBuf,
     /// How often a turn is re-sent to a member whose action is not in yet.
@@ -141,7 +143,7 @@ pub async fn run(config: GmConfig, llm: LlmClient, shutdown: impl Future<Output 
         })?;
     }
 
-    let session = open_client(&config.connect).await?;
+    let session = open_client_secure(&config.connect, &config.security).await?;
     let keys = RunKeys::new(config.run.clone());
     let actions = session.declare_subscriber(keys.act_all()).await.map_err(GmError::zenoh)?;
     let leaves = session.declare_subscriber(keys.leave_all()).await.map_err(GmError::zenoh)?;

@@ -25,7 +25,7 @@ pub async fn join(
     if target.meta.as_ref().is_some_and(|m| m.finished()) {
         bail!("run {run} is finished (its meta.json says so); there is no party to join");
     }
-    let session = crate::locate::connect(&target.endpoint, wait, "join").await?;
+    let session = crate::locate::connect(&target.endpoint, &target.security, wait, "join").await?;
     let status = crate::locate::gm_status(&session, &run, &target.endpoint, wait, "join").await;
     let _ = session.close().await;
     let status = status?;
@@ -37,7 +37,20 @@ pub async fn join(
     }
     eprintln!("join: run {run} is at step {} of {}; entering from the next step", status.step, status.total_steps);
     args.extend(["--run".to_owned(), run.to_string(), "--connect".to_owned(), target.endpoint.clone()]);
+    args.extend(security_args(&target.security));
     foreground(args, "the NPC process", shutdown).await
+}
+
+/// The `d2a-agent` flags that hand it its credential file and TLS trust (paths only, never the secret).
+pub fn security_args(security: &bus_schema::ClientSecurity) -> Vec<String> {
+    let mut args = Vec::new();
+    if let Some(path) = &security.credentials {
+        args.extend(["--credentials".to_owned(), path.display().to_string()]);
+    }
+    if let Some(path) = &security.tls_ca {
+        args.extend(["--tls-ca".to_owned(), path.display().to_string()]);
+    }
+    args
 }
 
 /// Runs `d2a-agent` with `args` in the foreground (this terminal's input and output) until it exits; on

@@ -2,6 +2,7 @@
 //! scenario files and opening a router. It links neither the GM nor the agents: it starts their binaries.
 
 pub mod children;
+pub mod credentials;
 pub mod experiment;
 pub mod join;
 pub mod locate;
@@ -36,13 +37,21 @@ pub fn validate(path: &std::path::Path) -> Result<String, scenario::ScenarioErro
 }
 
 /// Runs a router until `shutdown`, for parties whose participants are started by hand or on other hosts.
+///
+/// With `security` (`d2a router --secure --run-dir DIR`), it admits only the run's credentials and enforces
+/// the run's access-control list, like the router `d2a run --secure` opens.
 pub async fn router(
     listen: Vec<String>,
     connect: Vec<String>,
+    security: Option<bus_schema::RouterSecurity>,
     shutdown: impl std::future::Future<Output = ()>,
 ) -> anyhow::Result<()> {
-    let session = bus_schema::open_router(&listen, &connect).await?;
-    eprintln!("router listening at {}", listen.join(", "));
+    let session = bus_schema::open_router_secure(&listen, &connect, security.as_ref()).await?;
+    eprintln!(
+        "router listening at {}{}",
+        listen.join(", "),
+        if security.is_some() { " (secure: authentication and access control on)" } else { "" }
+    );
     shutdown.await;
     let _ = session.close().await;
     Ok(())

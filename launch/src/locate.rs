@@ -17,7 +17,8 @@ pub enum LocateError {
     /// Nothing answered at the router endpoint.
     #[error(
         "no router at {endpoint} within {secs} s: is `d2a run` (or `d2a router`) running there? \
-         (pass --connect ENDPOINT, --run-dir DIR, or a longer --wait-secs)"
+         (pass --connect ENDPOINT, --run-dir DIR, or a longer --wait-secs; a --secure router also turns away \
+         a credential that is not this run's)"
     )]
     NoRouter {
         /// The endpoint tried.
@@ -60,6 +61,8 @@ pub struct RunMeta {
     pub endpoint: String,
     /// `running`, `finished` or `failed`.
     pub status: String,
+    /// Whether the run is `--secure`: its processes need credentials (from its `secrets/`).
+    pub secure: bool,
 }
 
 impl RunMeta {
@@ -73,7 +76,8 @@ impl RunMeta {
             meta[name].as_str().map(str::to_owned).ok_or_else(|| fail(format!("no string field `{name}`")))
         };
         let run = RunId::new(field("run")?).map_err(|e| fail(e.to_string()))?;
-        Ok(Self { run, endpoint: field("endpoint")?, status: field("status")? })
+        let secure = meta["secure"].as_bool().unwrap_or(false);
+        Ok(Self { run, endpoint: field("endpoint")?, status: field("status")?, secure })
     }
 
     /// Whether the run ended normally (its trace is complete).
@@ -91,6 +95,9 @@ pub struct Target {
     pub endpoint: String,
     /// The run's metadata, when a run directory was given.
     pub meta: Option<RunMeta>,
+    /// How to authenticate to the run's router (none unless the run is `--secure`; see
+    /// [`crate::credentials::client_security`]).
+    pub security: bus_schema::ClientSecurity,
 }
 
 impl Target {
@@ -109,25 +116,39 @@ impl Target {
         let endpoint = connect
             .or_else(|| meta.as_ref().map(|m| m.endpoint.clone()))
             .unwrap_or_else(|| crate::DEFAULT_ENDPOINT.to_owned());
-        Ok(Self { run: run.or_else(|| meta.as_ref().map(|m| m.run.clone())), endpoint, meta })
+        Ok(Self {
+            run: run.or_else(|| meta.as_ref().map(|m| m.run.clone())),
+            endpoint,
+            meta,
+            security: bus_schema::ClientSecurity::default(),
+        })
     }
 }
 
 /// Opens a client session at `endpoint` and waits (at most `wait`) until it reaches a router.
 ///
 /// `who` prefixes the message printed when the router does not answer at once.
-pub async fn connect(endpoint: &str, wait: Duration, who: &str) -> Result<Session, LocateError> {
+pub async fn connect(
+    endpoint: &str,
+    security: &bus_schema::ClientSecurity,
+    wait: Duration,
+    who: &str,
+) -> Result<Session, LocateError> {
     let deadline = Instant::now() + wait;
     let no_router = || LocateError::NoRouter { endpoint: endpoint.to_owned(), secs: wait.as_secs() };
     // zenoh's `open` may hold its thread while it tries the endpoint, so a time-out on it alone would never
     // fire: it runs as its own task, and the wait says what it waits for while that task tries.
     let started = Instant::now();
     let endpoints = vec![endpoint.to_owned()];
-    let mut opening = tokio::spawn(async move { bus_schema::open_client(&endpoints).await });
+    // A missing or unreadable credential is said at once, not waited on.
+    let config = bus_schema::client_config(&endpoints, security)?;
+    let mut opening = tokio::spawn(async move { zenoh::open(config).await });
     let mut said = false;
     let session = loop {
         match tokio::time::timeout(SILENT, &mut opening).await {
-            Ok(joined) => break joined.map_err(|e| bus_schema::BusError::Zenoh(e.to_string()))??,
+            Ok(Ok(Ok(session))) => break session,
+            Ok(Ok(Err(e))) => return Err(bus_schema::BusError::Zenoh(e.to_string()).into()),
+            Ok(Err(e)) => return Err(bus_schema::BusError::Zenoh(e.to_string()).into()),
             Err(_) if Instant::now() >= deadline => {
                 opening.abort();
                 return Err(no_router());

@@ -1,5 +1,6 @@
 //! `d2a`: run a party of separate processes, tap a run, validate a scenario, open a router.
 
+use anyhow::Context;
 use bus_schema::RunId;
 use clap::{Parser, Subcommand};
 use launch::preflight::{ModelServer, ServerApi};
@@ -55,6 +56,8 @@ enum Command {
         /// Exit once the GM announces the end of the run.
         #[arg(long)]
         until_finished: bool,
+        #[command(flatten)]
+        secure: SecureOpts,
     },
     /// Enter a running party as a new NPC process, defined only by its own file; Ctrl-C leaves the party.
     Join {
@@ -75,6 +78,8 @@ enum Command {
         /// Directory for the NPC's snapshot journal, so a restarted `d2a join` resumes.
         #[arg(long)]
         state_dir: Option<PathBuf>,
+        #[command(flatten)]
+        secure: SecureOpts,
         #[command(flatten)]
         llm: LlmOpts,
     },
@@ -106,6 +111,8 @@ enum Command {
         #[arg(long)]
         state_dir: Option<PathBuf>,
         #[command(flatten)]
+        secure: SecureOpts,
+        #[command(flatten)]
         llm: LlmOpts,
     },
     /// Check a scenario file; errors name the offending key.
@@ -121,7 +128,83 @@ enum Command {
         /// Other routers to link to.
         #[arg(long)]
         connect: Vec<String>,
+        /// Admit only the run's credentials and enforce its access-control list (needs --run-dir: the run's
+        /// `secrets/`, as `d2a run --secure` issued them, copied to this host).
+        #[arg(long, requires = "run_dir")]
+        secure: bool,
+        /// The run's directory (its meta.json and secrets/).
+        #[arg(long)]
+        run_dir: Option<PathBuf>,
+        #[command(flatten)]
+        tls: TlsOpts,
     },
+    /// Manage the credentials of a --secure run.
+    Credentials {
+        #[command(subcommand)]
+        action: CredentialsCommand,
+    },
+}
+
+#[derive(Debug, Subcommand)]
+enum CredentialsCommand {
+    /// Issue a credential to a newcomer before it runs `d2a join` (prints the file to hand it). A router
+    /// reads the run's credentials when it opens: a router already running must be opened again to admit it.
+    Add {
+        /// The newcomer's name (as in its NPC file).
+        name: bus_schema::ParticipantName,
+        /// The run's directory.
+        #[arg(long, required_unless_present = "run")]
+        run_dir: Option<PathBuf>,
+        /// The run id (its directory is OUT/ID).
+        #[arg(long)]
+        run: Option<RunId>,
+        /// Directory of run outputs, with --run.
+        #[arg(long, default_value = "runs")]
+        out: PathBuf,
+    },
+}
+
+/// How `d2a tap`, `d2a join` and `d2a play` authenticate to a --secure run.
+#[derive(Debug, Clone, clap::Args)]
+struct SecureOpts {
+    /// The run is --secure (implied by a --run-dir whose meta.json says so): use its credential.
+    #[arg(long)]
+    secure: bool,
+    /// The credential file to use (USER:PASSWORD, mode 0600), instead of the run directory's.
+    #[arg(long)]
+    credentials: Option<PathBuf>,
+    /// Certificate authority of the router's TLS certificate, for tls/... endpoints.
+    #[arg(long)]
+    tls_ca: Option<PathBuf>,
+}
+
+impl SecureOpts {
+    fn args(self) -> launch::credentials::SecureArgs {
+        launch::credentials::SecureArgs { secure: self.secure, credentials: self.credentials, tls_ca: self.tls_ca }
+    }
+}
+
+/// TLS files of a router: a certificate authority, and this router's certificate and key signed by it.
+#[derive(Debug, Clone, clap::Args)]
+struct TlsOpts {
+    /// The certificate authority routers of the party trust (their certificates must be signed by it).
+    #[arg(long, requires_all = ["tls_cert", "tls_key"])]
+    tls_ca: Option<PathBuf>,
+    /// This router's certificate (PEM).
+    #[arg(long, requires = "tls_ca")]
+    tls_cert: Option<PathBuf>,
+    /// This router's private key (PEM).
+    #[arg(long, requires = "tls_ca")]
+    tls_key: Option<PathBuf>,
+}
+
+impl TlsOpts {
+    fn files(self) -> Option<bus_schema::RouterTls> {
+        match (self.tls_ca, self.tls_cert, self.tls_key) {
+            (Some(ca), Some(cert), Some(key)) => Some(bus_schema::RouterTls { ca, cert, key }),
+            _ => None,
+        }
+    }
 }
 
 #[derive(Debug, clap::Args)]
@@ -192,6 +275,16 @@ struct RunArgs {
     /// Ablation: add the hourly multi-step plan component.
     #[arg(long)]
     plan: bool,
+    /// Authenticate every process with credentials made for this run (in RUN_DIR/secrets/) and let each do
+    /// only what its role needs on the bus.
+    #[arg(long)]
+    secure: bool,
+    /// A further endpoint where the run's router listens for routers on other hosts (tls/HOST:PORT; needs
+    /// --tls-ca, --tls-cert, --tls-key).
+    #[arg(long, requires = "tls_ca", conflicts_with = "connect")]
+    tls_listen: Option<String>,
+    #[command(flatten)]
+    tls: TlsOpts,
 }
 
 /// The language-model options every process gets.
@@ -304,8 +397,63 @@ impl RunArgs {
             out: self.out,
             listen: self.listen,
             connect: self.connect,
+            secure: self.secure,
+            tls: self.tls.files(),
+            tls_listen: self.tls_listen,
         }
     }
+}
+
+/// The target of `d2a tap` / `d2a join`, with the credential its process uses when the run is --secure.
+fn secure_target(
+    run_dir: Option<&std::path::Path>,
+    run: Option<RunId>,
+    connect: Option<String>,
+    secure: SecureOpts,
+    holder: &launch::credentials::Holder,
+) -> anyhow::Result<launch::locate::Target> {
+    let mut target = launch::locate::Target::resolve(run_dir, run, connect)?;
+    target.security = launch::credentials::client_security(&secure.args(), run_dir, &target, holder)?;
+    Ok(target)
+}
+
+/// What `d2a router` enforces: nothing, or (with --secure) the credentials and access control of the run.
+fn router_security(
+    secure: bool,
+    run_dir: Option<PathBuf>,
+    tls: TlsOpts,
+) -> anyhow::Result<Option<bus_schema::RouterSecurity>> {
+    let tls = tls.files();
+    if !secure {
+        anyhow::ensure!(tls.is_none(), "TLS between routers goes with --secure (it authenticates the routers)");
+        return Ok(None);
+    }
+    let dir = run_dir.context("--secure needs --run-dir")?;
+    let meta = launch::locate::RunMeta::read(&dir)?;
+    let secrets = launch::credentials::RunSecrets::load(&dir, &meta.run)?;
+    Ok(Some(secrets.router_security(tls)))
+}
+
+/// `d2a credentials add`: the newcomer's credential file in the run's secrets.
+fn add_credential(
+    name: &bus_schema::ParticipantName,
+    run_dir: Option<PathBuf>,
+    run: Option<RunId>,
+    out: &std::path::Path,
+) -> anyhow::Result<PathBuf> {
+    let (dir, run) = match (run_dir, run) {
+        (Some(dir), run) => {
+            let meta = launch::locate::RunMeta::read(&dir)?;
+            if let Some(r) = run.filter(|r| r != &meta.run) {
+                anyhow::bail!("{} is run {}, not --run {r}", dir.display(), meta.run);
+            }
+            (dir, meta.run)
+        }
+        (None, Some(run)) => (out.join(run.as_str()), run),
+        (None, None) => anyhow::bail!("name the run: --run-dir DIR or --run ID"),
+    };
+    let mut secrets = launch::credentials::RunSecrets::load(&dir, &run)?;
+    Ok(secrets.add_newcomer(name)?)
 }
 
 #[tokio::main(flavor = "multi_thread")]
@@ -353,18 +501,22 @@ async fn main() -> ExitCode {
                 }
             }
         }
-        Command::Tap { connect, run, run_dir, wait_secs, keyexpr, until_finished } => {
-            match launch::locate::Target::resolve(run_dir.as_deref(), run, connect) {
+        Command::Tap { connect, run, run_dir, wait_secs, keyexpr, until_finished, secure } => {
+            match secure_target(run_dir.as_deref(), run, connect, secure, &launch::credentials::Holder::Tap) {
                 Ok(target) => {
                     let wait = std::time::Duration::from_secs(wait_secs);
                     let options = launch::tap::TapOptions { target, keyexpr, until_finished, wait };
                     launch::tap::tap(options, shutdown).await
                 }
-                Err(e) => Err(e.into()),
+                Err(e) => Err(e),
             }
         }
-        Command::Join { npc, run, run_dir, connect, wait_secs, state_dir, llm } => {
-            match launch::locate::Target::resolve(run_dir.as_deref(), run, connect) {
+        Command::Join { npc, run, run_dir, connect, wait_secs, state_dir, llm, secure } => {
+            let target = scenario::load_npc(&npc).map_err(anyhow::Error::from).and_then(|me| {
+                let holder = launch::credentials::Holder::Participant(me.name);
+                secure_target(run_dir.as_deref(), run, connect, secure, &holder)
+            });
+            match target {
                 Ok(target) => {
                     let mut args = vec!["--join".to_owned(), npc.display().to_string()];
                     if let Some(dir) = state_dir {
@@ -374,12 +526,22 @@ async fn main() -> ExitCode {
                     let wait = std::time::Duration::from_secs(wait_secs);
                     launch::join::join(target, wait, args, shutdown).await
                 }
-                Err(e) => Err(e.into()),
+                Err(e) => Err(e),
             }
         }
-        Command::Play { name, run_dir, run, connect, scenario, seed, timeout_secs, state_dir, llm } => {
-            let options =
-                launch::play::PlayOptions { name, run_dir, run, connect, scenario, seed, timeout_secs, state_dir };
+        Command::Play { name, run_dir, run, connect, scenario, seed, timeout_secs, state_dir, llm, secure } => {
+            let secure = secure.args();
+            let options = launch::play::PlayOptions {
+                name,
+                run_dir,
+                run,
+                connect,
+                scenario,
+                seed,
+                timeout_secs,
+                state_dir,
+                secure,
+            };
             match launch::play::agent_args(&options) {
                 Ok(mut args) => {
                     args.extend(llm.args(PathBuf::from("runs/cache")));
@@ -389,7 +551,13 @@ async fn main() -> ExitCode {
             }
         }
         Command::Validate { file } => launch::validate(&file).map(|summary| println!("{summary}")).map_err(Into::into),
-        Command::Router { listen, connect } => launch::router(listen, connect, shutdown).await,
+        Command::Router { listen, connect, secure, run_dir, tls } => match router_security(secure, run_dir, tls) {
+            Ok(security) => launch::router(listen, connect, security, shutdown).await,
+            Err(e) => Err(e),
+        },
+        Command::Credentials { action: CredentialsCommand::Add { name, run_dir, run, out } } => {
+            add_credential(&name, run_dir, run, &out).map(|path| println!("{}", path.display()))
+        }
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -26,6 +26,8 @@ pub struct PlayOptions {
     pub timeout_secs: Option<u64>,
     /// The player's journal directory (default: the run directory's `agents/`).
     pub state_dir: Option<PathBuf>,
+    /// Credentials for a `--secure` run.
+    pub secure: crate::credentials::SecureArgs,
 }
 
 /// The `d2a-agent` arguments of the player's process (model options not included).
@@ -44,6 +46,14 @@ pub fn agent_args(options: &PlayOptions) -> anyhow::Result<Vec<String>> {
         (None, None) => anyhow::bail!("name the run's seed: --seed S or --run-dir DIR"),
     };
     let name = &options.name;
+    let participant =
+        bus_schema::ParticipantName::new(name.as_str()).with_context(|| format!("participant {name:?}"))?;
+    let security = crate::credentials::client_security(
+        &options.secure,
+        options.run_dir.as_deref(),
+        &target,
+        &crate::credentials::Holder::Participant(participant),
+    )?;
     let mut args = vec!["--name".to_owned(), name.clone(), "--agent".into(), format!("{name}=human")];
     args.extend(["--run".to_owned(), run.to_string(), "--connect".into(), target.endpoint.clone()]);
     args.extend(["--scenario".to_owned(), scenario, "--seed".into(), seed.to_string()]);
@@ -51,6 +61,7 @@ pub fn agent_args(options: &PlayOptions) -> anyhow::Result<Vec<String>> {
     if let Some(m) = &meta {
         args.extend(m["agent_args"].as_array().into_iter().flatten().filter_map(|a| a.as_str().map(String::from)));
     }
+    args.extend(crate::join::security_args(&security));
     if let Some(t) = options.timeout_secs {
         args.extend(["--human-timeout-secs".to_owned(), t.to_string()]);
     }
@@ -86,6 +97,7 @@ mod tests {
             seed: None,
             timeout_secs: Some(60),
             state_dir: None,
+            secure: Default::default(),
         };
         let args = agent_args(&options).unwrap().join(" ");
         for part in [

@@ -6,10 +6,12 @@
 //! their snapshots.
 
 use crate::children::{tail, terminate};
+use crate::credentials::RunSecrets;
 use crate::preflight::ModelServer;
 use crate::progress::{Output, Progress};
 use crate::supervise::{next_restart, sleep_until, wait_any, RestartOptions, RestartRecord, Supervised, Verdict};
 use anyhow::{bail, Context};
+use bus_schema::acl::Grant;
 use bus_schema::{RunId, RunKeys};
 use serde_json::json;
 use std::future::Future;
@@ -53,6 +55,13 @@ pub struct RunOptions {
     pub grace_ms: u64,
     /// Participants played as another kind for this run (`--agent Alice=babyagi`), told to the GM and agents.
     pub kinds: Vec<scenario::KindOverride>,
+    /// `--secure`: per-run credentials for every process, a router that demands them and enforces the
+    /// access-control list of the key layout (also on when the scenario says `secure = true`).
+    pub secure: bool,
+    /// TLS files of the run's router (with `tls_listen`, for links from routers on other hosts).
+    pub tls: Option<bus_schema::RouterTls>,
+    /// A further endpoint (`tls/HOST:PORT`) where the run's router listens for other routers.
+    pub tls_listen: Option<String>,
 }
 
 fn now_secs() -> u64 {
@@ -112,6 +121,10 @@ pub async fn run_party(options: RunOptions, shutdown: impl Future<Output = ()>) 
     }
     let scenario_path =
         options.scenario.canonicalize().with_context(|| format!("resolving {}", options.scenario.display()))?;
+    let secure = options.secure || scenario.secure;
+    if scenario.secure && !options.secure {
+        eprintln!("run {run}: scenario {} requires --secure; the run is secure", scenario.name);
+    }
     if let Some(server) = &options.model_server {
         server
             .check(PREFLIGHT_TIMEOUT)
@@ -119,12 +132,28 @@ pub async fn run_party(options: RunOptions, shutdown: impl Future<Output = ()>) 
             .context("the model server does not answer; no participant was started")?;
     }
 
+    let mut new_run_dir = NewRunDir::create(&run_dir)?;
+    let secrets = if secure {
+        let grants: Vec<Grant> = scenario.participants.iter().map(|p| Grant::Participant(p.name.clone())).collect();
+        Some(RunSecrets::issue(&run_dir, &run, &grants).context("issuing the run's credentials")?)
+    } else {
+        None
+    };
     let (session, endpoint) = match &options.connect {
-        Some(e) => (crate::locate::connect(e, options.wait, "d2a run").await?, e.clone()),
-        None => open_router(options.listen.as_deref()).await?,
+        Some(e) => {
+            // Joining another router, the launcher only watches: it holds the read-only tap credential.
+            let security = bus_schema::ClientSecurity {
+                credentials: secrets.as_ref().map(RunSecrets::tap),
+                tls_ca: options.tls.as_ref().map(|t| t.ca.clone()),
+            };
+            (crate::locate::connect(e, &security, options.wait, "d2a run").await?, e.clone())
+        }
+        None => {
+            let security = secrets.as_ref().map(|s| s.router_security(options.tls.clone()));
+            open_router(options.listen.as_deref(), options.tls_listen.as_deref(), security.as_ref()).await?
+        }
     };
     let logs = run_dir.join("logs");
-    let mut new_run_dir = NewRunDir::create(&run_dir)?;
     eprintln!(
         "run {run}: router {} {endpoint}; seed {seed}; {} steps",
         if options.connect.is_some() { "joined at" } else { "listening at" },
@@ -161,6 +190,12 @@ pub async fn run_party(options: RunOptions, shutdown: impl Future<Output = ()>) 
         "--grace-ms".into(),
         options.grace_ms.to_string(),
     ]);
+    // Each process is handed the path of its own credential file, never the secret itself.
+    let credential = |path: Option<PathBuf>| -> Vec<String> {
+        path.map(|p| vec!["--credentials".to_owned(), p.display().to_string()]).unwrap_or_default()
+    };
+    let mut gm_args = gm_args;
+    gm_args.extend(credential(secrets.as_ref().map(RunSecrets::gm)));
     let mut children = vec![Supervised::start("gm", "d2a-gm", gm_args, logs.join("gm.log"))?];
     for p in &scenario.participants {
         let label = p.name.to_string();
@@ -176,6 +211,7 @@ pub async fn run_party(options: RunOptions, shutdown: impl Future<Output = ()>) 
         let mut extra =
             vec!["--name".into(), label.clone(), "--state-dir".into(), run_dir.join("agents").display().to_string()];
         extra.extend(options.agent_args.iter().cloned());
+        extra.extend(credential(secrets.as_ref().map(|s| s.participant(&p.name)).transpose()?));
         children.push(Supervised::start(&label, "d2a-agent", common(extra), logs.join(format!("{label}.log")))?);
     }
     new_run_dir.keep();
@@ -190,7 +226,7 @@ pub async fn run_party(options: RunOptions, shutdown: impl Future<Output = ()>) 
         json!({
             "run": run.as_str(), "scenario": scenario.name, "scenario_file": scenario_path, "steps": options.steps,
             "seed": seed, "endpoint": endpoint, "llm_args": options.llm_args, "agent_args": options.agent_args,
-            "restart_policy": options.restart, "grace_ms": options.grace_ms, "processes": pids, "restarts": restarts,
+            "restart_policy": options.restart, "grace_ms": options.grace_ms, "secure": secure, "processes": pids, "restarts": restarts,
             "started_unix": started, "status": status, "updated_unix": now_secs(),
         })
     };
@@ -319,9 +355,15 @@ fn taken(endpoint: &str) -> bool {
 
 /// Opens the run's router: at `listen` (an error naming `--listen` if that is taken), or at the default
 /// endpoint, moving to a free port (and saying so) when another run holds the default one.
-async fn open_router(listen: Option<&str>) -> anyhow::Result<(zenoh::Session, String)> {
+async fn open_router(
+    listen: Option<&str>,
+    tls_listen: Option<&str>,
+    security: Option<&bus_schema::RouterSecurity>,
+) -> anyhow::Result<(zenoh::Session, String)> {
     let open = |endpoint: String| async move {
-        bus_schema::open_router(std::slice::from_ref(&endpoint), &[])
+        let mut all = vec![endpoint.clone()];
+        all.extend(tls_listen.map(str::to_owned));
+        bus_schema::open_router_secure(&all, &[], security)
             .await
             .map(|session| (session, endpoint.replace("0.0.0.0", "127.0.0.1")))
             .map_err(|source| ListenError::Open { endpoint, source })

@@ -51,7 +51,7 @@ pub async fn tap(options: TapOptions, shutdown: impl Future<Output = ()>) -> any
         return Ok(());
     }
     let key = tap_key(target.run.as_ref(), options.keyexpr.as_deref());
-    let session = crate::locate::connect(&target.endpoint, *wait, "tap").await?;
+    let session = crate::locate::connect(&target.endpoint, &target.security, *wait, "tap").await?;
     let subscriber =
         session.declare_subscriber(&key).await.map_err(|e| anyhow::anyhow!("subscribing to {key}: {e}"))?;
     eprintln!("tap: subscribed to {key} at {}", target.endpoint);

@@ -38,6 +38,10 @@ pub struct Scenario {
     pub dimensions: Vec<Dimension>,
     /// Everyone at the start of the run.
     pub participants: Vec<Participant>,
+    /// The run must be `--secure` (authenticated sessions, per-participant access control): `d2a run`
+    /// turns it on for such a scenario, so a party meant to span hosts is never run open by mistake.
+    #[serde(default)]
+    pub secure: bool,
 }
 
 /// A room of a randomised house.

@@ -14,6 +14,12 @@ struct Cli {
     /// Router endpoint(s) to connect to.
     #[arg(long, default_value = "tcp/127.0.0.1:7447")]
     connect: Vec<String>,
+    /// This process's credential file (USER:PASSWORD, mode 0600) for a `--secure` run's router.
+    #[arg(long)]
+    credentials: Option<PathBuf>,
+    /// Certificate authority of the router's TLS certificate, for `tls/...` endpoints.
+    #[arg(long)]
+    tls_ca: Option<PathBuf>,
     /// Run id (as printed by `d2a run`).
     #[arg(long)]
     run: RunId,
@@ -113,6 +119,7 @@ async fn run(cli: Cli) -> anyhow::Result<()> {
     };
     let llm = cli.llm.build(seed).context("setting up the language model")?;
     let name = me.name.clone();
+    let security = security(&cli);
     let config = agents::AgentConfig {
         run: cli.run,
         scenario: Arc::new(scenario),
@@ -122,6 +129,7 @@ async fn run(cli: Cli) -> anyhow::Result<()> {
         human: agents::minds::human::HumanOptions {
             timeout: cli.human_timeout_secs.map(std::time::Duration::from_secs),
         },
+        security,
         connect: cli.connect,
         state_dir: cli.state_dir,
     };
@@ -130,11 +138,17 @@ async fn run(cli: Cli) -> anyhow::Result<()> {
         .with_context(|| format!("participant {name}"))
 }
 
+/// How this process authenticates to a `--secure` router.
+fn security(cli: &Cli) -> bus_schema::ClientSecurity {
+    bus_schema::ClientSecurity { credentials: cli.credentials.clone(), tls_ca: cli.tls_ca.clone() }
+}
+
 /// A newcomer: its own NPC file, and the scenario and seed the GM sends when it admits it.
 async fn admitted(cli: &Cli, file: &Path) -> anyhow::Result<(scenario::Scenario, scenario::Participant, u64)> {
     let npc = scenario::load_npc(file)?;
+    let security = security(cli);
     let admission = tokio::select! {
-        a = agents::join::enter(&cli.connect, &cli.run, &npc) => a.with_context(|| format!("joining run {}", cli.run))?,
+        a = agents::join::enter(&cli.connect, &security, &cli.run, &npc) => a.with_context(|| format!("joining run {}", cli.run))?,
         _ = bus_schema::process::shutdown_signal() => anyhow::bail!("interrupted while waiting to join"),
     };
     Ok((admission.scenario, npc, admission.seed))

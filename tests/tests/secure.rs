@@ -1,0 +1,288 @@
+//! `--secure` runs: the router admits only the run's credentials and lets each do only what its role needs.
+//! The hostile client is a zenoh session in this test, opened with credentials taken from the run directory
+//! (as a process on the operator's host that read Bob's or a tap's file would); the same forgeries that the
+//! protocol checks catch without `--secure` (tests/hazards.rs) never reach anyone here.
+
+use bus_schema::{
+    decode_sample, publish, Action, ActionId, ClientSecurity, Departure, HistoryReply, InstanceId, ParticipantName,
+    RunId, RunKeys, StepEvents, Turn,
+};
+use serde_json::Value;
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::process::Output;
+use std::time::{Duration, Instant};
+use test_support::party::OUTDOOR;
+use test_support::procs::{bin_dir, free_endpoint};
+use test_support::scripted_llm::ScriptedLlm;
+
+const SEED: &str = "31";
+/// Only a guard against a stalled run; never reached when things work.
+const STALL: Duration = Duration::from_secs(300);
+
+fn name(n: &str) -> ParticipantName {
+    ParticipantName::new(n).unwrap()
+}
+
+fn run_cmd(llm: &ScriptedLlm, out: &Path, run: &str, extra: &[&str]) -> tokio::process::Command {
+    let mut cmd = tokio::process::Command::new(bin_dir().join("d2a"));
+    cmd.arg("run").arg(OUTDOOR).args(["--run-id", run, "--out"]).arg(out);
+    cmd.args(["--llm", "openai", "--base-url", llm.url(), "--model", "scripted", "--steps", "3", "--seed", SEED]);
+    cmd.args(extra);
+    cmd.stdout(std::process::Stdio::piped()).stderr(std::process::Stdio::piped()).kill_on_drop(true);
+    cmd
+}
+
+async fn finish(child: tokio::process::Child) -> Output {
+    match tokio::time::timeout(STALL, child.wait_with_output()).await {
+        Ok(output) => output.unwrap(),
+        Err(_) => panic!("the run stalled"),
+    }
+}
+
+/// (agent, step) -> the fields that must not change (as in hazards.rs).
+fn essentials(trace: &Path) -> BTreeMap<(String, u64), Value> {
+    let text = std::fs::read_to_string(trace).unwrap_or_else(|e| panic!("{}: {e}", trace.display()));
+    let mut out = BTreeMap::new();
+    for line in text.lines() {
+        let r: Value = serde_json::from_str(line).unwrap();
+        let key = (r["agent"].as_str().unwrap().to_owned(), r["step"].as_u64().unwrap());
+        let fields = serde_json::json!({
+            "action": r["action"], "outcome": r["outcome"], "failed": r["failed"], "absent": r["absent"],
+            "desires": r.get("desires"), "desires_before": r.get("desires_before"), "perceived": r["perceived"],
+        });
+        assert!(out.insert(key.clone(), fields).is_none(), "{key:?} appears twice in {}", trace.display());
+    }
+    out
+}
+
+/// An undisturbed run of the same seed, without `--secure`: the trace a disturbed secure run must equal.
+async fn reference(llm: &ScriptedLlm, run: &str) -> BTreeMap<(String, u64), Value> {
+    let out = tempfile::tempdir().unwrap();
+    let output = finish(run_cmd(llm, out.path(), run, &["--listen", &free_endpoint()]).spawn().unwrap()).await;
+    assert!(output.status.success(), "{}", String::from_utf8_lossy(&output.stderr));
+    essentials(&out.path().join(run).join("trace.jsonl"))
+}
+
+/// The run completed, nothing was restarted, nothing panicked, and no process logged a forgery it had to
+/// ignore: none reached it.
+fn assert_clean_and_unreached(output: &Output, out: &Path, run: &str) {
+    assert!(output.status.success(), "the run completed: {}", String::from_utf8_lossy(&output.stderr));
+    let meta: Value = serde_json::from_slice(&std::fs::read(out.join(run).join("meta.json")).unwrap()).unwrap();
+    assert_eq!(meta["restarts"], serde_json::json!([]), "no process crashed or was restarted");
+    assert_eq!(meta["secure"], true);
+    for log in std::fs::read_dir(out.join(run).join("logs")).unwrap() {
+        let path = log.unwrap().path();
+        let text = std::fs::read_to_string(&path).unwrap();
+        assert!(!text.contains("panicked"), "{}: {text}", path.display());
+        for forged in ["ignoring", "not the live GM", "another's key", "does not belong", "left the party"] {
+            assert!(!text.contains(forged), "a forgery reached {}: {text}", path.display());
+        }
+    }
+}
+
+/// Waits (with a deadline) for the run's credentials to be issued; returns the secrets directory.
+async fn secrets(out: &Path, run: &str) -> PathBuf {
+    let dir = out.join(run).join("secrets");
+    let deadline = Instant::now() + Duration::from_secs(60);
+    while !dir.join("roster.json").exists() {
+        assert!(Instant::now() < deadline, "no credentials were issued in {}", dir.display());
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+    dir
+}
+
+fn with(credentials: Option<PathBuf>) -> ClientSecurity {
+    ClientSecurity { credentials, tls_ca: None }
+}
+
+/// A session that gives up after a few seconds instead of waiting for the router forever.
+async fn open_once(endpoint: &str, security: &ClientSecurity) -> Result<zenoh::Session, String> {
+    let mut config = bus_schema::client_config(&[endpoint.to_owned()], security).map_err(|e| e.to_string())?;
+    config.insert_json5("connect/timeout_ms", "3000").unwrap();
+    config.insert_json5("connect/exit_on_failure", "true").unwrap();
+    zenoh::open(config).await.map_err(|e| e.to_string())
+}
+
+/// A session with `credentials`, once the router (which `d2a run` opens after issuing them) answers.
+async fn open_as(endpoint: &str, credentials: &Path) -> zenoh::Session {
+    let deadline = Instant::now() + Duration::from_secs(60);
+    loop {
+        match open_once(endpoint, &with(Some(credentials.to_owned()))).await {
+            Ok(s) => return s,
+            Err(e) => assert!(Instant::now() < deadline, "no session with {}: {e}", credentials.display()),
+        }
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    }
+}
+
+/// TEST DOUBLE of a hostile process holding Bob's credential: serves the GM's queryables, answering as a
+/// GM that does not exist. Counts the queries that reach it.
+async fn rogue_gm(session: zenoh::Session, keys: RunKeys, reached: tokio::sync::mpsc::UnboundedSender<String>) {
+    let queryable = session.declare_queryable(keys.all().replace("**", "gm/**")).await.unwrap();
+    while let Ok(query) = queryable.recv_async().await {
+        let _ = reached.send(query.key_expr().to_string());
+        let reply = HistoryReply {
+            agent: name("Alice"),
+            entries: Vec::new(),
+            last_state: None,
+            gm: InstanceId::new("not-the-gm").unwrap(),
+        };
+        let _ = query
+            .reply(query.key_expr().clone(), bus_schema::encode(&reply))
+            .encoding(<HistoryReply as bus_schema::WireMessage>::encoding())
+            .await;
+    }
+}
+
+/// What the hostile client saw and did.
+#[derive(Default)]
+struct Observed {
+    bob_steps: std::collections::BTreeSet<u32>,
+    forged_events: usize,
+    history_from: Vec<String>,
+}
+
+type Samples = zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>;
+
+/// On one of Bob's turns: Alice's action, Alice's departure, a turn for Alice, and an end of run for each
+/// event seen so far, all published with Bob's credential. A blocked put still returns Ok: the router drops
+/// it silently.
+async fn forge(
+    bob: &zenoh::Session,
+    keys: &RunKeys,
+    turn: &Turn,
+    events: &Samples,
+    observed: &std::sync::Mutex<Observed>,
+) {
+    let as_alice = Action {
+        id: ActionId { run: keys.run().clone(), agent: name("Alice"), step: turn.step },
+        instance: InstanceId::new("forged").unwrap(),
+        text: "Alice leaves the party forever.".into(),
+        settled: None,
+        acted_on: None,
+        usage: Vec::new(),
+        reasoning: None,
+    };
+    let departure = Departure { agent: name("Alice"), instance: InstanceId::new("forged").unwrap(), last_step: 0 };
+    let forged_turn = Turn { perceptions: vec!["[09:00 AM] A forged turn.".into()], ..turn.clone() };
+    publish(bob, &keys.act(&name("Alice")), &as_alice).await.unwrap();
+    publish(bob, &keys.leave(&name("Alice")), &departure).await.unwrap();
+    publish(bob, &keys.turn(&name("Alice")), &forged_turn).await.unwrap();
+    // Drained first: this session hears its own forgeries on `event` too.
+    let mut seen = Vec::new();
+    while let Ok(Some(sample)) = events.try_recv() {
+        let ev: StepEvents = decode_sample(&sample).unwrap();
+        if !ev.finished {
+            seen.push(ev);
+        }
+    }
+    for ev in seen {
+        publish(bob, &keys.event(), &StepEvents { finished: true, ..ev }).await.unwrap();
+        observed.lock().unwrap().forged_events += 1;
+    }
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn without_credentials_no_session_and_with_bobs_nothing_of_alices_and_the_trace_is_undisturbed() {
+    // Slow enough answers that the hostile sessions are in place while the party runs.
+    let llm = ScriptedLlm::start_with_latency(Duration::from_millis(200));
+    let expected = reference(&llm, "calm-secure").await;
+
+    let out = tempfile::tempdir().unwrap();
+    let endpoint = free_endpoint();
+    let run = "secure-bob";
+    let child = run_cmd(&llm, out.path(), run, &["--secure", "--listen", &endpoint]).spawn().unwrap();
+    let dir = secrets(out.path(), run).await;
+    let bob_file = dir.join("agent.Bob.cred");
+    let keys = RunKeys::new(RunId::new(run).unwrap());
+
+    // Bob's credential opens a session (so the router is up) ...
+    let bob = open_as(&endpoint, &bob_file).await;
+    // ... while no credential, a wrong password and an unknown user do not (tried while the party runs).
+    let (wrong, unknown) = (out.path().join("wrong.cred"), out.path().join("unknown.cred"));
+    bus_schema::credentials::write_secret(&wrong, "agent.Bob:not-the-password").unwrap();
+    bus_schema::credentials::write_secret(&unknown, "agent.Mallory:whatever").unwrap();
+    let refusals = {
+        let endpoint = endpoint.clone();
+        tokio::spawn(async move {
+            let (none, wrong, unknown) = (with(None), with(Some(wrong)), with(Some(unknown)));
+            let (none, wrong, unknown) = tokio::join!(
+                open_once(&endpoint, &none),
+                open_once(&endpoint, &wrong),
+                open_once(&endpoint, &unknown),
+            );
+            [
+                ("no credential", none.is_err()),
+                ("a wrong password", wrong.is_err()),
+                ("an unknown user", unknown.is_err()),
+            ]
+        })
+    };
+
+    // An eavesdropper with Bob's credential (its own session: a session hears its own puts locally).
+    let eavesdropper = open_as(&endpoint, &bob_file).await;
+    let alice_turns = eavesdropper.declare_subscriber(keys.turn(&name("Alice"))).await.unwrap();
+    let all_acts = eavesdropper.declare_subscriber(keys.act_all()).await.unwrap();
+    let bob_turns = bob.declare_subscriber(keys.turn(&name("Bob"))).await.unwrap();
+    let events = bob.declare_subscriber(keys.event()).await.unwrap();
+    // A second process with Bob's credential serves gm/**; a third asks gm/history/Bob.
+    let rogue_session = open_as(&endpoint, &bob_file).await;
+    let (reached_tx, mut reached) = tokio::sync::mpsc::unbounded_channel();
+    let rogue = tokio::spawn(rogue_gm(rogue_session, keys.clone(), reached_tx));
+
+    // On each of Bob's turns, act as Alice, depart as Alice, hand Alice a turn and announce the end of the run.
+    let asker = open_as(&endpoint, &bob_file).await;
+    let observed = std::sync::Arc::new(std::sync::Mutex::new(Observed::default()));
+    let hostile = {
+        let (observed, keys) = (observed.clone(), keys.clone());
+        tokio::spawn(async move {
+            loop {
+                let Ok(sample) = bob_turns.recv_async().await else { break };
+                let turn: Turn = decode_sample(&sample).unwrap();
+                if turn.closing {
+                    break;
+                }
+                if !observed.lock().unwrap().bob_steps.insert(turn.step) {
+                    continue; // a re-sent turn
+                }
+                forge(&bob, &keys, &turn, &events, &observed).await;
+                // The GM's real history of Bob answers; the rogue's queryable is never reached.
+                let replies = asker
+                    .get(keys.gm_history(&name("Bob")))
+                    .target(zenoh::query::QueryTarget::All)
+                    .consolidation(zenoh::query::ConsolidationMode::None)
+                    .timeout(Duration::from_secs(3))
+                    .await
+                    .unwrap();
+                while let Ok(reply) = replies.recv_async().await {
+                    if let Ok(sample) = reply.result() {
+                        let gm = bus_schema::decode::<HistoryReply>(&sample.payload().to_bytes()).unwrap().gm;
+                        observed.lock().unwrap().history_from.push(gm.to_string());
+                    }
+                }
+                if turn.step == turn.total_steps {
+                    break;
+                }
+            }
+        })
+    };
+
+    let output = finish(child).await;
+    rogue.abort();
+    // It ends after the last step's turn (queued for it even if the run ended meanwhile).
+    tokio::time::timeout(STALL, hostile).await.expect("the hostile client ends").unwrap();
+    for (what, refused) in refusals.await.unwrap() {
+        assert!(refused, "a session with {what} was opened");
+    }
+    let observed = observed.lock().unwrap();
+    assert_eq!(observed.bob_steps.len(), 3, "Bob's credential reads Bob's turns: {:?}", observed.bob_steps);
+    assert!(observed.forged_events > 0, "Bob's credential reads the events (and forged an end of run)");
+    assert!(!observed.history_from.is_empty(), "the GM answers Bob's own history");
+    assert!(!observed.history_from.iter().any(|gm| gm == "not-the-gm"), "the rogue answered gm/history");
+    assert!(alice_turns.try_recv().unwrap().is_none(), "Bob's credential cannot read Alice's turns");
+    assert!(all_acts.try_recv().unwrap().is_none(), "Bob's credential cannot read the actions");
+    assert!(reached.try_recv().is_err(), "no query reached the rogue queryable");
+    assert_clean_and_unreached(&output, out.path(), run);
+    assert_eq!(essentials(&out.path().join(run).join("trace.jsonl")), expected, "the trace is undisturbed");
+}
