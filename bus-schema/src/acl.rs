@@ -37,6 +37,11 @@ impl Grant {
     }
 }
 
+/// The common name (CN) of a router's TLS certificate. A router that opens a link presents its user and
+/// password, but the router it links to presents none: on that side, the other router is known by its
+/// certificate (mutual TLS), whose CN must be this.
+pub const ROUTER_CERT_NAME: &str = "d2a-router";
+
 const ALL_MESSAGES: [&str; 9] = [
     "put",
     "delete",
@@ -127,7 +132,13 @@ pub fn access_control(keys: &RunKeys, grants: &[Grant]) -> Value {
         let rule_ids: Vec<Value> = mine.iter().map(|r| r["id"].clone()).collect();
         rules.extend(mine);
         subjects.push(json!({"id": id, "usernames": [grant.user()]}));
-        policies.push(json!({"id": format!("{id}-policy"), "rules": rule_ids, "subjects": [id]}));
+        let mut of = vec![json!(id)];
+        if *grant == Grant::Router {
+            let by_cert = format!("{id}-cert");
+            subjects.push(json!({"id": by_cert, "cert_common_names": [ROUTER_CERT_NAME]}));
+            of.push(json!(by_cert));
+        }
+        policies.push(json!({"id": format!("{id}-policy"), "rules": rule_ids, "subjects": of}));
     }
     json!({
         "enabled": true, "default_permission": "deny", "rules": rules, "subjects": subjects, "policies": policies,
@@ -170,6 +181,10 @@ mod tests {
         assert_eq!(allowed(&acl, "gm", "ingress", "declare_queryable"), ["d2a/r1/gm/**"]);
         assert_eq!(allowed(&acl, "gm", "ingress", "liveliness_token"), ["d2a/r1/alive/gm/**"]);
         assert!(allowed(&acl, "tap", "ingress", "put").is_empty(), "a tap only reads");
+        let routers = access_control(&keys, &[Grant::Router]);
+        let by_cert =
+            routers["subjects"].as_array().unwrap().iter().find(|s| s["cert_common_names"][0] == ROUTER_CERT_NAME);
+        assert!(by_cert.is_some(), "the router a link is opened to knows the other by its certificate");
         let dora = access_control(&keys, &[Grant::Newcomer(ParticipantName::new("Dora").unwrap())]);
         assert!(allowed(&dora, "agent.Dora", "ingress", "query").contains(&"d2a/r1/gm/join".to_owned()));
     }

@@ -46,6 +46,14 @@ pub async fn router(
     security: Option<bus_schema::RouterSecurity>,
     shutdown: impl std::future::Future<Output = ()>,
 ) -> anyhow::Result<()> {
+    if security.is_some() {
+        if let Some(plain) = connect.iter().find(|e| !e.starts_with("tls/")) {
+            anyhow::bail!(
+                "--connect {plain}: a --secure router links to other routers over tls/ only (the link's \
+                 certificate is how the other router is known; see the README's certificate steps)"
+            );
+        }
+    }
     let session = bus_schema::open_router_secure(&listen, &connect, security.as_ref()).await?;
     eprintln!(
         "router listening at {}{}",

@@ -27,7 +27,10 @@ fn name(n: &str) -> ParticipantName {
 fn run_cmd(llm: &ScriptedLlm, out: &Path, run: &str, extra: &[&str]) -> tokio::process::Command {
     let mut cmd = tokio::process::Command::new(bin_dir().join("d2a"));
     cmd.arg("run").arg(OUTDOOR).args(["--run-id", run, "--out"]).arg(out);
-    cmd.args(["--llm", "openai", "--base-url", llm.url(), "--model", "scripted", "--steps", "3", "--seed", SEED]);
+    cmd.args(["--llm", "openai", "--base-url", llm.url(), "--model", "scripted", "--seed", SEED]);
+    if !extra.contains(&"--steps") {
+        cmd.args(["--steps", "3"]);
+    }
     cmd.args(extra);
     cmd.stdout(std::process::Stdio::piped()).stderr(std::process::Stdio::piped()).kill_on_drop(true);
     cmd
@@ -81,12 +84,19 @@ fn assert_clean_and_unreached(output: &Output, out: &Path, run: &str) {
     }
 }
 
-/// Waits (with a deadline) for the run's credentials to be issued; returns the secrets directory.
-async fn secrets(out: &Path, run: &str) -> PathBuf {
+/// Waits (with a deadline) for the run's credentials to be issued; returns the secrets directory. A run that
+/// ends first fails the test with its output.
+async fn secrets(out: &Path, run: &str, party: &mut tokio::process::Child) -> PathBuf {
     let dir = out.join(run).join("secrets");
     let deadline = Instant::now() + Duration::from_secs(60);
     while !dir.join("roster.json").exists() {
         assert!(Instant::now() < deadline, "no credentials were issued in {}", dir.display());
+        if let Some(status) = party.try_wait().unwrap() {
+            let mut stderr = String::new();
+            use tokio::io::AsyncReadExt;
+            party.stderr.take().unwrap().read_to_string(&mut stderr).await.unwrap();
+            panic!("d2a run ended ({status}) before issuing credentials: {stderr}");
+        }
         tokio::time::sleep(Duration::from_millis(50)).await;
     }
     dir
@@ -192,8 +202,8 @@ async fn without_credentials_no_session_and_with_bobs_nothing_of_alices_and_the_
     let out = tempfile::tempdir().unwrap();
     let endpoint = free_endpoint();
     let run = "secure-bob";
-    let child = run_cmd(&llm, out.path(), run, &["--secure", "--listen", &endpoint]).spawn().unwrap();
-    let dir = secrets(out.path(), run).await;
+    let mut child = run_cmd(&llm, out.path(), run, &["--secure", "--listen", &endpoint]).spawn().unwrap();
+    let dir = secrets(out.path(), run, &mut child).await;
     let bob_file = dir.join("agent.Bob.cred");
     let keys = RunKeys::new(RunId::new(run).unwrap());
 
@@ -285,4 +295,171 @@ async fn without_credentials_no_session_and_with_bobs_nothing_of_alices_and_the_
     assert!(reached.try_recv().is_err(), "no query reached the rogue queryable");
     assert_clean_and_unreached(&output, out.path(), run);
     assert_eq!(essentials(&out.path().join(run).join("trace.jsonl")), expected, "the trace is undisturbed");
+}
+
+/// Waits (with a deadline) for `d2a run` to write the run's meta.json (after it started the processes).
+async fn meta(out: &Path, run: &str) {
+    let path = out.join(run).join("meta.json");
+    let deadline = Instant::now() + Duration::from_secs(60);
+    while !path.exists() {
+        assert!(Instant::now() < deadline, "no {}", path.display());
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn a_tap_reads_but_cannot_publish() {
+    let llm = ScriptedLlm::start_with_latency(Duration::from_millis(200));
+    let expected = reference(&llm, "calm-tap").await;
+
+    let out = tempfile::tempdir().unwrap();
+    let endpoint = free_endpoint();
+    let run = "secure-tap";
+    let mut child = run_cmd(&llm, out.path(), run, &["--secure", "--listen", &endpoint]).spawn().unwrap();
+    let dir = secrets(out.path(), run, &mut child).await;
+    let keys = RunKeys::new(RunId::new(run).unwrap());
+    meta(out.path(), run).await;
+
+    // `d2a tap --run-dir` of a secure run takes the tap credential from the run's secrets.
+    let mut tap = tokio::process::Command::new(bin_dir().join("d2a"));
+    tap.arg("tap").arg("--run-dir").arg(out.path().join(run)).args(["--until-finished", "event"]);
+    tap.stdout(std::process::Stdio::piped()).stderr(std::process::Stdio::piped()).kill_on_drop(true);
+    let tap = tap.spawn().unwrap();
+    // Without a credential, a tap never reaches the secure router.
+    let mut bare = tokio::process::Command::new(bin_dir().join("d2a"));
+    bare.args(["tap", "--connect", &endpoint, "--run", run, "--wait-secs", "3", "event"]);
+    bare.stdout(std::process::Stdio::piped()).stderr(std::process::Stdio::piped()).kill_on_drop(true);
+    let bare = bare.spawn().unwrap();
+
+    // A session with the tap credential hears the events, and publishes an end of run and Alice's action.
+    let reader = open_as(&endpoint, &dir.join("tap.cred")).await;
+    let events = reader.declare_subscriber(keys.event()).await.unwrap();
+    let first: StepEvents = decode_sample(&events.recv_async().await.unwrap()).unwrap();
+    assert!(!first.finished);
+    let as_alice = Action {
+        id: ActionId { run: keys.run().clone(), agent: name("Alice"), step: first.step + 1 },
+        instance: InstanceId::new("forged").unwrap(),
+        text: "Alice leaves the party forever.".into(),
+        settled: None,
+        acted_on: None,
+        usage: Vec::new(),
+        reasoning: None,
+    };
+    publish(&reader, &keys.event(), &StepEvents { finished: true, ..first }).await.unwrap();
+    publish(&reader, &keys.act(&name("Alice")), &as_alice).await.unwrap();
+
+    let output = finish(child).await;
+    let tapped = finish(tap).await;
+    let stdout = String::from_utf8_lossy(&tapped.stdout);
+    assert!(tapped.status.success(), "{}", String::from_utf8_lossy(&tapped.stderr));
+    let lines: Vec<Value> = stdout.lines().map(|l| serde_json::from_str(l).unwrap()).collect();
+    assert!(lines.iter().any(|l| l["message"]["finished"] == true), "the tap read the end of the run: {stdout}");
+    assert!(lines.len() >= 3, "the tap read every step's events: {stdout}");
+    let refused = finish(bare).await;
+    assert!(!refused.status.success(), "a tap without a credential reached the secure router");
+    assert!(String::from_utf8_lossy(&refused.stderr).contains("no router at"));
+    assert_clean_and_unreached(&output, out.path(), run);
+    assert_eq!(essentials(&out.path().join(run).join("trace.jsonl")), expected, "the trace is undisturbed");
+}
+
+/// A certificate authority and one certificate for 127.0.0.1 signed by it, made with the openssl commands
+/// of the README (`ca.pem`, `router.pem`, `router.key` in `dir`).
+fn certificates(dir: &Path) {
+    let openssl = |args: &[&str]| {
+        let out = std::process::Command::new("openssl").args(args).current_dir(dir).output().expect("openssl runs");
+        assert!(out.status.success(), "openssl {args:?}: {}", String::from_utf8_lossy(&out.stderr));
+    };
+    std::fs::write(dir.join("router.ext"), "subjectAltName=IP:127.0.0.1,DNS:localhost\n").unwrap();
+    openssl(
+        &["req", "-x509", "-newkey", "rsa:2048", "-nodes", "-keyout", "ca.key", "-out", "ca.pem"]
+            .into_iter()
+            .chain(["-days", "30", "-subj", "/CN=d2a-party-ca"])
+            .collect::<Vec<_>>(),
+    );
+    openssl(
+        &["req", "-newkey", "rsa:2048", "-nodes", "-keyout", "router.key", "-out", "router.csr"]
+            .into_iter()
+            .chain(["-subj", "/CN=d2a-router"])
+            .collect::<Vec<_>>(),
+    );
+    openssl(&[
+        "x509",
+        "-req",
+        "-in",
+        "router.csr",
+        "-CA",
+        "ca.pem",
+        "-CAkey",
+        "ca.key",
+        "-CAcreateserial",
+        "-out",
+        "router.pem",
+        "-days",
+        "30",
+        "-sha256",
+        "-extfile",
+        "router.ext",
+    ]);
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn a_newcomer_behind_a_second_router_linked_over_mutual_tls_joins_and_the_run_completes() {
+    let llm = ScriptedLlm::start_with_latency(Duration::from_millis(100));
+    let out = tempfile::tempdir().unwrap();
+    let certs = tempfile::tempdir().unwrap();
+    certificates(certs.path());
+    let cert = |f: &str| certs.path().join(f).display().to_string();
+    let tls = ["--tls-ca", &cert("ca.pem"), "--tls-cert", &cert("router.pem"), "--tls-key", &cert("router.key")];
+    let (endpoint_a, endpoint_b) = (free_endpoint(), free_endpoint());
+    let tls_a = free_endpoint().replace("tcp/", "tls/");
+    let run = "secure-tls";
+    let run_dir = out.path().join(run);
+
+    // Host A: the party, its router also listening for routers over TLS.
+    let mut args = vec!["--secure", "--listen", &endpoint_a, "--tls-listen", &tls_a, "--steps", "5"];
+    args.extend(tls);
+    let mut party = run_cmd(&llm, out.path(), run, &args).spawn().unwrap();
+    let dir = secrets(out.path(), run, &mut party).await;
+    meta(out.path(), run).await;
+    let keys = RunKeys::new(RunId::new(run).unwrap());
+    let watcher = open_as(&endpoint_a, &dir.join("tap.cred")).await;
+    let events = watcher.declare_subscriber(keys.event()).await.unwrap();
+
+    // The operator issues Dave's credential; host B's router (opened after, so it knows Dave) links to A's.
+    let added = tokio::process::Command::new(bin_dir().join("d2a"))
+        .args(["credentials", "add", "Dave", "--run-dir"])
+        .arg(&run_dir)
+        .output()
+        .await
+        .unwrap();
+    assert!(added.status.success(), "{}", String::from_utf8_lossy(&added.stderr));
+    let dave_file = PathBuf::from(String::from_utf8_lossy(&added.stdout).trim());
+    assert_eq!(dave_file, dir.join("agent.Dave.cred"));
+    let mut router_b = tokio::process::Command::new(bin_dir().join("d2a"));
+    router_b.args(["router", "--secure", "--listen", &endpoint_b, "--connect", &tls_a, "--run-dir"]).arg(&run_dir);
+    router_b.args(tls).stderr(std::process::Stdio::piped()).kill_on_drop(true);
+    let _router_b = router_b.spawn().unwrap();
+
+    // On host B, Dave joins through B's router once step 1 is resolved.
+    loop {
+        let ev: StepEvents = decode_sample(&events.recv_async().await.unwrap()).unwrap();
+        if ev.step == 1 {
+            break;
+        }
+    }
+    let mut join = tokio::process::Command::new(bin_dir().join("d2a"));
+    join.arg("join").arg(concat!(env!("CARGO_MANIFEST_DIR"), "/../scenarios/npcs/dave.toml"));
+    join.args(["--connect", &endpoint_b, "--credentials"]).arg(&dave_file).args(["--run", run]);
+    join.args(["--llm", "openai", "--base-url", llm.url(), "--model", "scripted", "--cache-dir"]);
+    join.arg(out.path().join("cache")).stderr(std::fs::File::create(out.path().join("join.log")).unwrap());
+    let _join = join.kill_on_drop(true).spawn().unwrap();
+
+    let output = finish(party).await;
+    assert!(output.status.success(), "the run completed: {}", String::from_utf8_lossy(&output.stderr));
+    let trace = std::fs::read_to_string(run_dir.join("trace.jsonl")).unwrap();
+    let dave: Vec<Value> =
+        trace.lines().map(|l| serde_json::from_str::<Value>(l).unwrap()).filter(|r| r["agent"] == "Dave").collect();
+    let join_log = std::fs::read_to_string(out.path().join("join.log")).unwrap();
+    assert!(!dave.is_empty(), "Dave, behind router B, took part: {join_log}");
+    assert!(dave.iter().all(|r| !r["action"].as_str().unwrap().is_empty() && r["absent"] != true), "{dave:?}");
 }
