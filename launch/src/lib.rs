@@ -26,13 +26,14 @@ pub fn validate(path: &std::path::Path) -> Result<String, scenario::ScenarioErro
     }
     let s = scenario::load(path)?;
     Ok(format!(
-        "{}: ok ({} participants, {} desire dimensions, {} facilities, {}-minute steps from {})",
+        "{}: ok ({} participants, {} desire dimensions, {} facilities, {}-minute steps from {}{})",
         path.display(),
         s.participants.len(),
         s.dimensions.len(),
         s.facilities.len(),
         s.step_minutes,
-        s.start
+        s.start,
+        if s.secure { "; requires --secure" } else { "" }
     ))
 }
 

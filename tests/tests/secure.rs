@@ -25,8 +25,12 @@ fn name(n: &str) -> ParticipantName {
 }
 
 fn run_cmd(llm: &ScriptedLlm, out: &Path, run: &str, extra: &[&str]) -> tokio::process::Command {
+    run_scenario(Path::new(OUTDOOR), llm, out, run, extra)
+}
+
+fn run_scenario(scenario: &Path, llm: &ScriptedLlm, out: &Path, run: &str, extra: &[&str]) -> tokio::process::Command {
     let mut cmd = tokio::process::Command::new(bin_dir().join("d2a"));
-    cmd.arg("run").arg(OUTDOOR).args(["--run-id", run, "--out"]).arg(out);
+    cmd.arg("run").arg(scenario).args(["--run-id", run, "--out"]).arg(out);
     cmd.args(["--llm", "openai", "--base-url", llm.url(), "--model", "scripted", "--seed", SEED]);
     if !extra.contains(&"--steps") {
         cmd.args(["--steps", "3"]);
@@ -404,14 +408,15 @@ fn certificates(dir: &Path) {
 
 #[tokio::test(flavor = "multi_thread")]
 async fn a_newcomer_behind_a_second_router_linked_over_mutual_tls_joins_and_the_run_completes() {
-    let llm = ScriptedLlm::start_with_latency(Duration::from_millis(100));
+    // Slow enough answers that Dave enters while steps remain.
+    let llm = ScriptedLlm::start_with_latency(Duration::from_millis(200));
     let out = tempfile::tempdir().unwrap();
     let certs = tempfile::tempdir().unwrap();
     certificates(certs.path());
     let cert = |f: &str| certs.path().join(f).display().to_string();
     let tls = ["--tls-ca", &cert("ca.pem"), "--tls-cert", &cert("router.pem"), "--tls-key", &cert("router.key")];
-    let (endpoint_a, endpoint_b) = (free_endpoint(), free_endpoint());
-    let tls_a = free_endpoint().replace("tcp/", "tls/");
+    let (endpoint_a, endpoint_b, tls_a) = (free_endpoint(), free_endpoint(), free_endpoint().replace("tcp/", "tls/"));
+    assert!(endpoint_a != endpoint_b && endpoint_b != tls_a.replace("tls/", "tcp/"), "three distinct ports");
     let run = "secure-tls";
     let run_dir = out.path().join(run);
 
@@ -437,8 +442,17 @@ async fn a_newcomer_behind_a_second_router_linked_over_mutual_tls_joins_and_the_
     assert_eq!(dave_file, dir.join("agent.Dave.cred"));
     let mut router_b = tokio::process::Command::new(bin_dir().join("d2a"));
     router_b.args(["router", "--secure", "--listen", &endpoint_b, "--connect", &tls_a, "--run-dir"]).arg(&run_dir);
-    router_b.args(tls).stderr(std::process::Stdio::piped()).kill_on_drop(true);
+    router_b.args(tls).stderr(std::fs::File::create(out.path().join("router-b.log")).unwrap()).kill_on_drop(true);
     let _router_b = router_b.spawn().unwrap();
+    // Through B, with Dave's credential, the GM's liveliness token shows: the routers are linked.
+    let through_b = open_as(&endpoint_b, &dave_file).await;
+    let deadline = Instant::now() + Duration::from_secs(60);
+    while bus_schema::live_gm_instances(&through_b, &keys).await.unwrap().is_empty() {
+        let log = std::fs::read_to_string(out.path().join("router-b.log")).unwrap_or_default();
+        assert!(Instant::now() < deadline, "router B never reached the GM: {log}");
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    }
+    let _ = through_b.close().await;
 
     // On host B, Dave joins through B's router once step 1 is resolved.
     loop {
@@ -462,4 +476,30 @@ async fn a_newcomer_behind_a_second_router_linked_over_mutual_tls_joins_and_the_
     let join_log = std::fs::read_to_string(out.path().join("join.log")).unwrap();
     assert!(!dave.is_empty(), "Dave, behind router B, took part: {join_log}");
     assert!(dave.iter().all(|r| !r["action"].as_str().unwrap().is_empty() && r["absent"] != true), "{dave:?}");
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn a_scenario_that_requires_secure_runs_secure_without_the_flag() {
+    let llm = ScriptedLlm::start();
+    let out = tempfile::tempdir().unwrap();
+    let scenario = out.path().join("secure-party.toml");
+    let text = std::fs::read_to_string(OUTDOOR).unwrap();
+    std::fs::write(&scenario, format!("secure = true\n{text}")).unwrap();
+    let validated = std::process::Command::new(bin_dir().join("d2a")).arg("validate").arg(&scenario).output().unwrap();
+    assert!(String::from_utf8_lossy(&validated.stdout).contains("requires --secure"), "{validated:?}");
+    std::fs::write(out.path().join("bad.toml"), format!("secure = \"yes\"\n{text}")).unwrap();
+    let refused = std::process::Command::new(bin_dir().join("d2a"))
+        .arg("validate")
+        .arg(out.path().join("bad.toml"))
+        .output()
+        .unwrap();
+    assert!(!refused.status.success());
+    assert!(String::from_utf8_lossy(&refused.stderr).contains("key `secure`"), "{refused:?}");
+
+    let run = "required";
+    let party = run_scenario(&scenario, &llm, out.path(), run, &["--listen", &free_endpoint()]).spawn().unwrap();
+    let output = finish(party).await;
+    assert!(String::from_utf8_lossy(&output.stderr).contains("requires --secure; the run is secure"));
+    assert_clean_and_unreached(&output, out.path(), run);
+    assert!(out.path().join(run).join("secrets").join("agent.Alice.cred").exists());
 }
