@@ -39,6 +39,9 @@ pub enum SecretsError {
         /// The run asked for.
         expected: String,
     },
+    /// The run is secure but neither a credential file nor a run directory holding one was named.
+    #[error("a --secure run needs a credential: pass --credentials FILE, or --run-dir DIR of the run")]
+    NoCredential,
     /// No credential was issued to this participant.
     #[error("no credential was issued to {name} in {dir}; the operator issues one with: d2a credentials add {name} --run-dir RUN_DIR")]
     UnknownParticipant {
@@ -274,11 +277,7 @@ pub fn client_security(
                 Holder::Participant(name) => secrets.participant(name)?,
             }
         }
-        _ => {
-            return Err(SecretsError::NotSecure {
-                dir: PathBuf::from("(none given: pass --credentials FILE or --run-dir DIR)"),
-            })
-        }
+        _ => return Err(SecretsError::NoCredential),
     };
     Credential::read(&path)?;
     Ok(bus_schema::ClientSecurity { credentials: Some(path), tls_ca: args.tls_ca.clone() })

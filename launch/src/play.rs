@@ -112,7 +112,27 @@ mod tests {
             assert!(args.contains(part), "{part:?} in {args}");
         }
         assert!(args.contains(&format!("--state-dir {}", dir.path().join("agents").display())));
-        let bare = PlayOptions { run_dir: None, ..options };
+        let bare = PlayOptions { run_dir: None, ..options.clone() };
         assert!(agent_args(&bare).unwrap_err().to_string().contains("--run ID or --run-dir"));
+
+        // A secure run's directory hands the player its own credential file, by path.
+        let secure = serde_json::json!({"run": "r7", "endpoint": "tcp/127.0.0.1:4100", "status": "running",
+            "scenario_file": "/s/party.toml", "seed": 42, "agent_args": [], "secure": true});
+        std::fs::write(dir.path().join("meta.json"), secure.to_string()).unwrap();
+        let err = agent_args(&options).unwrap_err().to_string();
+        assert!(err.contains("holds no credentials"), "{err}");
+        let alice = crate::credentials::RunSecrets::issue(
+            dir.path(),
+            &RunId::new("r7").unwrap(),
+            &[bus_schema::acl::Grant::Participant(bus_schema::ParticipantName::new("Alice").unwrap())],
+        )
+        .unwrap()
+        .participant(&bus_schema::ParticipantName::new("Alice").unwrap())
+        .unwrap();
+        let args = agent_args(&options).unwrap().join(" ");
+        assert!(args.contains(&format!("--credentials {}", alice.display())), "{args}");
+        let bob = PlayOptions { name: "Bob".into(), ..options };
+        let err = agent_args(&bob).unwrap_err().to_string();
+        assert!(err.contains("no credential was issued to Bob"), "{err}");
     }
 }

@@ -122,6 +122,12 @@ pub async fn run_party(options: RunOptions, shutdown: impl Future<Output = ()>) 
     let scenario_path =
         options.scenario.canonicalize().with_context(|| format!("resolving {}", options.scenario.display()))?;
     let secure = options.secure || scenario.secure;
+    if secure && options.connect.is_some() {
+        bail!(
+            "a --secure run opens its own router (the run's credentials are made with it); instead of --connect, \
+             link the other hosts' routers to it (--tls-listen, see the README)"
+        );
+    }
     if scenario.secure && !options.secure {
         eprintln!("run {run}: scenario {} requires --secure; the run is secure", scenario.name);
     }
@@ -141,12 +147,8 @@ pub async fn run_party(options: RunOptions, shutdown: impl Future<Output = ()>) 
     };
     let (session, endpoint) = match &options.connect {
         Some(e) => {
-            // Joining another router, the launcher only watches: it holds the read-only tap credential.
-            let security = bus_schema::ClientSecurity {
-                credentials: secrets.as_ref().map(RunSecrets::tap),
-                tls_ca: options.tls.as_ref().map(|t| t.ca.clone()),
-            };
-            (crate::locate::connect(e, &security, options.wait, "d2a run").await?, e.clone())
+            let plain = bus_schema::ClientSecurity::default();
+            (crate::locate::connect(e, &plain, options.wait, "d2a run").await?, e.clone())
         }
         None => {
             let security = secrets.as_ref().map(|s| s.router_security(options.tls.clone()));
