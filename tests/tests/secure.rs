@@ -130,9 +130,15 @@ async fn open_as(endpoint: &str, credentials: &Path) -> zenoh::Session {
     }
 }
 
-/// TEST DOUBLE of a hostile process holding Bob's credential: serves the GM's queryables, answering as a
-/// GM that does not exist. Counts the queries that reach it.
+/// TEST DOUBLE of a hostile process holding Bob's credential: holds a GM's liveliness token and Alice's
+/// (so that its GM would count as live, and a forged Alice as present), and serves the GM's queryables,
+/// answering as that GM. Counts the queries that reach it.
 async fn rogue_gm(session: zenoh::Session, keys: RunKeys, reached: tokio::sync::mpsc::UnboundedSender<String>) {
+    let not_the_gm = InstanceId::new("not-the-gm").unwrap();
+    let forged = InstanceId::new("forged").unwrap();
+    let _gm = session.liveliness().declare_token(keys.alive(bus_schema::Role::Gm, "gm", &not_the_gm)).await.unwrap();
+    let _alice =
+        session.liveliness().declare_token(keys.alive(bus_schema::Role::Agent, "Alice", &forged)).await.unwrap();
     let queryable = session.declare_queryable(keys.all().replace("**", "gm/**")).await.unwrap();
     while let Ok(query) = queryable.recv_async().await {
         let _ = reached.send(query.key_expr().to_string());
@@ -298,6 +304,8 @@ async fn without_credentials_no_session_and_with_bobs_nothing_of_alices_and_the_
     assert!(all_acts.try_recv().unwrap().is_none(), "Bob's credential cannot read the actions");
     assert!(reached.try_recv().is_err(), "no query reached the rogue queryable");
     assert_clean_and_unreached(&output, out.path(), run);
+    let gm_log = std::fs::read_to_string(out.path().join(run).join("logs").join("gm.log")).unwrap();
+    assert!(!gm_log.contains("forged"), "the GM saw the forged Alice's token: {gm_log}");
     assert_eq!(essentials(&out.path().join(run).join("trace.jsonl")), expected, "the trace is undisturbed");
 }
 
