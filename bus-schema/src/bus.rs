@@ -51,15 +51,14 @@ fn endpoints_json(endpoints: &[String]) -> Result<String, BusError> {
     Ok(serde_json::to_string(endpoints).expect("strings serialise"))
 }
 
-/// How a client proves who it is to a `--secure` router, and which certificate authority its TLS links trust.
+/// How a client proves who it is to a `--secure` router.
 ///
-/// Only paths: the secret stays in its 0600 file and is read here, by the process it belongs to.
+/// Only a path: the secret stays in its 0600 file and is read here, by the process it belongs to. Clients
+/// reach the router of their own host (over `tcp/127.0.0.1`); TLS is for the links between routers.
 #[derive(Debug, Clone, Default, PartialEq, Eq)]
 pub struct ClientSecurity {
     /// This process's credential file (`user:password`); None: no authentication (a plain run).
     pub credentials: Option<PathBuf>,
-    /// The certificate authority that signed the router's TLS certificate (for `tls/...` endpoints).
-    pub tls_ca: Option<PathBuf>,
 }
 
 /// How a `--secure` router checks who connects and what each may do, and how its TLS links are set up.
@@ -123,9 +122,6 @@ pub fn client_config(endpoints: &[String], security: &ClientSecurity) -> Result<
     if let Some(path) = &security.credentials {
         authenticate(&mut config, path)?;
     }
-    if let Some(ca) = &security.tls_ca {
-        set(&mut config, "transport/link/tls/root_ca_certificate", &path_str(ca))?;
-    }
     Ok(config)
 }
 
@@ -134,7 +130,7 @@ pub async fn open_client(endpoints: &[String]) -> Result<Session, BusError> {
     open_client_secure(endpoints, &ClientSecurity::default()).await
 }
 
-/// As [`open_client`], authenticating with (and trusting) what `security` names.
+/// As [`open_client`], authenticating with the credential `security` names.
 pub async fn open_client_secure(endpoints: &[String], security: &ClientSecurity) -> Result<Session, BusError> {
     zenoh::open(client_config(endpoints, security)?).await.map_err(zerr)
 }

@@ -251,8 +251,6 @@ pub struct SecureArgs {
     /// `--credentials FILE`: the credential to use (e.g. copied to another host), instead of the run
     /// directory's.
     pub credentials: Option<PathBuf>,
-    /// `--tls-ca FILE`: the certificate authority of the router's TLS certificate.
-    pub tls_ca: Option<PathBuf>,
 }
 
 /// How an operator-run process authenticates: secure when asked (`--secure`, `--credentials`) or when the run
@@ -266,7 +264,7 @@ pub fn client_security(
 ) -> Result<bus_schema::ClientSecurity, SecretsError> {
     let secure = args.secure || args.credentials.is_some() || target.meta.as_ref().is_some_and(|m| m.secure);
     if !secure {
-        return Ok(bus_schema::ClientSecurity { credentials: None, tls_ca: args.tls_ca.clone() });
+        return Ok(bus_schema::ClientSecurity { credentials: None });
     }
     let path = match (&args.credentials, run_dir, &target.run) {
         (Some(path), _, _) => path.clone(),
@@ -280,7 +278,7 @@ pub fn client_security(
         _ => return Err(SecretsError::NoCredential),
     };
     Credential::read(&path)?;
-    Ok(bus_schema::ClientSecurity { credentials: Some(path), tls_ca: args.tls_ca.clone() })
+    Ok(bus_schema::ClientSecurity { credentials: Some(path) })
 }
 
 #[cfg(test)]

@@ -41,16 +41,12 @@ pub async fn join(
     foreground(args, "the NPC process", shutdown).await
 }
 
-/// The `d2a-agent` flags that hand it its credential file and TLS trust (paths only, never the secret).
+/// The `d2a-agent` flags that hand it its credential file (the path only, never the secret).
 pub fn security_args(security: &bus_schema::ClientSecurity) -> Vec<String> {
-    let mut args = Vec::new();
-    if let Some(path) = &security.credentials {
-        args.extend(["--credentials".to_owned(), path.display().to_string()]);
+    match &security.credentials {
+        Some(path) => vec!["--credentials".to_owned(), path.display().to_string()],
+        None => Vec::new(),
     }
-    if let Some(path) = &security.tls_ca {
-        args.extend(["--tls-ca".to_owned(), path.display().to_string()]);
-    }
-    args
 }
 
 /// Runs `d2a-agent` with `args` in the foreground (this terminal's input and output) until it exits; on

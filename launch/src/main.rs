@@ -173,14 +173,11 @@ struct SecureOpts {
     /// The credential file to use (USER:PASSWORD, mode 0600), instead of the run directory's.
     #[arg(long)]
     credentials: Option<PathBuf>,
-    /// Certificate authority of the router's TLS certificate, for tls/... endpoints.
-    #[arg(long)]
-    tls_ca: Option<PathBuf>,
 }
 
 impl SecureOpts {
     fn args(self) -> launch::credentials::SecureArgs {
-        launch::credentials::SecureArgs { secure: self.secure, credentials: self.credentials, tls_ca: self.tls_ca }
+        launch::credentials::SecureArgs { secure: self.secure, credentials: self.credentials }
     }
 }
 

@@ -107,7 +107,7 @@ async fn secrets(out: &Path, run: &str, party: &mut tokio::process::Child) -> Pa
 }
 
 fn with(credentials: Option<PathBuf>) -> ClientSecurity {
-    ClientSecurity { credentials, tls_ca: None }
+    ClientSecurity { credentials }
 }
 
 /// A session that gives up after a few seconds instead of waiting for the router forever.

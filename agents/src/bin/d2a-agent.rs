@@ -17,9 +17,6 @@ struct Cli {
     /// This process's credential file (USER:PASSWORD, mode 0600) for a `--secure` run's router.
     #[arg(long)]
     credentials: Option<PathBuf>,
-    /// Certificate authority of the router's TLS certificate, for `tls/...` endpoints.
-    #[arg(long)]
-    tls_ca: Option<PathBuf>,
     /// Run id (as printed by `d2a run`).
     #[arg(long)]
     run: RunId,
@@ -140,7 +137,7 @@ async fn run(cli: Cli) -> anyhow::Result<()> {
 
 /// How this process authenticates to a `--secure` router.
 fn security(cli: &Cli) -> bus_schema::ClientSecurity {
-    bus_schema::ClientSecurity { credentials: cli.credentials.clone(), tls_ca: cli.tls_ca.clone() }
+    bus_schema::ClientSecurity { credentials: cli.credentials.clone() }
 }
 
 /// A newcomer: its own NPC file, and the scenario and seed the GM sends when it admits it.

@@ -21,9 +21,6 @@ struct Cli {
     /// This process's credential file (USER:PASSWORD, mode 0600) for a `--secure` run's router.
     #[arg(long)]
     credentials: Option<PathBuf>,
-    /// Certificate authority of the router's TLS certificate, for `tls/...` endpoints.
-    #[arg(long)]
-    tls_ca: Option<PathBuf>,
     /// Run id; the trace goes to OUT/RUN/trace.jsonl.
     #[arg(long)]
     run: RunId,
@@ -86,7 +83,7 @@ async fn run(cli: Cli) -> anyhow::Result<()> {
         seed: cli.seed,
         steps: cli.steps,
         connect: cli.connect,
-        security: bus_schema::ClientSecurity { credentials: cli.credentials, tls_ca: cli.tls_ca },
+        security: bus_schema::ClientSecurity { credentials: cli.credentials },
         resend_every: Duration::from_millis(cli.resend_ms.max(50)),
         grace: Duration::from_millis(cli.grace_ms),
     };
