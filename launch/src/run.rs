@@ -128,6 +128,9 @@ pub async fn run_party(options: RunOptions, shutdown: impl Future<Output = ()>) 
              link the other hosts' routers to it (--tls-listen, see the README)"
         );
     }
+    if (options.tls_listen.is_some() || options.tls.is_some()) && !secure {
+        bail!("--tls-listen and the TLS files go with --secure (the certificates are how the routers know each other)");
+    }
     if scenario.secure && !options.secure {
         eprintln!("run {run}: scenario {} requires --secure; the run is secure", scenario.name);
     }
