@@ -26,6 +26,8 @@ pub struct PlayOptions {
     pub timeout_secs: Option<u64>,
     /// The player's journal directory (default: the run directory's `agents/`).
     pub state_dir: Option<PathBuf>,
+    /// Credentials for a `--secure` run.
+    pub secure: crate::credentials::SecureArgs,
 }
 
 /// The `d2a-agent` arguments of the player's process (model options not included).
@@ -44,6 +46,14 @@ pub fn agent_args(options: &PlayOptions) -> anyhow::Result<Vec<String>> {
         (None, None) => anyhow::bail!("name the run's seed: --seed S or --run-dir DIR"),
     };
     let name = &options.name;
+    let participant =
+        bus_schema::ParticipantName::new(name.as_str()).with_context(|| format!("participant {name:?}"))?;
+    let security = crate::credentials::client_security(
+        &options.secure,
+        options.run_dir.as_deref(),
+        &target,
+        &crate::credentials::Holder::Participant(participant),
+    )?;
     let mut args = vec!["--name".to_owned(), name.clone(), "--agent".into(), format!("{name}=human")];
     args.extend(["--run".to_owned(), run.to_string(), "--connect".into(), target.endpoint.clone()]);
     args.extend(["--scenario".to_owned(), scenario, "--seed".into(), seed.to_string()]);
@@ -51,6 +61,7 @@ pub fn agent_args(options: &PlayOptions) -> anyhow::Result<Vec<String>> {
     if let Some(m) = &meta {
         args.extend(m["agent_args"].as_array().into_iter().flatten().filter_map(|a| a.as_str().map(String::from)));
     }
+    args.extend(crate::join::security_args(&security));
     if let Some(t) = options.timeout_secs {
         args.extend(["--human-timeout-secs".to_owned(), t.to_string()]);
     }
@@ -86,6 +97,7 @@ mod tests {
             seed: None,
             timeout_secs: Some(60),
             state_dir: None,
+            secure: Default::default(),
         };
         let args = agent_args(&options).unwrap().join(" ");
         for part in [
@@ -100,7 +112,27 @@ mod tests {
             assert!(args.contains(part), "{part:?} in {args}");
         }
         assert!(args.contains(&format!("--state-dir {}", dir.path().join("agents").display())));
-        let bare = PlayOptions { run_dir: None, ..options };
+        let bare = PlayOptions { run_dir: None, ..options.clone() };
         assert!(agent_args(&bare).unwrap_err().to_string().contains("--run ID or --run-dir"));
+
+        // A secure run's directory hands the player its own credential file, by path.
+        let secure = serde_json::json!({"run": "r7", "endpoint": "tcp/127.0.0.1:4100", "status": "running",
+            "scenario_file": "/s/party.toml", "seed": 42, "agent_args": [], "secure": true});
+        std::fs::write(dir.path().join("meta.json"), secure.to_string()).unwrap();
+        let err = agent_args(&options).unwrap_err().to_string();
+        assert!(err.contains("holds no credentials"), "{err}");
+        let alice = crate::credentials::RunSecrets::issue(
+            dir.path(),
+            &RunId::new("r7").unwrap(),
+            &[bus_schema::acl::Grant::Participant(bus_schema::ParticipantName::new("Alice").unwrap())],
+        )
+        .unwrap()
+        .participant(&bus_schema::ParticipantName::new("Alice").unwrap())
+        .unwrap();
+        let args = agent_args(&options).unwrap().join(" ");
+        assert!(args.contains(&format!("--credentials {}", alice.display())), "{args}");
+        let bob = PlayOptions { name: "Bob".into(), ..options };
+        let err = agent_args(&bob).unwrap_err().to_string();
+        assert!(err.contains("no credential was issued to Bob"), "{err}");
     }
 }
