@@ -46,13 +46,18 @@ pub fn parse(text: &str) -> Result<Scenario, ScenarioError> {
 pub fn load_npc(path: &Path) -> Result<Participant, ScenarioError> {
     let text = std::fs::read_to_string(path)
         .map_err(|source| ScenarioError::Read { path: path.display().to_string(), source })?;
+    parse_npc(&text).map_err(|e| e.in_file(path))
+}
+
+/// Parses and validates NPC text (the file name is attached by [`load_npc`]): the one entry point of the NPC
+/// parser, so the fuzz target reaches exactly what `d2a join` reads.
+pub fn parse_npc(text: &str) -> Result<Participant, ScenarioError> {
     let rules = |npc: &Participant| {
         let mut broken = validate::Broken::default();
         validate::npc(npc, "", &mut broken);
         broken
     };
-    document::read(&text, rules)
-        .map_err(|problems| ScenarioError::Invalid { path: path.display().to_string(), problems })
+    document::read(text, rules).map_err(|problems| ScenarioError::Invalid { path: String::new(), problems })
 }
 
 #[cfg(test)]
