@@ -84,7 +84,13 @@ struct Gm {
     trace: TraceWriter,
     /// When each member's last token went away (cleared when one comes back).
     gone_since: BTreeMap<ParticipantName, Instant>,
+    /// Since when this GM has had no router (None while it has one): meanwhile every token looks gone, so
+    /// nobody is marked absent until the link is back and each has had a grace period after it.
+    offline_since: Option<Instant>,
 }
+
+/// How often a GM without a router checks whether the link is back (zenoh reconnects by itself).
+const OFFLINE_POLL: Duration = Duration::from_millis(200);
 
 /// The journal file of a run directory.
 pub fn journal_path(run_dir: &std::path::Path) -> PathBuf {
@@ -178,6 +184,7 @@ pub async fn run(config: GmConfig, llm: LlmClient, shutdown: impl Future<Output 
         leaves,
         trace,
         gone_since: BTreeMap::new(),
+        offline_since: None,
     };
     let result = tokio::select! {
         r = gm.drive(recovered) => r,
@@ -339,6 +346,73 @@ impl Gm {
         }
     }
 
+    /// Takes in one liveliness change of a member: its presence, a turn at once for a member that is back
+    /// and `awaited` (it may have missed the last one), the start of its grace period when its last token
+    /// went away, and its return to the roster when it had left.
+    async fn on_alive(
+        &mut self,
+        sample: &Sample,
+        step: u32,
+        turns: &BTreeMap<ParticipantName, Turn>,
+        awaited: impl Fn(&ParticipantName) -> bool,
+    ) -> Result<(), GmError> {
+        let Some((_, _, name, instance)) = RunKeys::parse_alive(sample.key_expr().as_str()) else { return Ok(()) };
+        let present = sample.kind() == SampleKind::Put;
+        let rejoin = {
+            let mut s = lock(&self.shared);
+            let set = s.alive.entry(name.clone()).or_default();
+            if present {
+                set.insert(instance.clone());
+            } else {
+                set.remove(&instance);
+            }
+            if present {
+                s.incarnations.insert((name.clone(), instance.clone()));
+            }
+            let known =
+                s.state.joined_profile(&name).is_some() || self.config.scenario.participant(name.as_str()).is_some();
+            present && known && !s.state.is_member(&name)
+        };
+        if present {
+            tracing::info!(%name, %instance, "member present");
+            self.gone_since.remove(&name);
+            if awaited(&name) {
+                if let Some(turn) = turns.get(&name) {
+                    publish(&self.session, &self.keys.turn(&name), turn).await?;
+                }
+            }
+        } else if !lock(&self.shared).is_alive(&name) {
+            tracing::warn!(%name, %instance, grace_ms = self.config.grace.as_millis() as u64, "member went away");
+            self.gone_since.insert(name.clone(), Instant::now());
+        }
+        if rejoin {
+            tracing::info!(%name, first_step = step + 1, "a participant that had left is back");
+            lock(&self.shared).commit(GmRecord::Joined { name, profile: None, first_step: step + 1 })?;
+        }
+        Ok(())
+    }
+
+    /// Notes whether this GM's session has a router. Returns when the link came back after a loss (None
+    /// otherwise): a GM cut off from the router sees every member's token go, and must not take that for
+    /// everyone leaving.
+    async fn watch_router(&mut self) -> Option<Instant> {
+        let connected = self.session.info().routers_zid().await.next().is_some();
+        match (connected, self.offline_since) {
+            (false, None) => {
+                tracing::warn!("lost the router: nobody is marked absent until the link is back");
+                self.offline_since = Some(Instant::now());
+                None
+            }
+            (true, Some(since)) => {
+                let back = Instant::now();
+                tracing::info!(offline_ms = (back - since).as_millis() as u64, "the router is back");
+                self.offline_since = None;
+                Some(back)
+            }
+            _ => None,
+        }
+    }
+
     /// When a member still missing must be given up on for this step (None: wait for it).
     fn deadline(&self, s: &Shared, name: &ParticipantName, step: u32, started: Instant) -> Option<Instant> {
         if s.is_alive(name) {
@@ -369,9 +443,24 @@ impl Gm {
         let mut got: BTreeMap<ParticipantName, Action> = BTreeMap::new();
         let mut absent: BTreeSet<ParticipantName> = BTreeSet::new();
         lock(&self.shared).acted.clear();
-        let started = Instant::now();
+        let mut started = Instant::now();
         let mut resend = tokio::time::interval(self.config.resend_every);
         loop {
+            // Comings and goings queued while the GM was busy (a long resolution, a burst of samples) are
+            // read before anyone is judged absent: a member that is back must not be marked away.
+            while let Ok(Some(sample)) = self.alive.try_recv() {
+                let awaited =
+                    |n: &ParticipantName| turns.contains_key(n) && !got.contains_key(n) && !absent.contains(n);
+                self.on_alive(&sample, step, turns, awaited).await?;
+            }
+            if let Some(back) = self.watch_router().await {
+                // Nobody could be seen while the link was down: everyone gets a grace period from now.
+                for since in self.gone_since.values_mut() {
+                    *since = (*since).max(back);
+                }
+                started = started.max(back);
+            }
+            let offline = self.offline_since.is_some();
             let (pending, next_deadline) = {
                 let s = lock(&self.shared);
                 let pending: Vec<ParticipantName> = turns
@@ -381,7 +470,7 @@ impl Gm {
                     .collect();
                 let mut next: Option<Instant> = None;
                 let now = Instant::now();
-                for n in &pending {
+                for n in pending.iter().filter(|_| !offline) {
                     if let Some(d) = self.deadline(&s, n, step, started) {
                         if d <= now {
                             tracing::warn!(agent = %n, step, grace_ms = self.config.grace.as_millis() as u64,
@@ -391,6 +480,9 @@ impl Gm {
                             next = Some(next.map_or(d, |x: Instant| x.min(d)));
                         }
                     }
+                }
+                if offline {
+                    next = Some(now + OFFLINE_POLL);
                 }
                 (pending.into_iter().filter(|n| !absent.contains(n)).collect::<Vec<_>>(), next)
             };
@@ -444,33 +536,7 @@ impl Gm {
                 }
                 sample = self.alive.recv_async() => {
                     let sample = sample.map_err(GmError::zenoh)?;
-                    let Some((_, _, name, instance)) = RunKeys::parse_alive(sample.key_expr().as_str()) else { continue };
-                    let present = sample.kind() == SampleKind::Put;
-                    let rejoin = {
-                        let mut s = lock(&self.shared);
-                        let set = s.alive.entry(name.clone()).or_default();
-                        if present { set.insert(instance.clone()); } else { set.remove(&instance); }
-                        if present {
-                            s.incarnations.insert((name.clone(), instance.clone()));
-                        }
-                        let known = s.state.joined_profile(&name).is_some()
-                            || self.config.scenario.participant(name.as_str()).is_some();
-                        present && known && !s.state.is_member(&name)
-                    };
-                    if present {
-                        tracing::info!(%name, %instance, "member present");
-                        self.gone_since.remove(&name);
-                        if pending.contains(&name) {
-                            publish(&self.session, &self.keys.turn(&name), &turns[&name]).await?;
-                        }
-                    } else if !lock(&self.shared).is_alive(&name) {
-                        tracing::warn!(%name, %instance, grace_ms = self.config.grace.as_millis() as u64, "member went away");
-                        self.gone_since.insert(name.clone(), Instant::now());
-                    }
-                    if rejoin {
-                        tracing::info!(%name, first_step = step + 1, "a participant that had left is back");
-                        lock(&self.shared).commit(GmRecord::Joined { name, profile: None, first_step: step + 1 })?;
-                    }
+                    self.on_alive(&sample, step, turns, |n| pending.contains(n)).await?;
                 }
                 sample = self.leaves.recv_async() => {
                     let sample = sample.map_err(GmError::zenoh)?;

@@ -20,7 +20,7 @@ pub struct HandMadeParty {
     /// The run id.
     pub run: String,
     common: Vec<String>,
-    _router: KillOnDrop,
+    router: KillOnDrop,
 }
 
 impl HandMadeParty {
@@ -46,7 +46,16 @@ impl HandMadeParty {
         ]
         .map(String::from)
         .to_vec();
-        Self { dir, endpoint, run: run.to_owned(), common, _router: router }
+        Self { dir, endpoint, run: run.to_owned(), common, router }
+    }
+
+    /// Kills the router (every session loses its link at once), then, once `while_down` returns, starts a
+    /// new one on the same endpoint: the participants must find it again on their own.
+    pub async fn restart_router<F: std::future::Future<Output = ()>>(&mut self, while_down: F) {
+        let _ = self.router.0.kill();
+        let _ = self.router.0.wait();
+        while_down.await;
+        self.router = start_router(&self.endpoint);
     }
 
     /// Where participants keep their journals (`--state-dir`).
