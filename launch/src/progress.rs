@@ -53,7 +53,8 @@ pub struct Progress {
     step_started: Instant,
     members: BTreeMap<ParticipantName, Member>,
     restarts: u32,
-    /// Set once the GM announces the end of the run.
+    /// Set once the live GM has confirmed the end of the run (by the launcher, which asks it when an event
+    /// says "finished": anyone on the bus can publish such an event, only the GM's own answer counts).
     pub finished: bool,
 }
 
@@ -151,8 +152,10 @@ impl Progress {
         self.println(format!("{} ({elapsed} s): {doing}", self.step_label()));
     }
 
-    /// Updates from one tapped sample.
-    pub fn observe(&mut self, sample: &Sample) {
+    /// Updates from one tapped sample. True when the sample announces the end of the run: a claim only,
+    /// which the caller confirms with the live GM before setting [`Self::finished`].
+    pub fn observe(&mut self, sample: &Sample) -> bool {
+        let mut claims_end = false;
         let key = sample.key_expr().as_str();
         let from = RunKeys::last_chunk(key);
         if key.contains("/turn/") {
@@ -178,10 +181,12 @@ impl Progress {
             }
         } else if key.ends_with("/event") {
             if let Ok(events) = decode_sample::<StepEvents>(sample) {
+                claims_end = events.finished;
                 self.events(&events);
             }
         }
         self.refresh();
+        claims_end
     }
 
     fn turn(&mut self, turn: &Turn, name: ParticipantName) {
@@ -204,7 +209,6 @@ impl Progress {
     fn events(&mut self, events: &StepEvents) {
         if events.finished {
             // The GM's last publication repeats the last step's events with `finished`: said already.
-            self.finished = true;
             return;
         }
         for e in &events.entries {

@@ -206,13 +206,21 @@ pub async fn run_party(options: RunOptions, shutdown: impl Future<Output = ()>) 
     let mut progress = Progress::new(options.steps, Output::detect(options.show_progress));
     let mut heartbeat = tokio::time::interval_at(tokio::time::Instant::now() + options.heartbeat, options.heartbeat);
     tokio::pin!(shutdown);
+    // The live GM's answer to an event that says the run is finished, while it is awaited.
+    let mut confirming: Option<tokio::task::JoinHandle<bool>> = None;
     let outcome: anyhow::Result<()> = loop {
         let due = next_restart(&children);
         tokio::select! {
             _ = &mut shutdown => break Err(anyhow::anyhow!("interrupted")),
             _ = heartbeat.tick() => progress.heartbeat(),
             sample = tap.recv_async() => {
-                if let Ok(sample) = sample { progress.observe(&sample); }
+                if let Ok(sample) = sample {
+                    observe(&mut progress, &sample, &mut confirming, &session, &keys);
+                }
+            }
+            confirmed = async { confirming.as_mut().expect("awaited only while set").await }, if confirming.is_some() => {
+                confirming = None;
+                progress.finished |= confirmed.unwrap_or(false);
             }
             () = sleep_until(due) => {
                 let mut changed = false;
@@ -237,6 +245,17 @@ pub async fn run_party(options: RunOptions, shutdown: impl Future<Output = ()>) 
                     child.process = None;
                     break Ok(());
                 }
+                if child.label != "gm" && status.success() && !progress.finished {
+                    // A participant that exits cleanly believes the run is over: the event that told it so may
+                    // still be queued here, or its confirmation under way. Both are read before judging.
+                    while let Ok(Some(sample)) = tap.try_recv() {
+                        observe(&mut progress, &sample, &mut confirming, &session, &keys);
+                    }
+                    if let Some(pending) = confirming.take() {
+                        progress.finished |= pending.await.unwrap_or(false);
+                    }
+                }
+                let child = &mut children[i];
                 if child.label != "gm" && progress.finished && status.success() {
                     child.process = None;
                     continue;
@@ -284,6 +303,30 @@ pub async fn run_party(options: RunOptions, shutdown: impl Future<Output = ()>) 
             Err(e.context(format!("run {run} failed; logs in {}", logs.display())))
         }
     }
+}
+
+/// Feeds one tapped sample to the progress display; an event claiming the end of the run starts asking the
+/// live GM whether it is so (one question at a time), since anyone on the bus can publish such an event.
+fn observe(
+    progress: &mut Progress,
+    sample: &zenoh::sample::Sample,
+    confirming: &mut Option<tokio::task::JoinHandle<bool>>,
+    session: &zenoh::Session,
+    keys: &RunKeys,
+) {
+    if progress.observe(sample) && !progress.finished && confirming.is_none() {
+        *confirming = Some(tokio::spawn(gm_confirms_end(session.clone(), keys.clone())));
+    }
+}
+
+/// Whether the GM's live instance says the run is finished (only its `gm/status` reply counts).
+async fn gm_confirms_end(session: zenoh::Session, keys: RunKeys) -> bool {
+    let status = bus_schema::query_gm::<bus_schema::StatusReply>(&session, &keys, &keys.gm_status(), None).await;
+    let finished = status.as_ref().is_some_and(|s| s.finished);
+    if !finished {
+        tracing::warn!(gm_answered = status.is_some(), "ignoring an end of run the live GM does not confirm");
+    }
+    finished
 }
 
 /// Why the run's own router could not be opened.

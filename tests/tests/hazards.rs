@@ -555,3 +555,74 @@ async fn an_oversized_join_request_is_refused() {
     assert_clean(&output, out.path(), run);
     assert_eq!(essentials(&out.path().join(run).join("trace.jsonl")).len(), 6, "2 steps x 3 participants");
 }
+
+/// Reads `d2a run`'s stderr line by line, keeping every line, until one contains `needle`.
+async fn read_until(
+    lines: &mut tokio::io::Lines<tokio::io::BufReader<tokio::process::ChildStderr>>,
+    seen: &mut Vec<String>,
+    needle: &str,
+) {
+    loop {
+        let line = tokio::time::timeout(STALL, lines.next_line())
+            .await
+            .unwrap_or_else(|_| panic!("the run stalled before {needle:?}"))
+            .unwrap()
+            .unwrap_or_else(|| panic!("d2a run ended before {needle:?}:\n{}", seen.join("\n")));
+        seen.push(line.clone());
+        if line.contains(needle) {
+            return;
+        }
+    }
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn a_forged_end_of_run_does_not_make_the_launcher_take_the_run_for_finished() {
+    use tokio::io::AsyncBufReadExt;
+    let llm = ScriptedLlm::start_with_latency(Duration::from_millis(50));
+    let out = tempfile::tempdir().unwrap();
+    let endpoint = free_endpoint();
+    let _router = start_router(&endpoint);
+    let run = "forged-end-launcher";
+    let session = bus_schema::open_client(std::slice::from_ref(&endpoint)).await.unwrap();
+    let keys = RunKeys::new(RunId::new(run).unwrap());
+    let events = session.declare_subscriber(keys.event()).await.unwrap();
+    let args = ["--steps", "5", "--seed", SEED, "--restart", "always", "--restart-backoff-ms", "1"];
+    let mut child = run_cmd(&llm, out.path(), run, Some(&endpoint), &args).spawn().unwrap();
+    let mut lines = tokio::io::BufReader::new(child.stderr.take().unwrap()).lines();
+    let mut seen = Vec::new();
+
+    let first = loop {
+        let ev: StepEvents = decode_sample(&events.recv_async().await.unwrap()).unwrap();
+        if ev.step == 1 && !ev.finished {
+            break ev;
+        }
+    };
+    // "The run is finished", from someone who is not the GM.
+    let forged = StepEvents { finished: true, ..first };
+    for _ in 0..3 {
+        publish(&session, &keys.event(), &forged).await.unwrap();
+    }
+    // The launcher's tap gets samples in the order the router forwards them: once it tells of step 3,
+    // which the GM began after the forgery went out, it has read the forged events.
+    read_until(&mut lines, &mut seen, "step 3/5 begins").await;
+
+    // Alice leaves cleanly in the middle of the run. Were the run finished she would stay down; it is not,
+    // and `--restart always` brings her back.
+    let meta: Value = serde_json::from_slice(&std::fs::read(out.path().join(run).join("meta.json")).unwrap()).unwrap();
+    let alice = meta["processes"]["Alice"].as_i64().unwrap() as libc::pid_t;
+    // SAFETY: kill(2) on a grandchild this test started through `d2a run`, with a valid signal number.
+    assert_eq!(unsafe { libc::kill(alice, libc::SIGTERM) }, 0);
+
+    while let Ok(Some(line)) = lines.next_line().await {
+        seen.push(line);
+    }
+    let output = finish(child).await;
+    let stderr = seen.join("\n");
+    assert!(output.status.success(), "the run completed: {stderr}");
+    let meta: Value = serde_json::from_slice(&std::fs::read(out.path().join(run).join("meta.json")).unwrap()).unwrap();
+    let restarted: Vec<&Value> = meta["restarts"].as_array().unwrap().iter().collect();
+    assert!(
+        restarted.iter().any(|r| r["participant"] == "Alice"),
+        "Alice's clean exit before the real end was restarted: {meta}\n{stderr}"
+    );
+}
