@@ -181,6 +181,13 @@ fn config() -> impl bincode::config::Config {
     bincode::config::standard()
 }
 
+/// The decoding side of [`config`], bounded by [`MAX_RECORD_BYTES`]: without a limit bincode allocates
+/// whatever length a record's string or list claims before reading it, so one intact frame claiming a
+/// terabyte aborted the process (found by fuzzing); with it such a claim is an error.
+fn decode_config() -> impl bincode::config::Config {
+    bincode::config::standard().with_limit::<MAX_RECORD_BYTES>()
+}
+
 /// Encodes one record as a frame.
 fn frame<T: Record>(record: &T) -> Result<Vec<u8>, String> {
     let payload = bincode::serde::encode_to_vec(record, config()).map_err(|e| e.to_string())?;
@@ -267,7 +274,7 @@ fn decode_record<T: Record>(format: u16, payload: &[u8], at: usize) -> Result<T,
     if format != T::FORMAT {
         return Err(ScanError::Format { offset: at, found: format, expected: T::FORMAT });
     }
-    match bincode::serde::decode_from_slice::<T, _>(payload, config()) {
+    match bincode::serde::decode_from_slice::<T, _>(payload, decode_config()) {
         Ok((record, used)) if used == payload.len() => Ok(record),
         Ok(_) => Err(ScanError::Corrupt(format!("the record at byte {at} has trailing bytes"))),
         Err(e) => Err(ScanError::Corrupt(format!("the record at byte {at} does not decode: {e}"))),
@@ -323,6 +330,25 @@ mod tests {
         bytes.extend(frame(&text("two")).unwrap());
         let (records, good, reason) = scan::<Text>(&bytes).ok().unwrap();
         assert_eq!((records, good, reason), (vec![text("one"), text("two")], bytes.len(), None));
+    }
+
+    /// An intact frame (right checksum) whose record claims a string of about 7 TB: refused as corrupt,
+    /// where it used to abort the process trying to allocate it.
+    #[test]
+    fn a_record_claiming_a_huge_length_is_refused_not_allocated() {
+        let mut payload = vec![253]; // bincode varint: a u64 follows
+        payload.extend(7_000_000_000_000u64.to_le_bytes());
+        payload.extend(b"abc");
+        let mut bytes = MAGIC.to_vec();
+        bytes.extend(Text::FORMAT.to_le_bytes());
+        bytes.extend((payload.len() as u32).to_le_bytes());
+        bytes.extend(checksum(Text::FORMAT, &payload).to_le_bytes());
+        bytes.extend(&payload);
+        assert!(matches!(next_frame(&bytes, 0), Frame::Intact { .. }), "the frame itself is sound");
+        match scan::<Text>(&bytes) {
+            Err(ScanError::Corrupt(reason)) => assert!(reason.contains("does not decode"), "{reason}"),
+            _ => panic!("a record claiming 7 TB must be refused as corrupt"),
+        }
     }
 
     #[test]
