@@ -25,9 +25,6 @@ fn ended(pidfd: i32) -> bool {
 async fn sigkill_of_the_launcher_leaves_no_participant_behind() {
     let llm = ScriptedLlm::start_with_latency(Duration::from_millis(20));
     let out = tempfile::tempdir().unwrap();
-    let out = out.keep();
-    eprintln!("OUTDIR {}", out.display());
-    let out = tempfile::TempDir::new_in(&out).unwrap();
     let endpoint = free_endpoint();
     let _router = start_router(&endpoint);
     let run = "orphans";
