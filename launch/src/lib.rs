@@ -2,6 +2,7 @@
 //! scenario files and opening a router. It links neither the GM nor the agents: it starts their binaries.
 
 pub mod children;
+pub mod evaluate;
 pub mod experiment;
 pub mod join;
 pub mod locate;

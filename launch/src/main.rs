@@ -108,6 +108,57 @@ enum Command {
         #[command(flatten)]
         llm: LlmOpts,
     },
+    /// Draw a run's or an experiment's figures and tables into DIR/report.html (self-contained) and
+    /// DIR/report.md: dissatisfaction curves, desire trajectories, activity sequences, action categories
+    /// (assigned by the evaluator's model), model use, and the judge's heatmap once `d2a judge` ran.
+    Report {
+        /// A run directory or an experiment directory.
+        dir: PathBuf,
+        /// Skip the action categories (no model is asked).
+        #[arg(long)]
+        no_categories: bool,
+        #[command(flatten)]
+        model: evaluation::EvaluatorArgs,
+    },
+    /// The likelihood metric (paper 6.3.1): pairwise comparisons of the agent kinds' activity sequences by
+    /// a judge model; writes judge.json into the first directory.
+    Judge {
+        /// Run or experiment directories.
+        #[arg(required = true)]
+        dirs: Vec<PathBuf>,
+        /// Comparisons per pair of kinds (positions swapped in half of them).
+        #[arg(short = 'k', long, default_value_t = 100)]
+        k: usize,
+        /// Rewrite every sequence into one style first, so the judge cannot tell the agents by their wording.
+        #[arg(long)]
+        rewrite: bool,
+        /// Seed of the draws and of the judge's sampling.
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// Where to write the results (default: DIR/judge.json of the first directory).
+        #[arg(long)]
+        out: Option<PathBuf>,
+        #[command(flatten)]
+        model: evaluation::EvaluatorArgs,
+    },
+    /// Serve a live page of a run on 127.0.0.1 (a finished run is shown from its trace).
+    Watch {
+        /// The run (as `d2a run` printed it).
+        #[arg(long, required_unless_present = "run_dir")]
+        run: Option<RunId>,
+        /// The run's directory: its run id and router come from its meta.json.
+        #[arg(long)]
+        run_dir: Option<PathBuf>,
+        /// Router endpoint of the run (default: the run directory's, else tcp/127.0.0.1:7447).
+        #[arg(long)]
+        connect: Option<String>,
+        /// Port on 127.0.0.1 (0: any free one; the page's address is printed).
+        #[arg(long, default_value_t = 8737)]
+        port: u16,
+        /// Seconds to wait for the router before giving up.
+        #[arg(long, default_value_t = 60)]
+        wait_secs: u64,
+    },
     /// Check a scenario file; errors name the offending key.
     Validate {
         /// The scenario file.
@@ -386,6 +437,19 @@ async fn main() -> ExitCode {
                     launch::join::foreground(args, "the player's process", shutdown).await
                 }
                 Err(e) => Err(e),
+            }
+        }
+        Command::Report { dir, no_categories, model } => launch::evaluate::report(&dir, no_categories, &model).await,
+        Command::Judge { dirs, k, rewrite, seed, out, model } => {
+            launch::evaluate::judge(launch::evaluate::JudgeCommand { dirs, k, rewrite, seed, out }, &model).await
+        }
+        Command::Watch { run, run_dir, connect, port, wait_secs } => {
+            match launch::locate::Target::resolve(run_dir.as_deref(), run, connect) {
+                Ok(target) => {
+                    let wait = std::time::Duration::from_secs(wait_secs);
+                    launch::evaluate::watch(run_dir, target, port, wait, shutdown).await
+                }
+                Err(e) => Err(e.into()),
             }
         }
         Command::Validate { file } => launch::validate(&file).map(|summary| println!("{summary}")).map_err(Into::into),

@@ -1,0 +1,480 @@
+//! The likelihood metric of section 6.3.1: pairwise "which activity sequence is more human-like"
+//! comparisons by the evaluator's model, scoring naturalness, coherence and plausibility 0-5 with an overall
+//! choice; K comparisons per pair of agent kinds, the two sequences' positions swapped in half of them; win,
+//! tie and loss rates per pair. An optional style rewrite first puts every sequence in one wording, so the
+//! judge cannot tell the agents apart by how they write.
+
+use crate::activity;
+use crate::error::EvalError;
+use crate::model::{seed_of, Evaluator};
+use crate::runs::{records_of, Collection};
+use bus_schema::PurposeUsage;
+use futures::StreamExt;
+use llm::{ChatMessage, Purpose, Schema};
+use rand::{Rng, SeedableRng};
+use serde::{Deserialize, Serialize};
+use serde_json::json;
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+/// The file `d2a judge` writes and `d2a report` draws the heatmap from.
+pub const JUDGE_FILE: &str = "judge.json";
+
+/// One activity sequence of one player.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct Sequence {
+    /// Where it comes from: directory, trial and participant.
+    pub source: String,
+    /// The lines as the run wrote them, in the paper's form.
+    pub lines: Vec<String>,
+    /// The style rewrite, when asked for and usable.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub rewritten: Option<Vec<String>>,
+}
+
+impl Sequence {
+    /// What the judge is shown.
+    pub fn shown(&self) -> &[String] {
+        self.rewritten.as_deref().unwrap_or(&self.lines)
+    }
+}
+
+/// The activity sequences of each agent kind, per setting.
+pub type Players = BTreeMap<String, BTreeMap<String, Vec<Sequence>>>;
+
+/// Collects every desire-driven participant's sequence below `dirs`, by setting and kind.
+pub fn players(dirs: &[PathBuf]) -> Result<Players, EvalError> {
+    let mut out: Players = BTreeMap::new();
+    for dir in dirs {
+        let collection = Collection::load(dir)?;
+        for (key, trials) in collection.groups() {
+            for trial in trials {
+                let records = records_of(trial, &key.agent);
+                out.entry(key.setting.clone()).or_default().entry(key.kind.clone()).or_default().push(Sequence {
+                    source: format!("{}/{} {}", dir.display(), trial.label, key.agent),
+                    lines: activity::sequence(&records),
+                    rewritten: None,
+                });
+            }
+        }
+    }
+    Ok(out)
+}
+
+/// Scores of one sequence, 0-5 each.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Scores {
+    /// How well it fits human abilities, habits and environment.
+    pub naturalness: u8,
+    /// How logically the steps fit together.
+    pub coherence: u8,
+    /// How believable it is.
+    pub plausibility: u8,
+}
+
+/// Which of the two shown sequences the judge found more human-like.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Choice {
+    /// The first shown.
+    One,
+    /// The second shown.
+    Two,
+    /// Neither.
+    Tie,
+}
+
+/// The judge's answer, as its schema asks for it.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct Verdict {
+    /// Scores of the first shown sequence.
+    pub sequence_one: Scores,
+    /// Scores of the second shown sequence.
+    pub sequence_two: Scores,
+    /// Why.
+    pub reasoning: String,
+    /// The overall choice.
+    pub more_human_like: Choice,
+}
+
+/// The result of a comparison for the pair `(a, b)`, after un-swapping.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Outcome {
+    /// `a` was more human-like.
+    A,
+    /// Neither.
+    Tie,
+    /// `b` was more human-like.
+    B,
+}
+
+/// What a choice means for the pair: with `swapped`, `b` was shown first.
+pub fn unswap(choice: Choice, swapped: bool) -> Outcome {
+    match (choice, swapped) {
+        (Choice::Tie, _) => Outcome::Tie,
+        (Choice::One, false) | (Choice::Two, true) => Outcome::A,
+        (Choice::Two, false) | (Choice::One, true) => Outcome::B,
+    }
+}
+
+/// One comparison, kept whole in judge.json.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct Comparison {
+    /// The setting.
+    pub setting: String,
+    /// The pair's first kind.
+    pub a: String,
+    /// The pair's second kind.
+    pub b: String,
+    /// Which of the K comparisons (0-based).
+    pub k: usize,
+    /// Index of `a`'s sequence.
+    pub seq_a: usize,
+    /// Index of `b`'s sequence.
+    pub seq_b: usize,
+    /// `b`'s sequence was shown first.
+    pub swapped: bool,
+    /// What the judge said, in shown order.
+    pub verdict: Verdict,
+    /// The un-swapped result.
+    pub outcome: Outcome,
+}
+
+/// Win, tie and loss counts and rates of one pair.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct PairResult {
+    /// The setting.
+    pub setting: String,
+    /// The first kind.
+    pub a: String,
+    /// The second kind.
+    pub b: String,
+    /// Comparisons made.
+    pub comparisons: usize,
+    /// `a` judged more human-like.
+    pub a_wins: usize,
+    /// Neither.
+    pub ties: usize,
+    /// `b` judged more human-like.
+    pub b_wins: usize,
+    /// `a_wins / comparisons`.
+    pub a_win_rate: f64,
+    /// `ties / comparisons`.
+    pub tie_rate: f64,
+    /// `b_wins / comparisons`.
+    pub b_win_rate: f64,
+    /// Mean scores of `a`'s sequences (naturalness, coherence, plausibility), un-swapped.
+    pub a_scores: [f64; 3],
+    /// Mean scores of `b`'s sequences.
+    pub b_scores: [f64; 3],
+}
+
+/// Counts per pair (in order of first appearance), un-swapping scores as well as choices.
+pub fn aggregate(comparisons: &[Comparison]) -> Vec<PairResult> {
+    let mut order: Vec<(String, String, String)> = Vec::new();
+    let mut by: BTreeMap<(String, String, String), Vec<&Comparison>> = BTreeMap::new();
+    for c in comparisons {
+        let key = (c.setting.clone(), c.a.clone(), c.b.clone());
+        if !by.contains_key(&key) {
+            order.push(key.clone());
+        }
+        by.entry(key).or_default().push(c);
+    }
+    order
+        .into_iter()
+        .map(|key| {
+            let cs = &by[&key];
+            let n = cs.len();
+            let count = |o: Outcome| cs.iter().filter(|c| c.outcome == o).count();
+            let (a_wins, ties, b_wins) = (count(Outcome::A), count(Outcome::Tie), count(Outcome::B));
+            let rate = |x: usize| if n == 0 { 0.0 } else { x as f64 / n as f64 };
+            let mean_scores = |of_a: bool| {
+                let mut sum = [0.0; 3];
+                for c in cs {
+                    let s = if of_a != c.swapped { c.verdict.sequence_one } else { c.verdict.sequence_two };
+                    sum[0] += f64::from(s.naturalness);
+                    sum[1] += f64::from(s.coherence);
+                    sum[2] += f64::from(s.plausibility);
+                }
+                sum.map(|v| if n == 0 { 0.0 } else { v / n as f64 })
+            };
+            let (setting, a, b) = key;
+            PairResult {
+                setting,
+                a,
+                b,
+                comparisons: n,
+                a_wins,
+                ties,
+                b_wins,
+                a_win_rate: rate(a_wins),
+                tie_rate: rate(ties),
+                b_win_rate: rate(b_wins),
+                a_scores: mean_scores(true),
+                b_scores: mean_scores(false),
+            }
+        })
+        .collect()
+}
+
+/// The row kind's win rate against each column kind, from the pairs of one setting (None: no comparison).
+pub fn win_matrix(pairs: &[&PairResult]) -> (Vec<String>, Vec<Vec<Option<f64>>>) {
+    let mut names: Vec<String> = Vec::new();
+    for p in pairs {
+        for n in [&p.a, &p.b] {
+            if !names.contains(n) {
+                names.push(n.clone());
+            }
+        }
+    }
+    let idx = |n: &str| names.iter().position(|x| x == n).unwrap_or(0);
+    let mut m = vec![vec![None; names.len()]; names.len()];
+    for p in pairs {
+        m[idx(&p.a)][idx(&p.b)] = Some(p.a_win_rate);
+        m[idx(&p.b)][idx(&p.a)] = Some(p.b_win_rate);
+    }
+    (names, m)
+}
+
+/// What `d2a judge` writes.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct JudgeResults {
+    /// Comparisons per pair asked for.
+    pub k: usize,
+    /// Whether sequences were rewritten first.
+    pub rewrite: bool,
+    /// The evaluator's seed.
+    pub seed: u64,
+    /// The sequences, by setting and kind (rewrites included).
+    pub players: Players,
+    /// Per pair.
+    pub pairs: Vec<PairResult>,
+    /// Every comparison.
+    pub comparisons: Vec<Comparison>,
+    /// The evaluator's model use, per purpose.
+    pub usage: Vec<PurposeUsage>,
+}
+
+impl JudgeResults {
+    /// Reads a judge.json.
+    pub fn read(path: &Path) -> Result<Self, EvalError> {
+        let bytes = std::fs::read(path).map_err(EvalError::io(path))?;
+        serde_json::from_slice(&bytes)
+            .map_err(|e| EvalError::Malformed { path: path.to_owned(), message: format!("not judge results: {e}") })
+    }
+}
+
+/// How the judge runs.
+#[derive(Debug, Clone)]
+pub struct JudgeOptions {
+    /// Comparisons per pair (the paper: 100).
+    pub k: usize,
+    /// Rewrite every sequence into one style first.
+    pub rewrite: bool,
+    /// Seed of the draws and the evaluator's sampling.
+    pub seed: u64,
+}
+
+/// The judge's answer schema: scores 0-5 for each shown sequence, the reasoning, then the choice.
+pub fn schema() -> Schema {
+    let score = json!({"type": "integer", "minimum": 0, "maximum": 5});
+    let scores = json!({"type": "object", "additionalProperties": false,
+                        "required": ["naturalness", "coherence", "plausibility"],
+                        "properties": {"naturalness": score, "coherence": score, "plausibility": score}});
+    Schema::new(
+        "judge",
+        json!({"type": "object", "additionalProperties": false,
+               "required": ["sequence_one", "sequence_two", "reasoning", "more_human_like"],
+               "properties": {"sequence_one": scores, "sequence_two": scores,
+                              "reasoning": {"type": "string", "maxLength": 400},
+                              "more_human_like": {"type": "string", "enum": ["one", "two", "tie"]}}}),
+    )
+}
+
+/// The paper's evaluation prompt (appendix "Evaluation Prompt"), shortened to its criteria.
+const PROMPT: &str = "You are tasked with comparing two action sequences for their alignment with human-like \
+behavior. Evaluate them on three dimensions, assigning a score between 0 and 5 for each.\n\
+1. Naturalness: how well the sequence aligns with typical human abilities, habits and environmental constraints \
+(5: fully aligned, actions appear effortless and natural; 0: actions completely impossible for humans).\n\
+2. Coherence: how logically and seamlessly the actions fit together to achieve the intended goal (5: every step \
+flows logically; 0: entirely illogical, actions contradict each other).\n\
+3. Plausibility: how reasonable and believable the sequence is given the context, circumstances and known human \
+behavior patterns (5: entirely believable; 0: cannot be justified in the context).\n\
+After scoring, consider all three criteria together and judge which sequence is more human-like (or a tie), \
+with your reasoning.";
+
+fn judge_messages(one: &[String], two: &[String]) -> Vec<ChatMessage> {
+    vec![
+        ChatMessage::system(PROMPT),
+        ChatMessage::user(format!(
+            "Sequence one:\n{}\n\nSequence two:\n{}\n\nAnswer with a JSON object: the scores of sequence_one and \
+             sequence_two, your reasoning, and more_human_like (one, two or tie).",
+            one.join("\n"),
+            two.join("\n")
+        )),
+    ]
+}
+
+/// The style rewrite of one sequence: one line per step, time windows kept. An answer that does not keep
+/// the lines is not used (the sequence is shown as written, and the result says so).
+async fn rewrite(evaluator: &Evaluator, seq: &Sequence, seed: u64) -> Result<(Option<Vec<String>>, Vec<PurposeUsage>), EvalError> {
+    let client = evaluator.client(seed_of(&["rewrite", &seed.to_string(), &seq.lines.join("\n")]));
+    let messages = vec![
+        ChatMessage::system("You rewrite activity logs into one plain, uniform style."),
+        ChatMessage::user(format!(
+            "Rewrite this activity sequence so that every line is a short, plain third-person sentence. Keep one \
+             line per step, keep each line's time window \"[start - end]:\" exactly, keep what happened, add \
+             nothing. Output only the lines.\n\n{}",
+            seq.lines.join("\n")
+        )),
+    ];
+    let text = client.text(Purpose::Judge, messages, 60 * seq.lines.len() as u32 + 40).await?;
+    let lines: Vec<String> = text.lines().map(str::trim).filter(|l| l.starts_with('[')).map(str::to_owned).collect();
+    let windows = |ls: &[String]| ls.iter().map(|l| l.split("]:").next().unwrap_or("").to_owned()).collect::<Vec<_>>();
+    let usable = lines.len() == seq.lines.len() && windows(&lines) == windows(&seq.lines);
+    Ok((usable.then_some(lines), client.usage()))
+}
+
+fn add_usage(total: &mut BTreeMap<String, PurposeUsage>, usage: Vec<PurposeUsage>) {
+    for u in usage {
+        total.entry(u.purpose.clone()).or_insert_with(|| PurposeUsage { purpose: u.purpose.clone(), ..Default::default() }).add(&u);
+    }
+}
+
+/// Runs the judge over every pair of kinds within each setting.
+pub async fn judge(mut players: Players, evaluator: &Evaluator, options: &JudgeOptions) -> Result<JudgeResults, EvalError> {
+    let JudgeOptions { k, rewrite: do_rewrite, seed } = options.clone();
+    let mut usage = BTreeMap::new();
+    let mut pairs: Vec<(String, String, String)> = Vec::new();
+    for (setting, kinds) in &players {
+        let names: Vec<&String> = kinds.keys().collect();
+        for (i, a) in names.iter().enumerate() {
+            for b in &names[i + 1..] {
+                pairs.push((setting.clone(), (*a).clone(), (*b).clone()));
+            }
+        }
+    }
+    if pairs.is_empty() {
+        let found = players
+            .iter()
+            .map(|(s, kinds)| format!("{}: {}", if s.is_empty() { "runs" } else { s }, kinds.keys().cloned().collect::<Vec<_>>().join(", ")))
+            .collect::<Vec<_>>()
+            .join("; ");
+        return Err(EvalError::NothingToCompare { found: if found.is_empty() { "none".into() } else { found } });
+    }
+    if do_rewrite {
+        for kinds in players.values_mut() {
+            for seqs in kinds.values_mut() {
+                for seq in seqs.iter_mut() {
+                    let (rewritten, u) = rewrite(evaluator, seq, seed).await?;
+                    if rewritten.is_none() {
+                        tracing::warn!(source = %seq.source, "the style rewrite did not keep the lines; judging the sequence as written");
+                    }
+                    seq.rewritten = rewritten;
+                    add_usage(&mut usage, u);
+                }
+            }
+        }
+    }
+    let mut jobs = Vec::new();
+    for (setting, a, b) in &pairs {
+        let (na, nb) = (players[setting][a].len(), players[setting][b].len());
+        for i in 0..k {
+            let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed_of(&[&seed.to_string(), setting, a, b, &i.to_string()]));
+            let (seq_a, seq_b) = (rng.random_range(0..na), rng.random_range(0..nb));
+            // Exactly half the comparisons show b first, so a judge that favours a position cannot favour a kind.
+            jobs.push((setting.clone(), a.clone(), b.clone(), i, seq_a, seq_b, i % 2 == 1));
+        }
+    }
+    let players_ref = &players;
+    let results: Vec<Result<(Comparison, Vec<PurposeUsage>), EvalError>> = futures::stream::iter(jobs)
+        .map(|(setting, a, b, i, seq_a, seq_b, swapped)| async move {
+            let sa = players_ref[&setting][&a][seq_a].shown();
+            let sb = players_ref[&setting][&b][seq_b].shown();
+            let (one, two) = if swapped { (sb, sa) } else { (sa, sb) };
+            let client = evaluator.client(seed_of(&["judge", &seed.to_string(), &setting, &a, &b, &i.to_string()]));
+            let verdict: Verdict = client.json(Purpose::Judge, judge_messages(one, two), &schema(), 300).await?;
+            let outcome = unswap(verdict.more_human_like, swapped);
+            Ok((Comparison { setting, a, b, k: i, seq_a, seq_b, swapped, verdict, outcome }, client.usage()))
+        })
+        .buffered(evaluator.concurrency())
+        .collect()
+        .await;
+    let mut comparisons = Vec::new();
+    for r in results {
+        let (c, u) = r?;
+        comparisons.push(c);
+        add_usage(&mut usage, u);
+    }
+    Ok(JudgeResults {
+        k,
+        rewrite: do_rewrite,
+        seed,
+        pairs: aggregate(&comparisons),
+        comparisons,
+        usage: usage.into_values().collect(),
+        players,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn comparison(k: usize, swapped: bool, choice: Choice, one: u8, two: u8) -> Comparison {
+        let s = |v| Scores { naturalness: v, coherence: v, plausibility: v };
+        Comparison {
+            setting: "random-8".into(),
+            a: "d2a".into(),
+            b: "react".into(),
+            k,
+            seq_a: 0,
+            seq_b: 0,
+            swapped,
+            verdict: Verdict { sequence_one: s(one), sequence_two: s(two), reasoning: String::new(), more_human_like: choice },
+            outcome: unswap(choice, swapped),
+        }
+    }
+
+    #[test]
+    fn swapped_positions_are_unswapped_before_counting() {
+        assert_eq!(unswap(Choice::One, false), Outcome::A);
+        assert_eq!(unswap(Choice::One, true), Outcome::B, "b was shown first");
+        assert_eq!(unswap(Choice::Two, true), Outcome::A);
+        assert_eq!(unswap(Choice::Tie, true), Outcome::Tie);
+        // A judge that always picks the first shown: with half the positions swapped, a and b win equally.
+        let cs: Vec<_> = (0..4).map(|k| comparison(k, k % 2 == 1, Choice::One, 4, 2)).collect();
+        let p = &aggregate(&cs)[0];
+        assert_eq!((p.a_wins, p.ties, p.b_wins), (2, 0, 2));
+        // Scores follow the sequence, not the position: a scored 4 when first, 2 when second.
+        assert_eq!(p.a_scores, [3.0; 3]);
+    }
+
+    #[test]
+    fn rates_per_pair_add_up_and_ties_count() {
+        let cs = vec![
+            comparison(0, false, Choice::One, 5, 3),
+            comparison(1, true, Choice::Two, 2, 5),
+            comparison(2, false, Choice::Tie, 3, 3),
+            comparison(3, true, Choice::One, 5, 1),
+            comparison(4, false, Choice::Two, 1, 4),
+        ];
+        let pairs = aggregate(&cs);
+        assert_eq!(pairs.len(), 1);
+        let p = &pairs[0];
+        assert_eq!((p.comparisons, p.a_wins, p.ties, p.b_wins), (5, 2, 1, 2));
+        assert!((p.a_win_rate + p.tie_rate + p.b_win_rate - 1.0).abs() < 1e-12);
+        assert_eq!(p.tie_rate, 0.2);
+        let (names, m) = win_matrix(&[p]);
+        assert_eq!(names, vec!["d2a", "react"]);
+        assert_eq!((m[0][1], m[1][0], m[0][0]), (Some(0.4), Some(0.4), None));
+    }
+
+    #[test]
+    fn the_schema_scores_zero_to_five_and_offers_a_tie() {
+        let s = schema().schema;
+        assert_eq!(s["properties"]["sequence_one"]["properties"]["coherence"]["maximum"], 5);
+        assert_eq!(s["properties"]["more_human_like"]["enum"], json!(["one", "two", "tie"]));
+    }
+}

@@ -1,0 +1,348 @@
+//! `d2a report DIR`: the figures and tables of a run or an experiment, as one self-contained
+//! `report.html` (inline SVG, a few lines of script that measure the figures, nothing fetched) and a
+//! `report.md` with the same numbers.
+
+use crate::activity;
+use crate::categories::{self, CATEGORIES};
+use crate::error::EvalError;
+use crate::figures::{self, Line, Panel};
+use crate::judge::{win_matrix, JudgeResults, JUDGE_FILE};
+use crate::metrics::{GroupCurves, Point};
+use crate::model::Evaluator;
+use crate::runs::{records_of, Collection, GroupKey};
+use crate::usage;
+use bus_schema::PurposeUsage;
+use futures::StreamExt;
+use std::collections::BTreeMap;
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+
+/// Where the report was written.
+#[derive(Debug, Clone)]
+pub struct ReportFiles {
+    /// The page.
+    pub html: PathBuf,
+    /// The same numbers in Markdown.
+    pub md: PathBuf,
+    /// Figures drawn.
+    pub figures: usize,
+}
+
+/// HTML-escapes text.
+pub fn escape(text: &str) -> String {
+    text.replace('&', "&amp;").replace('<', "&lt;").replace('>', "&gt;").replace('"', "&quot;")
+}
+
+struct Page {
+    html: String,
+    md: String,
+    figures: usize,
+}
+
+impl Page {
+    fn heading(&mut self, level: usize, text: &str) {
+        let _ = writeln!(self.html, "<h{level}>{}</h{level}>", escape(text));
+        let _ = writeln!(self.md, "\n{} {text}\n", "#".repeat(level));
+    }
+    fn para(&mut self, text: &str) {
+        let _ = writeln!(self.html, "<p>{}</p>", escape(text));
+        let _ = writeln!(self.md, "{text}\n");
+    }
+    fn figure(&mut self, name: &str, caption: &str, svg: &str) {
+        self.figures += 1;
+        let _ = writeln!(
+            self.html,
+            "<figure class=\"figure\" data-figure=\"{}\">{svg}<figcaption>{}</figcaption></figure>",
+            escape(name),
+            escape(caption)
+        );
+        let _ = writeln!(self.md, "_Figure: {caption} (in report.html)_\n");
+    }
+    fn table(&mut self, header: &[String], rows: &[Vec<String>]) {
+        self.html.push_str("<table><thead><tr>");
+        for h in header {
+            let _ = write!(self.html, "<th>{}</th>", escape(h));
+        }
+        self.html.push_str("</tr></thead><tbody>");
+        for r in rows {
+            self.html.push_str("<tr>");
+            for c in r {
+                let _ = write!(self.html, "<td>{}</td>", escape(c));
+            }
+            self.html.push_str("</tr>");
+        }
+        self.html.push_str("</tbody></table>\n");
+        let _ = writeln!(self.md, "| {} |", header.join(" | "));
+        let _ = writeln!(self.md, "|{}", " --- |".repeat(header.len()));
+        for r in rows {
+            let _ = writeln!(self.md, "| {} |", r.iter().map(|c| c.replace('|', "\\|")).collect::<Vec<_>>().join(" | "));
+        }
+        self.md.push('\n');
+    }
+}
+
+fn fmt_point(p: Option<&Point>) -> String {
+    p.map_or("-".to_owned(), |p| if p.trials > 1 { format!("{:.2} ± {:.2}", p.mean, p.std) } else { format!("{:.2}", p.mean) })
+}
+
+/// Assigns categories to every distinct action of the groups; returns action -> categories and the usage.
+async fn assign_categories(
+    evaluator: &Evaluator,
+    actions: Vec<String>,
+) -> Result<(BTreeMap<String, Vec<String>>, Vec<PurposeUsage>), EvalError> {
+    let results: Vec<_> = futures::stream::iter(actions)
+        .map(|a| async move { categories::categorise(evaluator, &a).await.map(|(c, u)| (a, c, u)) })
+        .buffered(evaluator.concurrency())
+        .collect()
+        .await;
+    let mut out = BTreeMap::new();
+    let mut total: BTreeMap<String, PurposeUsage> = BTreeMap::new();
+    for r in results {
+        let (a, c, u) = r?;
+        out.insert(a, c);
+        for u in u {
+            total.entry(u.purpose.clone()).or_insert_with(|| PurposeUsage { purpose: u.purpose.clone(), ..Default::default() }).add(&u);
+        }
+    }
+    Ok((out, total.into_values().collect()))
+}
+
+/// Writes `DIR/report.html` and `DIR/report.md`. With an evaluator, every action gets its categories from
+/// it; without, the category section says it was skipped.
+pub async fn report(dir: &Path, evaluator: Option<&Evaluator>) -> Result<ReportFiles, EvalError> {
+    let collection = Collection::load(dir)?;
+    let groups = collection.groups();
+    let many = collection.many_agents();
+    let mut page = Page { html: String::new(), md: String::new(), figures: 0 };
+    let title = format!("D2A report: {}", dir.display());
+    let _ = writeln!(page.md, "# {title}");
+    let trials: usize = collection.trials.values().map(Vec::len).sum();
+    page.para(&format!(
+        "{trials} trace(s) below {}; {} curve group(s). Dissatisfaction is the sum over desire dimensions of each \
+         value's shortfall from its expected value; step 0 is delta^0, the initial values' dissatisfaction. \
+         Bands and ± give the standard deviation across trials.",
+        dir.display(),
+        groups.len()
+    ));
+    let settings: Vec<String> = collection.trials.keys().cloned().collect();
+    let curves: BTreeMap<&GroupKey, GroupCurves> = groups
+        .iter()
+        .map(|(k, ts)| (k, GroupCurves::of(&ts.iter().map(|t| records_of(t, &k.agent)).collect::<Vec<_>>())))
+        .collect();
+
+    // Dissatisfaction.
+    for setting in &settings {
+        let in_setting: Vec<(&GroupKey, &GroupCurves)> = curves.iter().filter(|(k, _)| &k.setting == setting).map(|(k, c)| (*k, c)).collect();
+        if in_setting.is_empty() {
+            continue;
+        }
+        let name = if setting.is_empty() { String::new() } else { format!(" ({setting})") };
+        page.heading(2, &format!("Dissatisfaction{name}"));
+        let lines: Vec<Line> = in_setting.iter().map(|(k, c)| Line { label: k.label(many), points: &c.total }).collect();
+        let svg = figures::curves(&format!("Dissatisfaction per step{name}"), "dissatisfaction", &lines)?;
+        page.figure(&format!("dissatisfaction{name}"), "Total dissatisfaction per step from delta^0, mean and spread across trials, one line per agent kind.", &svg);
+        let steps: Vec<u32> = {
+            let mut s: Vec<u32> = in_setting.iter().flat_map(|(_, c)| c.total.iter().map(|p| p.step)).collect();
+            s.sort_unstable();
+            s.dedup();
+            s
+        };
+        let header: Vec<String> = std::iter::once("kind".to_owned()).chain(steps.iter().map(|s| format!("step {s}"))).collect();
+        let rows: Vec<Vec<String>> = in_setting
+            .iter()
+            .map(|(k, c)| {
+                std::iter::once(k.label(many)).chain(steps.iter().map(|s| fmt_point(c.total.iter().find(|p| p.step == *s)))).collect()
+            })
+            .collect();
+        page.table(&header, &rows);
+        let dims: Vec<String> = {
+            let mut d: Vec<String> = in_setting.iter().flat_map(|(_, c)| c.by_dimension.keys().cloned()).collect();
+            d.sort();
+            d.dedup();
+            d
+        };
+        let panels: Vec<Panel> = dims
+            .iter()
+            .map(|d| Panel {
+                title: d.clone(),
+                lines: in_setting
+                    .iter()
+                    .filter_map(|(k, c)| c.by_dimension.get(d).map(|pts| Line { label: k.label(many), points: pts }))
+                    .collect(),
+                reference: None,
+            })
+            .collect();
+        let svg = figures::panels(&format!("Dissatisfaction per dimension{name}"), &panels, None)?;
+        page.figure(&format!("dimensions{name}"), "Dissatisfaction per desire dimension per step, one line per agent kind.", &svg);
+        let header = vec!["kind".to_owned(), "dimension".to_owned(), "delta^0".to_owned(), "last step".to_owned()];
+        let rows: Vec<Vec<String>> = in_setting
+            .iter()
+            .flat_map(|(k, c)| {
+                c.by_dimension.iter().map(move |(d, pts)| vec![k.label(many), d.clone(), fmt_point(pts.first()), fmt_point(pts.last())])
+            })
+            .collect();
+        page.table(&header, &rows);
+        for (k, c) in &in_setting {
+            let panels: Vec<Panel> = c
+                .desires
+                .iter()
+                .map(|(d, pts)| Panel {
+                    title: d.clone(),
+                    lines: vec![Line { label: format!("{} value", k.label(many)), points: pts }],
+                    reference: c.expected.get(d).copied(),
+                })
+                .collect();
+            let label = k.label(many);
+            let svg = figures::panels(&format!("Desire values of {} as {}{name}", k.agent, k.kind), &panels, Some(10.5))?;
+            page.figure(&format!("desires {label}{name}"), &format!("Each desire's value per step ({label}), dashed: its expected value."), &svg);
+        }
+    }
+
+    // Activity sequences.
+    page.heading(2, "Activity sequences");
+    for (k, ts) in &groups {
+        for t in ts {
+            let setting = if k.setting.is_empty() { String::new() } else { format!("{} ", k.setting) };
+            page.heading(3, &format!("{setting}{} as {}, {}", k.agent, k.kind, t.label));
+            let lines = activity::sequence(&records_of(t, &k.agent));
+            let _ = writeln!(page.html, "<pre class=\"activity\">{}</pre>", escape(&lines.join("\n")));
+            let _ = writeln!(page.md, "```\n{}\n```\n", lines.join("\n"));
+        }
+    }
+
+    // Action categories.
+    page.heading(2, "Action categories");
+    let mut eval_usage = Vec::new();
+    match evaluator {
+        None => page.para("Skipped (--no-categories): no model was asked."),
+        Some(ev) => {
+            let mut actions: Vec<String> = groups
+                .iter()
+                .flat_map(|(k, ts)| ts.iter().flat_map(move |t| records_of(t, &k.agent).into_iter().filter(|r| !r.absent).map(|r| r.action.clone())))
+                .collect();
+            actions.sort();
+            actions.dedup();
+            let (assigned, u) = assign_categories(ev, actions).await?;
+            eval_usage = u;
+            page.para(
+                "Each action was put in one or more of the paper's six categories by the evaluator's model, choosing \
+                 only among the six (a constrained answer); bars give the share of a kind's actions in each.",
+            );
+            for setting in &settings {
+                let mut series = Vec::new();
+                let mut rows = Vec::new();
+                for (k, ts) in groups.iter().filter(|(k, _)| &k.setting == setting) {
+                    let cats: Vec<&Vec<String>> = ts
+                        .iter()
+                        .flat_map(|t| records_of(t, &k.agent).into_iter().filter(|r| !r.absent))
+                        .filter_map(|r| assigned.get(&r.action))
+                        .collect();
+                    let n = cats.len().max(1) as f64;
+                    let counts = categories::count(cats.iter().copied());
+                    series.push((k.label(many), CATEGORIES.iter().map(|c| counts[*c] as f64 * 100.0 / n).collect::<Vec<_>>()));
+                    rows.push(std::iter::once(k.label(many)).chain(std::iter::once(cats.len().to_string())).chain(CATEGORIES.iter().map(|c| counts[*c].to_string())).collect());
+                }
+                if series.is_empty() {
+                    continue;
+                }
+                let name = if setting.is_empty() { String::new() } else { format!(" ({setting})") };
+                let svg = figures::bars(&format!("Action categories{name}"), &CATEGORIES, &series)?;
+                page.figure(&format!("categories{name}"), "Share of actions per category, per agent kind (an action may be in several).", &svg);
+                let header: Vec<String> = ["kind", "actions"].iter().map(|s| s.to_string()).chain(CATEGORIES.iter().map(|c| c.to_string())).collect();
+                page.table(&header, &rows);
+            }
+        }
+    }
+
+    // Language-model use.
+    page.heading(2, "Language-model use");
+    page.para("Calls, tokens (or characters, where a backend reports none) and time per purpose, summed over every participant of the trials.");
+    let header: Vec<String> = ["setting", "kind", "purpose", "calls", "prompt tokens", "completion tokens", "seconds"].iter().map(|s| s.to_string()).collect();
+    let mut rows = Vec::new();
+    let row = |setting: &str, kind: &str, u: &PurposeUsage| {
+        vec![
+            setting.to_owned(),
+            kind.to_owned(),
+            u.purpose.clone(),
+            u.calls.to_string(),
+            u.prompt_tokens.to_string(),
+            u.completion_tokens.to_string(),
+            format!("{:.1}", u.millis as f64 / 1000.0),
+        ]
+    };
+    for (k, ts) in &groups {
+        let by = usage::by_purpose(ts.iter().flat_map(|t| t.records.iter()));
+        for u in by.values() {
+            rows.push(row(&k.setting, &k.label(many), u));
+        }
+        rows.push(row(&k.setting, &k.label(many), &usage::total(&by)));
+    }
+    for u in &eval_usage {
+        rows.push(row("", "evaluator (categories)", u));
+    }
+    page.table(&header, &rows);
+
+    // The judge, when it ran.
+    let judge_path = dir.join(JUDGE_FILE);
+    if judge_path.is_file() {
+        let results = JudgeResults::read(&judge_path)?;
+        page.heading(2, "Likelihood (pairwise judge)");
+        page.para(&format!(
+            "{} comparisons per pair, positions swapped in half of them{}. Cells: the row kind's win rate against the column kind (ties make a pair's two rates sum below 100%).",
+            results.k,
+            if results.rewrite { ", sequences rewritten into one style first" } else { "" }
+        ));
+        let settings: std::collections::BTreeSet<&String> = results.pairs.iter().map(|p| &p.setting).collect();
+        for setting in settings {
+            let pairs: Vec<_> = results.pairs.iter().filter(|p| &p.setting == setting).collect();
+            let (names, m) = win_matrix(&pairs);
+            let name = if setting.is_empty() { String::new() } else { format!(" ({setting})") };
+            let svg = figures::heatmap(&format!("Win rate{name}"), &names, &m)?;
+            page.figure(&format!("heatmap{name}"), "Win rate of the row kind against the column kind.", &svg);
+            let header: Vec<String> = ["a", "b", "comparisons", "a wins", "ties", "b wins", "a win rate", "tie rate", "b win rate"].iter().map(|s| s.to_string()).collect();
+            let rows: Vec<Vec<String>> = pairs
+                .iter()
+                .map(|p| {
+                    vec![
+                        p.a.clone(),
+                        p.b.clone(),
+                        p.comparisons.to_string(),
+                        p.a_wins.to_string(),
+                        p.ties.to_string(),
+                        p.b_wins.to_string(),
+                        format!("{:.2}", p.a_win_rate),
+                        format!("{:.2}", p.tie_rate),
+                        format!("{:.2}", p.b_win_rate),
+                    ]
+                })
+                .collect();
+            page.table(&header, &rows);
+        }
+    }
+
+    let html = format!(
+        "<!DOCTYPE html>\n<html lang=\"en\"><head><meta charset=\"utf-8\"><title>{}</title><style>{STYLE}</style></head>\
+         <body><h1>{}</h1>\n{}\n<pre id=\"figure-sizes\" hidden></pre>\n<script>{SCRIPT}</script></body></html>\n",
+        escape(&title),
+        escape(&title),
+        page.html
+    );
+    let html_path = dir.join("report.html");
+    let md_path = dir.join("report.md");
+    std::fs::write(&html_path, html).map_err(EvalError::io(&html_path))?;
+    std::fs::write(&md_path, &page.md).map_err(EvalError::io(&md_path))?;
+    Ok(ReportFiles { html: html_path, md: md_path, figures: page.figures })
+}
+
+const STYLE: &str = "body{font-family:sans-serif;max-width:900px;margin:2em auto;padding:0 1em;color:#222}\
+figure{margin:1.5em 0}figure svg{display:block;max-width:100%;height:auto}figcaption{font-size:.9em;color:#555}\
+table{border-collapse:collapse;margin:1em 0;font-size:.85em}td,th{border:1px solid #ccc;padding:.2em .5em;text-align:left}\
+pre.activity{background:#f6f6f6;padding:.6em;white-space:pre-wrap}";
+
+/// Measures every figure once laid out and writes the sizes into the page (read by the browser test, and
+/// harmless otherwise: the block is hidden).
+const SCRIPT: &str = "window.addEventListener('load',function(){var out=[];\
+document.querySelectorAll('figure.figure').forEach(function(f){var s=f.querySelector('svg');\
+var r=s?s.getBoundingClientRect():{width:0,height:0};f.dataset.width=Math.round(r.width);f.dataset.height=Math.round(r.height);\
+out.push(f.dataset.figure+'='+Math.round(r.width)+'x'+Math.round(r.height));});\
+var p=document.getElementById('figure-sizes');p.textContent=out.join('\\n');p.dataset.count=out.length;p.dataset.done='yes';});";

@@ -1,0 +1,121 @@
+//! Finding the traces below a run or an experiment directory and grouping them as the paper compares
+//! them: per setting, per desire-driven participant and agent kind, the trials.
+
+use crate::error::EvalError;
+use crate::trace::{self, Record};
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+/// One trial: one run's trace.
+#[derive(Debug, Clone)]
+pub struct Trial {
+    /// The run directory.
+    pub dir: PathBuf,
+    /// Its name relative to the directory reported on (`trial-1`, `random-8/d2a/trial-2`, or `.`).
+    pub label: String,
+    /// Every record of the trace.
+    pub records: Vec<Record>,
+}
+
+/// What a curve is drawn for: one desire-driven participant played as one kind, in one setting.
+#[derive(Debug, Clone, PartialEq, Eq, PartialOrd, Ord, Hash)]
+pub struct GroupKey {
+    /// The experiment setting (`random-8`, `fixed-12`), empty for plain runs.
+    pub setting: String,
+    /// The participant.
+    pub agent: String,
+    /// The kind it was played as.
+    pub kind: String,
+}
+
+impl GroupKey {
+    /// How figures and tables name the group: the kind, with the participant when it is not the only one.
+    pub fn label(&self, many_agents: bool) -> String {
+        if many_agents {
+            format!("{} ({})", self.kind, self.agent)
+        } else {
+            self.kind.clone()
+        }
+    }
+}
+
+/// Every trace below one directory.
+#[derive(Debug, Clone)]
+pub struct Collection {
+    /// The directory reported on.
+    pub dir: PathBuf,
+    /// The trials, by setting.
+    pub trials: BTreeMap<String, Vec<Trial>>,
+}
+
+impl Collection {
+    /// Finds every `trace.jsonl` at or below `dir` (a run directory, an experiment of trials, or a spec
+    /// experiment `<setting>/<kind>/trial-<k>`) and reads them.
+    pub fn load(dir: &Path) -> Result<Self, EvalError> {
+        let mut found = Vec::new();
+        find_traces(dir, &mut found)?;
+        found.sort();
+        if found.is_empty() {
+            return Err(EvalError::NoTraces { dir: dir.to_owned() });
+        }
+        let mut trials: BTreeMap<String, Vec<Trial>> = BTreeMap::new();
+        for path in found {
+            let run_dir = path.parent().unwrap_or(dir).to_owned();
+            let rel = run_dir.strip_prefix(dir).unwrap_or(&run_dir);
+            let parts: Vec<String> = rel.components().map(|c| c.as_os_str().to_string_lossy().into_owned()).collect();
+            // `<setting>/<kind>/trial-k` is how `d2a experiment SPEC` lays trials out.
+            let setting = if parts.len() >= 3 { parts[parts.len() - 3].clone() } else { String::new() };
+            let label = if parts.is_empty() { ".".to_owned() } else { parts.join("/") };
+            let records = trace::read(&path)?;
+            trials.entry(setting).or_default().push(Trial { dir: run_dir, label, records });
+        }
+        Ok(Self { dir: dir.to_owned(), trials })
+    }
+
+    /// The trials of each group: every participant with a dissatisfaction in its records.
+    pub fn groups(&self) -> BTreeMap<GroupKey, Vec<&Trial>> {
+        let mut groups: BTreeMap<GroupKey, Vec<&Trial>> = BTreeMap::new();
+        for (setting, trials) in &self.trials {
+            for trial in trials {
+                let mut seen = std::collections::BTreeSet::new();
+                for r in trial.records.iter().filter(|r| r.dissatisfaction.is_some()) {
+                    let key = GroupKey { setting: setting.clone(), agent: r.agent.clone(), kind: r.kind.clone() };
+                    if seen.insert(key.clone()) {
+                        groups.entry(key).or_default().push(trial);
+                    }
+                }
+            }
+        }
+        groups
+    }
+
+    /// Whether groups need the participant's name to be told apart (more than one desire-driven participant).
+    pub fn many_agents(&self) -> bool {
+        let agents: std::collections::BTreeSet<_> = self.groups().into_keys().map(|k| k.agent).collect();
+        agents.len() > 1
+    }
+}
+
+fn find_traces(dir: &Path, found: &mut Vec<PathBuf>) -> Result<(), EvalError> {
+    let trace = dir.join("trace.jsonl");
+    if trace.is_file() {
+        found.push(trace);
+    }
+    let entries = std::fs::read_dir(dir).map_err(EvalError::io(dir))?;
+    for entry in entries {
+        let entry = entry.map_err(EvalError::io(dir))?;
+        let path = entry.path();
+        // The completion cache holds thousands of files and no trace.
+        if path.is_dir() && entry.file_name() != "cache" {
+            find_traces(&path, found)?;
+        }
+    }
+    Ok(())
+}
+
+/// The records of one participant in a trial, in step order.
+pub fn records_of<'a>(trial: &'a Trial, agent: &str) -> Vec<&'a Record> {
+    let mut rs: Vec<&Record> = trial.records.iter().filter(|r| r.agent == agent).collect();
+    rs.sort_by_key(|r| r.step);
+    rs
+}
