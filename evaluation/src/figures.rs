@@ -166,7 +166,11 @@ pub fn bars(title: &str, categories: &[&str], series: &[(String, Vec<f64>)]) -> 
     {
         let root = SVGBackend::with_string(&mut svg, (WIDTH, HEIGHT + 40)).into_drawing_area();
         root.fill(&WHITE).map_err(|e| fail(title)(e.to_string()))?;
-        let names: Vec<String> = categories.iter().map(|c| c.replace(" and ", " & ")).collect();
+        // Axis labels short enough to sit side by side: "Creative and Artistic Expression" -> "Creative & Artistic".
+        let names: Vec<String> = categories
+            .iter()
+            .map(|c| c.replace(" and ", " & ").split(' ').take(3).collect::<Vec<_>>().join(" "))
+            .collect();
         let mut chart = ChartBuilder::on(&root)
             .caption(title, ("sans-serif", 18))
             .margin(10)

@@ -148,10 +148,12 @@ pub fn update_from_bus(key: &str, message: &Value) -> Option<Value> {
 pub fn feed_from_trace(hub: &Hub, path: &Path, finished: bool) -> Result<(), EvalError> {
     let records = trace::read(path)?;
     let mut updates = updates_from_records(&records);
-    if finished {
-        if let Some(last) = updates.iter_mut().rev().find(|u| u["type"] == "step") {
-            last["finished"] = json!(true);
-        }
+    // As the GM does at the end: the last step's events again, marked finished, after everything else
+    // (a page stops listening once it sees it).
+    let last = updates.iter().rev().find(|u| u["type"] == "step").cloned();
+    if let Some(mut last) = last.filter(|_| finished) {
+        last["finished"] = json!(true);
+        updates.push(last);
     }
     for u in updates {
         hub.send(u);

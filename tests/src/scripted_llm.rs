@@ -284,6 +284,18 @@ const PLACES: [(&str, &str); 6] = [
 /// How the double's reflections start, so tests can find them in later prompts.
 pub const REFLECTION: &str = "REFLECTION:";
 
+/// Words by which the double's evaluator puts an activity in one of the paper's six categories.
+pub const CATEGORY_WORDS: [(&str, &str); 8] = [
+    ("juice", "Eating and Drinking"),
+    ("lunch", "Eating and Drinking"),
+    ("charlie", "Socializing"),
+    ("bob", "Socializing"),
+    ("greet", "Socializing"),
+    ("dance", "Entertainment and Joy"),
+    ("photo", "Creative and Artistic Expression"),
+    ("rest", "Resting and Relaxing"),
+];
+
 /// Things the scripted participants sometimes want that the party does not have.
 const ABSENT_THINGS: [&str; 2] = ["swimming pool", "sports car"];
 
@@ -460,6 +472,39 @@ fn answer(body: &Value) -> String {
             format!("{SUMMARY} {first} Later: {last}")
         }
         "" if user.contains("judged unreasonable") => format!("{REFLECTION} one activity cannot change it that much."),
+        "" if user.contains("Rewrite this activity sequence") => {
+            // The evaluator's style rewrite: the lines as given, in a uniform "REWRITTEN:" wording.
+            let lines = user.split("\n\n").nth(1).unwrap_or("");
+            lines.lines().map(|l| l.replacen("]: ", "]: REWRITTEN: ", 1)).collect::<Vec<_>>().join("\n")
+        }
+        "action_categories" => {
+            // The evaluator's category choice, read from the activity's words.
+            let activity = between(&user, "Activity: \"", "\"").unwrap_or("").to_lowercase();
+            let mut cats = Vec::new();
+            for (word, cat) in CATEGORY_WORDS {
+                if activity.contains(word) && !cats.contains(&cat) {
+                    cats.push(cat);
+                }
+            }
+            if cats.is_empty() {
+                cats.push("Mental and Spiritual Well-being");
+            }
+            json!({"categories": cats}).to_string()
+        }
+        "judge" => {
+            // The evaluator's judge prefers the sequence with fewer steps that could not be done or were
+            // missed, whichever position it is shown in; equal counts are a tie.
+            let one = between(&user, "Sequence one:\n", "\n\nSequence two:").unwrap_or("");
+            let two = between(&user, "Sequence two:\n", "\n\nAnswer").unwrap_or("");
+            let bad = |s: &str| s.matches("(could not be done)").count() + s.matches("(absent)").count();
+            let (b1, b2) = (bad(one), bad(two));
+            let score = |b: usize| 5 - b.min(5) as i64;
+            let scores = |b| json!({"naturalness": score(b), "coherence": score(b), "plausibility": score(b)});
+            let choice = if b1 < b2 { "one" } else if b2 < b1 { "two" } else { "tie" };
+            json!({"sequence_one": scores(b1), "sequence_two": scores(b2), "reasoning": "fewer failed steps",
+                   "more_human_like": choice})
+            .to_string()
+        }
         "" => "feels steady and calm".to_owned(),
         other => json!({"error": format!("the scripted server has no answer for schema {other}")}).to_string(),
     }

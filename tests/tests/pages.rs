@@ -1,0 +1,254 @@
+//! The pages people look at, opened in headless Chromium: `report.html` of a scripted comparison (every
+//! figure laid out with a non-zero size, the activity sequences there, the judge's heatmap), and the live
+//! page of `d2a watch` during a scripted run (its feed grows while the page is open) and after it.
+//! Screenshots are kept under `target/test-artefacts/`. Chromium is required: without it these tests fail
+//! (CI installs Debian's `chromium`).
+
+use serde_json::Value;
+use std::io::{BufRead, BufReader};
+use std::path::{Path, PathBuf};
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+use test_support::procs::{bin_dir, d2a, free_endpoint, spawn_logged, KillOnDrop};
+use test_support::scripted_llm::ScriptedLlm;
+
+const SCENARIO: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../scenarios/outdoor-party.toml");
+
+fn chromium() -> PathBuf {
+    let path = PathBuf::from("/usr/bin/chromium");
+    assert!(
+        path.exists(),
+        "headless Chromium is missing at {}: install Debian's `chromium` (apt-get install chromium; .ci/run does)",
+        path.display()
+    );
+    path
+}
+
+/// Where screenshots are kept: `target/test-artefacts/`.
+fn artefacts() -> PathBuf {
+    let dir = bin_dir().parent().expect("target/").join("test-artefacts");
+    std::fs::create_dir_all(&dir).unwrap();
+    dir
+}
+
+/// Runs Chromium headless on `url` with `extra` flags and a fresh profile; returns its stdout. A browser
+/// still busy after a minute is killed and fails the test.
+fn browse(url: &str, extra: &[&str]) -> String {
+    let profile = tempfile::tempdir().unwrap();
+    let mut child = Command::new(chromium())
+        .args([
+            "--headless",
+            "--no-sandbox",
+            "--disable-gpu",
+            "--disable-quic",
+            "--no-first-run",
+            "--disable-background-networking",
+            "--disable-component-update",
+            "--disable-sync",
+        ])
+        .arg(format!("--user-data-dir={}", profile.path().display()))
+        .args(extra)
+        .arg(url)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::null())
+        .spawn()
+        .expect("start chromium");
+    let mut stdout = child.stdout.take().unwrap();
+    let reader = std::thread::spawn(move || {
+        let mut s = String::new();
+        std::io::Read::read_to_string(&mut stdout, &mut s).ok();
+        s
+    });
+    let deadline = Instant::now() + Duration::from_secs(60);
+    loop {
+        if child.try_wait().unwrap().is_some() {
+            break;
+        }
+        if Instant::now() > deadline {
+            let _ = child.kill();
+            panic!("chromium did not finish with {url} within a minute");
+        }
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    reader.join().unwrap()
+}
+
+/// The page's DOM once its scripts ran, with a screenshot of that same page saved under the artefacts as
+/// `name` (checked to be written).
+fn dom_and_screenshot(url: &str, name: &str, size: &str) -> String {
+    let path = artefacts().join(name);
+    let _ = std::fs::remove_file(&path);
+    let dom = browse(
+        url,
+        &["--virtual-time-budget=3000", &format!("--window-size={size}"), &format!("--screenshot={}", path.display()), "--dump-dom"],
+    );
+    let len = std::fs::metadata(&path).map(|m| m.len()).unwrap_or(0);
+    assert!(len > 1000, "screenshot {} missing or empty", path.display());
+    dom
+}
+
+/// The value of `attr="..."` on the element whose opening tag contains `marker`.
+fn attr(dom: &str, marker: &str, attr: &str) -> Option<String> {
+    let at = dom.find(marker)?;
+    // The tag's own '<' when the marker starts the tag.
+    let start = dom[..at + 1].rfind('<')?;
+    let tag = &dom[start..start + dom[start..].find('>')?];
+    let key = format!("{attr}=\"");
+    let from = tag.find(&key)? + key.len();
+    Some(tag[from..from + tag[from..].find('"')?].to_owned())
+}
+
+fn d2a_ok(args: &[&str]) -> String {
+    let output = d2a().args(args).output().unwrap();
+    assert!(output.status.success(), "d2a {args:?} failed:\n{}", String::from_utf8_lossy(&output.stderr));
+    String::from_utf8_lossy(&output.stdout).into_owned()
+}
+
+#[test]
+fn the_report_of_a_comparison_shows_every_figure_the_sequences_and_the_heatmap() {
+    let llm = ScriptedLlm::start();
+    let out = tempfile::tempdir().unwrap();
+    let spec = out.path().join("cmp.toml");
+    std::fs::write(
+        &spec,
+        format!(
+            "scenario = {SCENARIO:?}\nagent = \"Alice\"\nkinds = [\"d2a\", \"llmob\"]\nsettings = [\"fixed-12\"]\n\
+             trials = 2\nsteps = 2\n"
+        ),
+    )
+    .unwrap();
+    let out_dir = out.path().display().to_string();
+    let endpoint = free_endpoint();
+    d2a_ok(&[
+        "experiment",
+        spec.to_str().unwrap(),
+        "--run-id",
+        "cmp",
+        "--out",
+        &out_dir,
+        "--llm",
+        "openai",
+        "--base-url",
+        llm.url(),
+        "--listen",
+        &endpoint,
+    ]);
+    let dir = out.path().join("cmp");
+    let dir_s = dir.display().to_string();
+    let judge_llm = ["--judge-llm", "openai", "--judge-base-url", llm.url()];
+
+    let judged = d2a_ok(&[&["judge", &dir_s, "-k", "4", "--rewrite"][..], &judge_llm].concat());
+    let results: Value = serde_json::from_slice(&std::fs::read(judged.trim()).unwrap()).unwrap();
+    let pairs = results["pairs"].as_array().unwrap();
+    assert_eq!(pairs.len(), 1, "one pair: d2a and llmob in fixed-12");
+    let p = &pairs[0];
+    assert_eq!((p["a"].as_str(), p["b"].as_str(), p["comparisons"].as_u64()), (Some("d2a"), Some("llmob"), Some(4)));
+    // The double's judge prefers the sequence without failed steps wherever it is shown; LLMob's first plan
+    // needs a swimming pool the party lacks. Half the comparisons showed llmob first, and still d2a wins all.
+    let comparisons = results["comparisons"].as_array().unwrap();
+    assert_eq!(comparisons.iter().filter(|c| c["swapped"] == true).count(), 2);
+    assert_eq!((p["a_wins"].as_u64(), p["ties"].as_u64(), p["b_wins"].as_u64()), (Some(4), Some(0), Some(0)));
+    let rewritten = &results["players"]["fixed-12"]["d2a"][0]["rewritten"];
+    assert!(rewritten[0].as_str().unwrap().starts_with("[09:00 AM - 09:20 AM]: REWRITTEN:"), "{rewritten}");
+
+    let html_path = PathBuf::from(d2a_ok(&[&["report", &dir_s][..], &judge_llm].concat()).trim());
+    assert_eq!(html_path, dir.join("report.html"));
+    let md = std::fs::read_to_string(dir.join("report.md")).unwrap();
+    assert!(md.contains("[09:00 AM - 09:20 AM]: "), "the activity sequence in the paper's form:\n{md}");
+    // The category table: d2a's first action is with Charlie, so Socializing counts at least one action.
+    let row = md.lines().find(|l| l.starts_with("| d2a | ") && l.split('|').count() == 10).expect("d2a's category row");
+    let socializing: u32 = row.split('|').nth(4).unwrap().trim().parse().unwrap();
+    assert!(socializing >= 1, "{row}");
+    assert!(md.contains("| d2a | llmob | 4 | 4 | 0 | 0 | 1.00 | 0.00 | 0.00 |"), "the judge's numbers:\n{md}");
+
+    let url = format!("file://{}", html_path.display());
+    let page = dom_and_screenshot(&url, "report.png", "1000,7000");
+    let html = std::fs::read_to_string(&html_path).unwrap();
+    let figures = html.matches("<figure class=\"figure\"").count();
+    // Total and per-dimension dissatisfaction, desires of each kind, categories, heatmap.
+    assert!(figures >= 6, "{figures} figures");
+    assert_eq!(attr(&page, "id=\"figure-sizes\"", "data-done").as_deref(), Some("yes"), "the page's script ran");
+    assert_eq!(attr(&page, "id=\"figure-sizes\"", "data-count"), Some(figures.to_string()));
+    let sizes = &page[page.find("id=\"figure-sizes\"").unwrap()..];
+    let sizes = &sizes[sizes.find('>').unwrap() + 1..sizes.find("</pre>").unwrap()];
+    assert_eq!(sizes.lines().count(), figures);
+    for line in sizes.lines() {
+        let (name, size) = line.rsplit_once('=').unwrap();
+        let (w, h) = size.split_once('x').unwrap();
+        let (w, h): (u32, u32) = (w.parse().unwrap(), h.parse().unwrap());
+        assert!(w > 100 && h > 100, "figure {name} is {w}x{h}");
+    }
+    assert!(page.contains("<pre class=\"activity\">[09:00 AM - 09:20 AM]: "), "the activity sequence is on the page");
+    assert!(page.contains("data-figure=\"heatmap (fixed-12)\""));
+}
+
+/// Reads the first stdout line of a child (the page's address `d2a watch` prints).
+fn first_line(child: &mut KillOnDrop) -> String {
+    let stdout = child.0.stdout.take().expect("piped stdout");
+    let mut line = String::new();
+    BufReader::new(stdout).read_line(&mut line).unwrap();
+    line.trim().to_owned()
+}
+
+fn watch(args: &[&str], log: &Path) -> (KillOnDrop, String) {
+    let mut command = d2a();
+    command.arg("watch").args(args).args(["--port", "0"]).stdout(Stdio::piped()).stderr(std::fs::File::create(log).unwrap());
+    let mut child = KillOnDrop(command.spawn().unwrap());
+    let url = first_line(&mut child);
+    assert!(url.starts_with("http://127.0.0.1:"), "d2a watch printed {url:?}; see {}", log.display());
+    (child, url)
+}
+
+fn steps_on(page: &str) -> (u32, u32) {
+    let n = |a: &str| attr(page, "<body", a).and_then(|v| v.parse().ok()).unwrap_or(0);
+    (n("data-steps-at-live"), n("data-steps"))
+}
+
+#[test]
+fn the_watch_page_grows_its_feed_as_steps_happen_and_shows_a_finished_run() {
+    let llm = ScriptedLlm::start_with_latency(Duration::from_millis(150));
+    let out = tempfile::tempdir().unwrap();
+    let endpoint = free_endpoint();
+    let mut run = spawn_logged(
+        d2a().args(["run", SCENARIO, "--steps", "6", "--seed", "3", "--run-id", "live", "--out"]).arg(out.path()).args([
+            "--llm",
+            "openai",
+            "--base-url",
+            llm.url(),
+            "--listen",
+            &endpoint,
+        ]),
+        &out.path().join("run.log"),
+    );
+    let (watcher, url) = watch(&["--run", "live", "--connect", &endpoint], &out.path().join("watch.log"));
+
+    // Open the page for a few seconds at a time until one saw a step arrive while it was open.
+    let deadline = Instant::now() + Duration::from_secs(240);
+    let grown = loop {
+        let page = dom_and_screenshot(&format!("{url}?for=4000"), "watch-live.png", "1200,1000");
+        let (at_live, steps) = steps_on(&page);
+        if steps > at_live && at_live >= 1 && attr(&page, "<body", "data-finished").is_none() {
+            break page;
+        }
+        let finished = run.0.try_wait().unwrap().is_some();
+        assert!(!finished && Instant::now() < deadline, "the run ended (or time ran out) before a page saw its feed grow; last page:\n{page}");
+    };
+    assert!(attr(&grown, "<body", "data-growth").unwrap().contains(','), "the feed grew one step at a time");
+    assert!(grown.contains("class=\"gauge\""), "Alice's gauges are shown");
+    assert!(grown.contains("<b>Alice</b>: "), "the feed names who did what");
+    let calls = &grown[grown.find("id=\"calls\">").unwrap() + 11..];
+    let calls: u64 = calls[..calls.find('<').unwrap()].parse().unwrap();
+    assert!(calls > 0, "model calls so far");
+
+    let status = run.0.wait().unwrap();
+    assert!(status.success(), "the run failed; see {}", out.path().join("run.log").display());
+    drop(watcher);
+
+    // The finished run, from its trace: all six steps, marked finished.
+    let (_finished_watch, url) = watch(&["--run-dir", out.path().join("live").to_str().unwrap()], &out.path().join("watch2.log"));
+    let page = dom_and_screenshot(&url, "watch-finished.png", "1200,1000");
+    assert_eq!(steps_on(&page).1, 6, "{page}");
+    assert_eq!(attr(&page, "<body", "data-finished").as_deref(), Some("yes"));
+    let curve_points: u32 = attr(&page, "id=\"curve\"", "data-points").unwrap().parse().unwrap();
+    assert_eq!(curve_points, 7, "Alice's dissatisfaction: delta^0 and six steps");
+}
