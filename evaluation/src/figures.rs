@@ -43,11 +43,8 @@ pub struct Line<'a> {
 
 fn bounds(lines: &[Line], reference: Option<f64>) -> (u32, f64) {
     let max_step = lines.iter().flat_map(|l| l.points.iter().map(|p| p.step)).max().unwrap_or(1).max(1);
-    let max_y = lines
-        .iter()
-        .flat_map(|l| l.points.iter().map(|p| p.mean + p.std))
-        .chain(reference)
-        .fold(1.0_f64, f64::max);
+    let max_y =
+        lines.iter().flat_map(|l| l.points.iter().map(|p| p.mean + p.std)).chain(reference).fold(1.0_f64, f64::max);
     (max_step, max_y * 1.1)
 }
 
@@ -85,14 +82,19 @@ fn draw_lines(
             let upper = line.points.iter().map(|p| (f64::from(p.step), p.mean + p.std));
             let lower = line.points.iter().rev().map(|p| (f64::from(p.step), (p.mean - p.std).max(0.0)));
             chart
-                .draw_series(std::iter::once(Polygon::new(upper.chain(lower).collect::<Vec<_>>(), c.mix(0.18).filled())))
+                .draw_series(std::iter::once(Polygon::new(
+                    upper.chain(lower).collect::<Vec<_>>(),
+                    c.mix(0.18).filled(),
+                )))
                 .map_err(|e| e.to_string())?;
         }
         let series = chart
             .draw_series(LineSeries::new(line.points.iter().map(|p| (f64::from(p.step), p.mean)), c.stroke_width(2)))
             .map_err(|e| e.to_string())?;
         if legend {
-            series.label(line.label.clone()).legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 16, y)], c.stroke_width(2)));
+            series
+                .label(line.label.clone())
+                .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 16, y)], c.stroke_width(2)));
         }
     }
     if let Some((value, label)) = reference {
@@ -102,7 +104,9 @@ fn draw_lines(
         });
         let series = chart.draw_series(dashes).map_err(|e| e.to_string())?;
         if legend {
-            series.label(label.to_owned()).legend(|(x, y)| PathElement::new(vec![(x, y), (x + 6, y)], BLACK.stroke_width(1)));
+            series
+                .label(label.to_owned())
+                .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 6, y)], BLACK.stroke_width(1)));
         }
     }
     if legend {
@@ -203,8 +207,10 @@ pub fn bars(title: &str, categories: &[&str], series: &[(String, Vec<f64>)]) -> 
                     .map_err(|e| fail(title)(e.to_string()))?;
             }
             let (lx, ly) = (WIDTH as i32 - 170, 40 + 18 * s as i32);
-            root.draw(&Rectangle::new([(lx, ly), (lx + 12, ly + 12)], c.filled())).map_err(|e| fail(title)(e.to_string()))?;
-            root.draw(&Text::new(label.clone(), (lx + 18, ly), ("sans-serif", 13))).map_err(|e| fail(title)(e.to_string()))?;
+            root.draw(&Rectangle::new([(lx, ly), (lx + 12, ly + 12)], c.filled()))
+                .map_err(|e| fail(title)(e.to_string()))?;
+            root.draw(&Text::new(label.clone(), (lx + 18, ly), ("sans-serif", 13)))
+                .map_err(|e| fail(title)(e.to_string()))?;
         }
         root.present().map_err(|e| fail(title)(e.to_string()))?;
     }
@@ -249,13 +255,17 @@ pub fn heatmap(title: &str, names: &[String], rates: &[Vec<Option<f64>>]) -> Res
                 };
                 chart
                     .draw_series(std::iter::once(Rectangle::new(
-                        [(SegmentValue::Exact(c), SegmentValue::Exact(y)), (SegmentValue::Exact(c + 1), SegmentValue::Exact(y + 1))],
+                        [
+                            (SegmentValue::Exact(c), SegmentValue::Exact(y)),
+                            (SegmentValue::Exact(c + 1), SegmentValue::Exact(y + 1)),
+                        ],
                         fill.filled(),
                     )))
                     .map_err(|e| fail(title)(e.to_string()))?;
                 let text = rate.map_or("-".to_owned(), |v| format!("{:.0}%", v * 100.0));
                 let (px, py) = chart.backend_coord(&(SegmentValue::CenterOf(c), SegmentValue::CenterOf(y)));
-                root.draw(&Text::new(text, (px - 14, py - 7), ("sans-serif", 14))).map_err(|e| fail(title)(e.to_string()))?;
+                root.draw(&Text::new(text, (px - 14, py - 7), ("sans-serif", 14)))
+                    .map_err(|e| fail(title)(e.to_string()))?;
             }
         }
         root.present().map_err(|e| fail(title)(e.to_string()))?;
@@ -277,9 +287,12 @@ mod tests {
         let svg = curves("Dissatisfaction", "dissatisfaction", &[Line { label: "d2a".into(), points: &pts }]).unwrap();
         assert!(svg.starts_with("<svg") && svg.contains("d2a") && svg.contains("Dissatisfaction"), "{svg}");
         assert!(svg.contains("<polygon"), "a band for the spread");
-        let bars = bars("Categories", &["Socializing", "Eating and Drinking"], &[("d2a".into(), vec![50.0, 50.0])]).unwrap();
+        let bars =
+            bars("Categories", &["Socializing", "Eating and Drinking"], &[("d2a".into(), vec![50.0, 50.0])]).unwrap();
         assert!(bars.contains("Socializing") && bars.matches("<rect").count() >= 3);
-        let heat = heatmap("Win rate", &["d2a".into(), "react".into()], &[vec![None, Some(0.75)], vec![Some(0.25), None]]).unwrap();
+        let heat =
+            heatmap("Win rate", &["d2a".into(), "react".into()], &[vec![None, Some(0.75)], vec![Some(0.25), None]])
+                .unwrap();
         assert!(heat.contains("75%") && heat.contains("25%"));
     }
 }

@@ -318,7 +318,11 @@ fn judge_messages(one: &[String], two: &[String]) -> Vec<ChatMessage> {
 
 /// The style rewrite of one sequence: one line per step, time windows kept. An answer that does not keep
 /// the lines is not used (the sequence is shown as written, and the result says so).
-async fn rewrite(evaluator: &Evaluator, seq: &Sequence, seed: u64) -> Result<(Option<Vec<String>>, Vec<PurposeUsage>), EvalError> {
+async fn rewrite(
+    evaluator: &Evaluator,
+    seq: &Sequence,
+    seed: u64,
+) -> Result<(Option<Vec<String>>, Vec<PurposeUsage>), EvalError> {
     let client = evaluator.client(seed_of(&["rewrite", &seed.to_string(), &seq.lines.join("\n")]));
     let messages = vec![
         ChatMessage::system("You rewrite activity logs into one plain, uniform style."),
@@ -338,12 +342,19 @@ async fn rewrite(evaluator: &Evaluator, seq: &Sequence, seed: u64) -> Result<(Op
 
 fn add_usage(total: &mut BTreeMap<String, PurposeUsage>, usage: Vec<PurposeUsage>) {
     for u in usage {
-        total.entry(u.purpose.clone()).or_insert_with(|| PurposeUsage { purpose: u.purpose.clone(), ..Default::default() }).add(&u);
+        total
+            .entry(u.purpose.clone())
+            .or_insert_with(|| PurposeUsage { purpose: u.purpose.clone(), ..Default::default() })
+            .add(&u);
     }
 }
 
 /// Runs the judge over every pair of kinds within each setting.
-pub async fn judge(mut players: Players, evaluator: &Evaluator, options: &JudgeOptions) -> Result<JudgeResults, EvalError> {
+pub async fn judge(
+    mut players: Players,
+    evaluator: &Evaluator,
+    options: &JudgeOptions,
+) -> Result<JudgeResults, EvalError> {
     let JudgeOptions { k, rewrite: do_rewrite, seed } = options.clone();
     let mut usage = BTreeMap::new();
     let mut pairs: Vec<(String, String, String)> = Vec::new();
@@ -358,7 +369,13 @@ pub async fn judge(mut players: Players, evaluator: &Evaluator, options: &JudgeO
     if pairs.is_empty() {
         let found = players
             .iter()
-            .map(|(s, kinds)| format!("{}: {}", if s.is_empty() { "runs" } else { s }, kinds.keys().cloned().collect::<Vec<_>>().join(", ")))
+            .map(|(s, kinds)| {
+                format!(
+                    "{}: {}",
+                    if s.is_empty() { "runs" } else { s },
+                    kinds.keys().cloned().collect::<Vec<_>>().join(", ")
+                )
+            })
             .collect::<Vec<_>>()
             .join("; ");
         return Err(EvalError::NothingToCompare { found: if found.is_empty() { "none".into() } else { found } });
@@ -381,7 +398,8 @@ pub async fn judge(mut players: Players, evaluator: &Evaluator, options: &JudgeO
     for (setting, a, b) in &pairs {
         let (na, nb) = (players[setting][a].len(), players[setting][b].len());
         for i in 0..k {
-            let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed_of(&[&seed.to_string(), setting, a, b, &i.to_string()]));
+            let mut rng =
+                rand_chacha::ChaCha8Rng::seed_from_u64(seed_of(&[&seed.to_string(), setting, a, b, &i.to_string()]));
             let (seq_a, seq_b) = (rng.random_range(0..na), rng.random_range(0..nb));
             // Exactly half the comparisons show b first, so a judge that favours a position cannot favour a kind.
             jobs.push((setting.clone(), a.clone(), b.clone(), i, seq_a, seq_b, i % 2 == 1));
@@ -432,7 +450,12 @@ mod tests {
             seq_a: 0,
             seq_b: 0,
             swapped,
-            verdict: Verdict { sequence_one: s(one), sequence_two: s(two), reasoning: String::new(), more_human_like: choice },
+            verdict: Verdict {
+                sequence_one: s(one),
+                sequence_two: s(two),
+                reasoning: String::new(),
+                more_human_like: choice,
+            },
             outcome: unswap(choice, swapped),
         }
     }

@@ -75,14 +75,21 @@ impl Page {
         let _ = writeln!(self.md, "| {} |", header.join(" | "));
         let _ = writeln!(self.md, "|{}", " --- |".repeat(header.len()));
         for r in rows {
-            let _ = writeln!(self.md, "| {} |", r.iter().map(|c| c.replace('|', "\\|")).collect::<Vec<_>>().join(" | "));
+            let _ =
+                writeln!(self.md, "| {} |", r.iter().map(|c| c.replace('|', "\\|")).collect::<Vec<_>>().join(" | "));
         }
         self.md.push('\n');
     }
 }
 
 fn fmt_point(p: Option<&Point>) -> String {
-    p.map_or("-".to_owned(), |p| if p.trials > 1 { format!("{:.2} ± {:.2}", p.mean, p.std) } else { format!("{:.2}", p.mean) })
+    p.map_or("-".to_owned(), |p| {
+        if p.trials > 1 {
+            format!("{:.2} ± {:.2}", p.mean, p.std)
+        } else {
+            format!("{:.2}", p.mean)
+        }
+    })
 }
 
 /// Assigns categories to every distinct action of the groups; returns action -> categories and the usage.
@@ -101,7 +108,10 @@ async fn assign_categories(
         let (a, c, u) = r?;
         out.insert(a, c);
         for u in u {
-            total.entry(u.purpose.clone()).or_insert_with(|| PurposeUsage { purpose: u.purpose.clone(), ..Default::default() }).add(&u);
+            total
+                .entry(u.purpose.clone())
+                .or_insert_with(|| PurposeUsage { purpose: u.purpose.clone(), ..Default::default() })
+                .add(&u);
         }
     }
     Ok((out, total.into_values().collect()))
@@ -132,26 +142,35 @@ pub async fn report(dir: &Path, evaluator: Option<&Evaluator>) -> Result<ReportF
 
     // Dissatisfaction.
     for setting in &settings {
-        let in_setting: Vec<(&GroupKey, &GroupCurves)> = curves.iter().filter(|(k, _)| &k.setting == setting).map(|(k, c)| (*k, c)).collect();
+        let in_setting: Vec<(&GroupKey, &GroupCurves)> =
+            curves.iter().filter(|(k, _)| &k.setting == setting).map(|(k, c)| (*k, c)).collect();
         if in_setting.is_empty() {
             continue;
         }
         let name = if setting.is_empty() { String::new() } else { format!(" ({setting})") };
         page.heading(2, &format!("Dissatisfaction{name}"));
-        let lines: Vec<Line> = in_setting.iter().map(|(k, c)| Line { label: k.label(many), points: &c.total }).collect();
+        let lines: Vec<Line> =
+            in_setting.iter().map(|(k, c)| Line { label: k.label(many), points: &c.total }).collect();
         let svg = figures::curves(&format!("Dissatisfaction per step{name}"), "dissatisfaction", &lines)?;
-        page.figure(&format!("dissatisfaction{name}"), "Total dissatisfaction per step from delta^0, mean and spread across trials, one line per agent kind.", &svg);
+        page.figure(
+            &format!("dissatisfaction{name}"),
+            "Total dissatisfaction per step from delta^0, mean and spread across trials, one line per agent kind.",
+            &svg,
+        );
         let steps: Vec<u32> = {
             let mut s: Vec<u32> = in_setting.iter().flat_map(|(_, c)| c.total.iter().map(|p| p.step)).collect();
             s.sort_unstable();
             s.dedup();
             s
         };
-        let header: Vec<String> = std::iter::once("kind".to_owned()).chain(steps.iter().map(|s| format!("step {s}"))).collect();
+        let header: Vec<String> =
+            std::iter::once("kind".to_owned()).chain(steps.iter().map(|s| format!("step {s}"))).collect();
         let rows: Vec<Vec<String>> = in_setting
             .iter()
             .map(|(k, c)| {
-                std::iter::once(k.label(many)).chain(steps.iter().map(|s| fmt_point(c.total.iter().find(|p| p.step == *s)))).collect()
+                std::iter::once(k.label(many))
+                    .chain(steps.iter().map(|s| fmt_point(c.total.iter().find(|p| p.step == *s))))
+                    .collect()
             })
             .collect();
         page.table(&header, &rows);
@@ -173,12 +192,18 @@ pub async fn report(dir: &Path, evaluator: Option<&Evaluator>) -> Result<ReportF
             })
             .collect();
         let svg = figures::panels(&format!("Dissatisfaction per dimension{name}"), &panels, None)?;
-        page.figure(&format!("dimensions{name}"), "Dissatisfaction per desire dimension per step, one line per agent kind.", &svg);
+        page.figure(
+            &format!("dimensions{name}"),
+            "Dissatisfaction per desire dimension per step, one line per agent kind.",
+            &svg,
+        );
         let header = vec!["kind".to_owned(), "dimension".to_owned(), "delta^0".to_owned(), "last step".to_owned()];
         let rows: Vec<Vec<String>> = in_setting
             .iter()
             .flat_map(|(k, c)| {
-                c.by_dimension.iter().map(move |(d, pts)| vec![k.label(many), d.clone(), fmt_point(pts.first()), fmt_point(pts.last())])
+                c.by_dimension
+                    .iter()
+                    .map(move |(d, pts)| vec![k.label(many), d.clone(), fmt_point(pts.first()), fmt_point(pts.last())])
             })
             .collect();
         page.table(&header, &rows);
@@ -193,8 +218,13 @@ pub async fn report(dir: &Path, evaluator: Option<&Evaluator>) -> Result<ReportF
                 })
                 .collect();
             let label = k.label(many);
-            let svg = figures::panels(&format!("Desire values of {} as {}{name}", k.agent, k.kind), &panels, Some(10.5))?;
-            page.figure(&format!("desires {label}{name}"), &format!("Each desire's value per step ({label}), dashed: its expected value."), &svg);
+            let svg =
+                figures::panels(&format!("Desire values of {} as {}{name}", k.agent, k.kind), &panels, Some(10.5))?;
+            page.figure(
+                &format!("desires {label}{name}"),
+                &format!("Each desire's value per step ({label}), dashed: its expected value."),
+                &svg,
+            );
         }
     }
 
@@ -218,7 +248,11 @@ pub async fn report(dir: &Path, evaluator: Option<&Evaluator>) -> Result<ReportF
         Some(ev) => {
             let mut actions: Vec<String> = groups
                 .iter()
-                .flat_map(|(k, ts)| ts.iter().flat_map(move |t| records_of(t, &k.agent).into_iter().filter(|r| !r.absent).map(|r| r.action.clone())))
+                .flat_map(|(k, ts)| {
+                    ts.iter().flat_map(move |t| {
+                        records_of(t, &k.agent).into_iter().filter(|r| !r.absent).map(|r| r.action.clone())
+                    })
+                })
                 .collect();
             actions.sort();
             actions.dedup();
@@ -239,16 +273,32 @@ pub async fn report(dir: &Path, evaluator: Option<&Evaluator>) -> Result<ReportF
                         .collect();
                     let n = cats.len().max(1) as f64;
                     let counts = categories::count(cats.iter().copied());
-                    series.push((k.label(many), CATEGORIES.iter().map(|c| counts[*c] as f64 * 100.0 / n).collect::<Vec<_>>()));
-                    rows.push(std::iter::once(k.label(many)).chain(std::iter::once(cats.len().to_string())).chain(CATEGORIES.iter().map(|c| counts[*c].to_string())).collect());
+                    series.push((
+                        k.label(many),
+                        CATEGORIES.iter().map(|c| counts[*c] as f64 * 100.0 / n).collect::<Vec<_>>(),
+                    ));
+                    rows.push(
+                        std::iter::once(k.label(many))
+                            .chain(std::iter::once(cats.len().to_string()))
+                            .chain(CATEGORIES.iter().map(|c| counts[*c].to_string()))
+                            .collect(),
+                    );
                 }
                 if series.is_empty() {
                     continue;
                 }
                 let name = if setting.is_empty() { String::new() } else { format!(" ({setting})") };
                 let svg = figures::bars(&format!("Action categories{name}"), &CATEGORIES, &series)?;
-                page.figure(&format!("categories{name}"), "Share of actions per category, per agent kind (an action may be in several).", &svg);
-                let header: Vec<String> = ["kind", "actions"].iter().map(|s| s.to_string()).chain(CATEGORIES.iter().map(|c| c.to_string())).collect();
+                page.figure(
+                    &format!("categories{name}"),
+                    "Share of actions per category, per agent kind (an action may be in several).",
+                    &svg,
+                );
+                let header: Vec<String> = ["kind", "actions"]
+                    .iter()
+                    .map(|s| s.to_string())
+                    .chain(CATEGORIES.iter().map(|c| c.to_string()))
+                    .collect();
                 page.table(&header, &rows);
             }
         }
@@ -257,7 +307,10 @@ pub async fn report(dir: &Path, evaluator: Option<&Evaluator>) -> Result<ReportF
     // Language-model use.
     page.heading(2, "Language-model use");
     page.para("Calls, tokens (or characters, where a backend reports none) and time per purpose, summed over every participant of the trials.");
-    let header: Vec<String> = ["setting", "kind", "purpose", "calls", "prompt tokens", "completion tokens", "seconds"].iter().map(|s| s.to_string()).collect();
+    let header: Vec<String> = ["setting", "kind", "purpose", "calls", "prompt tokens", "completion tokens", "seconds"]
+        .iter()
+        .map(|s| s.to_string())
+        .collect();
     let mut rows = Vec::new();
     let row = |setting: &str, kind: &str, u: &PurposeUsage| {
         vec![
@@ -299,7 +352,11 @@ pub async fn report(dir: &Path, evaluator: Option<&Evaluator>) -> Result<ReportF
             let name = if setting.is_empty() { String::new() } else { format!(" ({setting})") };
             let svg = figures::heatmap(&format!("Win rate{name}"), &names, &m)?;
             page.figure(&format!("heatmap{name}"), "Win rate of the row kind against the column kind.", &svg);
-            let header: Vec<String> = ["a", "b", "comparisons", "a wins", "ties", "b wins", "a win rate", "tie rate", "b win rate"].iter().map(|s| s.to_string()).collect();
+            let header: Vec<String> =
+                ["a", "b", "comparisons", "a wins", "ties", "b wins", "a win rate", "tie rate", "b win rate"]
+                    .iter()
+                    .map(|s| s.to_string())
+                    .collect();
             let rows: Vec<Vec<String>> = pairs
                 .iter()
                 .map(|p| {

@@ -9,7 +9,9 @@ pub fn by_purpose<'a>(records: impl IntoIterator<Item = &'a Record>) -> BTreeMap
     let mut out: BTreeMap<String, PurposeUsage> = BTreeMap::new();
     for r in records {
         for (purpose, u) in &r.llm.by_purpose {
-            out.entry(purpose.clone()).or_insert_with(|| PurposeUsage { purpose: purpose.clone(), ..Default::default() }).add(u);
+            out.entry(purpose.clone())
+                .or_insert_with(|| PurposeUsage { purpose: purpose.clone(), ..Default::default() })
+                .add(u);
         }
     }
     out

@@ -75,7 +75,9 @@ pub fn updates_from_records(records: &[Record]) -> Vec<Value> {
     let mut out = Vec::new();
     for (step, rs) in &by_step {
         for r in rs.iter().filter(|r| r.step == 1) {
-            if let (Some(initial), Some(expected), Some(d0)) = (&r.initial_desires, &r.expected, r.initial_dissatisfaction) {
+            if let (Some(initial), Some(expected), Some(d0)) =
+                (&r.initial_desires, &r.expected, r.initial_dissatisfaction)
+            {
                 out.push(state_update(&r.agent, 0, "initial", readings(initial, expected), Some(d0), 0));
             }
         }
@@ -108,7 +110,14 @@ fn readings(values: &BTreeMap<String, i32>, expected: &BTreeMap<String, f64>) ->
     )
 }
 
-fn state_update(agent: &str, step: u32, phase: &str, desires: Value, dissatisfaction: Option<f64>, calls: u64) -> Value {
+fn state_update(
+    agent: &str,
+    step: u32,
+    phase: &str,
+    desires: Value,
+    dissatisfaction: Option<f64>,
+    calls: u64,
+) -> Value {
     json!({"type": "state", "agent": agent, "step": step, "phase": phase, "desires": desires,
            "dissatisfaction": dissatisfaction, "calls": calls})
 }
@@ -130,7 +139,8 @@ pub fn update_from_bus(key: &str, message: &Value) -> Option<Value> {
                         .collect(),
                 )
             });
-            let calls: u64 = message["usage"].as_array().map_or(0, |us| us.iter().filter_map(|u| u["calls"].as_u64()).sum());
+            let calls: u64 =
+                message["usage"].as_array().map_or(0, |us| us.iter().filter_map(|u| u["calls"].as_u64()).sum());
             Some(state_update(
                 message["agent"].as_str().unwrap_or(""),
                 message["step"].as_u64().unwrap_or(0) as u32,
@@ -249,10 +259,9 @@ async fn events(hub: Hub, uri: axum::http::Uri) -> Sse<impl futures::Stream<Item
     });
     let live: futures::stream::BoxStream<'static, Result<Event, Infallible>> = match window {
         None => live.boxed(),
-        Some(w) => live
-            .take_until(tokio::time::sleep(w))
-            .chain(futures::stream::iter([data(json!({"type": "end"}))]))
-            .boxed(),
+        Some(w) => {
+            live.take_until(tokio::time::sleep(w)).chain(futures::stream::iter([data(json!({"type": "end"}))])).boxed()
+        }
     };
     Sse::new(replay.chain(live)).keep_alive(KeepAlive::default())
 }
@@ -280,10 +289,7 @@ pub async fn serve(
             }),
         );
     let server = async move {
-        axum::serve(listener, app)
-            .with_graceful_shutdown(shutdown)
-            .await
-            .map_err(|e| EvalError::Watch(e.to_string()))
+        axum::serve(listener, app).with_graceful_shutdown(shutdown).await.map_err(|e| EvalError::Watch(e.to_string()))
     };
     Ok((addr, server))
 }

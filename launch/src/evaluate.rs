@@ -80,7 +80,8 @@ pub async fn watch(
 ) -> anyhow::Result<()> {
     let run = target.run.clone().context("d2a watch needs --run ID or --run-dir DIR")?;
     // `d2a run` keeps runs under runs/<id> unless told otherwise.
-    let run_dir = run_dir.or_else(|| Some(PathBuf::from("runs").join(run.as_str())).filter(|d| d.join("meta.json").is_file()));
+    let run_dir =
+        run_dir.or_else(|| Some(PathBuf::from("runs").join(run.as_str())).filter(|d| d.join("meta.json").is_file()));
     let meta = match (&target.meta, &run_dir) {
         (Some(m), _) => Some(m.clone()),
         (None, Some(d)) => crate::locate::RunMeta::read(d).ok(),

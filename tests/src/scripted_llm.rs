@@ -500,7 +500,13 @@ fn answer(body: &Value) -> String {
             let (b1, b2) = (bad(one), bad(two));
             let score = |b: usize| 5 - b.min(5) as i64;
             let scores = |b| json!({"naturalness": score(b), "coherence": score(b), "plausibility": score(b)});
-            let choice = if b1 < b2 { "one" } else if b2 < b1 { "two" } else { "tie" };
+            let choice = if b1 < b2 {
+                "one"
+            } else if b2 < b1 {
+                "two"
+            } else {
+                "tie"
+            };
             json!({"sequence_one": scores(b1), "sequence_two": scores(b2), "reasoning": "fewer failed steps",
                    "more_human_like": choice})
             .to_string()

@@ -80,7 +80,12 @@ fn dom_and_screenshot(url: &str, name: &str, size: &str) -> String {
     let _ = std::fs::remove_file(&path);
     let dom = browse(
         url,
-        &["--virtual-time-budget=3000", &format!("--window-size={size}"), &format!("--screenshot={}", path.display()), "--dump-dom"],
+        &[
+            "--virtual-time-budget=3000",
+            &format!("--window-size={size}"),
+            &format!("--screenshot={}", path.display()),
+            "--dump-dom",
+        ],
     );
     let len = std::fs::metadata(&path).map(|m| m.len()).unwrap_or(0);
     assert!(len > 1000, "screenshot {} missing or empty", path.display());
@@ -192,7 +197,12 @@ fn first_line(child: &mut KillOnDrop) -> String {
 
 fn watch(args: &[&str], log: &Path) -> (KillOnDrop, String) {
     let mut command = d2a();
-    command.arg("watch").args(args).args(["--port", "0"]).stdout(Stdio::piped()).stderr(std::fs::File::create(log).unwrap());
+    command
+        .arg("watch")
+        .args(args)
+        .args(["--port", "0"])
+        .stdout(Stdio::piped())
+        .stderr(std::fs::File::create(log).unwrap());
     let mut child = KillOnDrop(command.spawn().unwrap());
     let url = first_line(&mut child);
     assert!(url.starts_with("http://127.0.0.1:"), "d2a watch printed {url:?}; see {}", log.display());
@@ -210,14 +220,10 @@ fn the_watch_page_grows_its_feed_as_steps_happen_and_shows_a_finished_run() {
     let out = tempfile::tempdir().unwrap();
     let endpoint = free_endpoint();
     let mut run = spawn_logged(
-        d2a().args(["run", SCENARIO, "--steps", "6", "--seed", "3", "--run-id", "live", "--out"]).arg(out.path()).args([
-            "--llm",
-            "openai",
-            "--base-url",
-            llm.url(),
-            "--listen",
-            &endpoint,
-        ]),
+        d2a()
+            .args(["run", SCENARIO, "--steps", "6", "--seed", "3", "--run-id", "live", "--out"])
+            .arg(out.path())
+            .args(["--llm", "openai", "--base-url", llm.url(), "--listen", &endpoint]),
         &out.path().join("run.log"),
     );
     let (watcher, url) = watch(&["--run", "live", "--connect", &endpoint], &out.path().join("watch.log"));
@@ -231,7 +237,10 @@ fn the_watch_page_grows_its_feed_as_steps_happen_and_shows_a_finished_run() {
             break page;
         }
         let finished = run.0.try_wait().unwrap().is_some();
-        assert!(!finished && Instant::now() < deadline, "the run ended (or time ran out) before a page saw its feed grow; last page:\n{page}");
+        assert!(
+            !finished && Instant::now() < deadline,
+            "the run ended (or time ran out) before a page saw its feed grow; last page:\n{page}"
+        );
     };
     assert!(attr(&grown, "<body", "data-growth").unwrap().contains(','), "the feed grew one step at a time");
     assert!(grown.contains("class=\"gauge\""), "Alice's gauges are shown");
@@ -245,7 +254,8 @@ fn the_watch_page_grows_its_feed_as_steps_happen_and_shows_a_finished_run() {
     drop(watcher);
 
     // The finished run, from its trace: all six steps, marked finished.
-    let (_finished_watch, url) = watch(&["--run-dir", out.path().join("live").to_str().unwrap()], &out.path().join("watch2.log"));
+    let (_finished_watch, url) =
+        watch(&["--run-dir", out.path().join("live").to_str().unwrap()], &out.path().join("watch2.log"));
     let page = dom_and_screenshot(&url, "watch-finished.png", "1200,1000");
     assert_eq!(steps_on(&page).1, 6, "{page}");
     assert_eq!(attr(&page, "<body", "data-finished").as_deref(), Some("yes"));
