@@ -185,6 +185,27 @@ fn the_report_of_a_comparison_shows_every_figure_the_sequences_and_the_heatmap()
     }
     assert!(page.contains("<pre class=\"activity\">[09:00 AM - 09:20 AM]: "), "the activity sequence is on the page");
     assert!(page.contains("data-figure=\"heatmap (fixed-12)\""));
+    // The experiment, its judge.json and its report stay as artefacts (cache and journals left out).
+    let kept = artefacts().join("comparison");
+    let _ = std::fs::remove_dir_all(&kept);
+    copy_results(&dir, &kept);
+}
+
+/// Copies the traces, metadata and results below `from` to `to`, leaving caches, journals and logs.
+fn copy_results(from: &Path, to: &Path) {
+    std::fs::create_dir_all(to).unwrap();
+    for entry in std::fs::read_dir(from).unwrap() {
+        let entry = entry.unwrap();
+        let name = entry.file_name();
+        let path = entry.path();
+        if path.is_dir() {
+            if !["cache", "agents", "logs"].contains(&name.to_str().unwrap_or("")) {
+                copy_results(&path, &to.join(&name));
+            }
+        } else if [".jsonl", ".json", ".html", ".md"].iter().any(|ext| name.to_string_lossy().ends_with(ext)) {
+            std::fs::copy(&path, to.join(&name)).unwrap();
+        }
+    }
 }
 
 /// Reads the first stdout line of a child (the page's address `d2a watch` prints).
