@@ -33,6 +33,11 @@ fn colour(i: usize) -> RGBColor {
     })
 }
 
+/// `count` segments on an axis (plotters' segmented `0..m` has `m + 1` segments, the last one empty here).
+fn segments(count: usize) -> plotters::coord::ranged1d::SegmentedCoord<plotters::coord::types::RangedCoordusize> {
+    (0..count.saturating_sub(1)).into_segmented()
+}
+
 /// One line of a chart: its label and its points.
 pub struct Line<'a> {
     /// Legend text.
@@ -180,7 +185,7 @@ pub fn bars(title: &str, categories: &[&str], series: &[(String, Vec<f64>)]) -> 
             .margin(10)
             .x_label_area_size(56)
             .y_label_area_size(48)
-            .build_cartesian_2d((0..categories.len()).into_segmented(), 0f64..max)
+            .build_cartesian_2d(segments(categories.len()), 0f64..max)
             .map_err(|e| fail(title)(e.to_string()))?;
         chart
             .configure_mesh()
@@ -230,10 +235,15 @@ pub fn heatmap(title: &str, names: &[String], rates: &[Vec<Option<f64>>]) -> Res
             .margin(10)
             .x_label_area_size(40)
             .y_label_area_size(90)
-            .build_cartesian_2d((0..n).into_segmented(), (0..n).into_segmented())
+            .build_cartesian_2d(segments(n), segments(n))
             .map_err(|e| fail(title)(e.to_string()))?;
         let label = |v: &SegmentValue<usize>| match v {
             SegmentValue::CenterOf(i) => names.get(*i).cloned().unwrap_or_default(),
+            _ => String::new(),
+        };
+        // Rows are drawn from the top: segment y holds row n - 1 - y.
+        let row_label = |v: &SegmentValue<usize>| match v {
+            SegmentValue::CenterOf(i) if *i < n => names.get(n - 1 - i).cloned().unwrap_or_default(),
             _ => String::new(),
         };
         chart
@@ -242,7 +252,7 @@ pub fn heatmap(title: &str, names: &[String], rates: &[Vec<Option<f64>>]) -> Res
             .x_desc("opponent")
             .y_desc("win rate of")
             .x_label_formatter(&label)
-            .y_label_formatter(&label)
+            .y_label_formatter(&row_label)
             .draw()
             .map_err(|e| fail(title)(e.to_string()))?;
         for (r, row) in rates.iter().enumerate() {
@@ -294,5 +304,44 @@ mod tests {
             heatmap("Win rate", &["d2a".into(), "react".into()], &[vec![None, Some(0.75)], vec![Some(0.25), None]])
                 .unwrap();
         assert!(heat.contains("75%") && heat.contains("25%"));
+    }
+
+    /// (x, y, text) of every `<text>` element.
+    fn texts(svg: &str) -> Vec<(f64, f64, String)> {
+        let attr = |tag: &str, name: &str| -> f64 {
+            let key = format!(" {name}=\"");
+            tag.find(&key).and_then(|i| tag[i + key.len()..].split('"').next()?.parse().ok()).unwrap_or(f64::NAN)
+        };
+        svg.split("<text")
+            .skip(1)
+            .filter_map(|t| {
+                let (tag, rest) = t.split_once('>')?;
+                Some((attr(tag, "x"), attr(tag, "y"), rest.split('<').next()?.trim().to_owned()))
+            })
+            .collect()
+    }
+
+    #[test]
+    fn heatmap_cells_sit_in_the_row_and_column_their_labels_name() {
+        let names = ["d2a".to_owned(), "react".to_owned(), "llmob".to_owned()];
+        let rates = vec![
+            vec![None, Some(0.71), Some(0.72)],
+            vec![Some(0.21), None, Some(0.23)],
+            vec![Some(0.11), Some(0.12), None],
+        ];
+        let t = texts(&heatmap("Win rate", &names, &rates).unwrap());
+        let find = |s: &str| t.iter().filter(|x| x.2 == s).cloned().collect::<Vec<_>>();
+        // Each name is a column label (below the plot) and a row label (left of it).
+        let row_y = |n: &str| find(n).into_iter().min_by(|a, b| a.0.total_cmp(&b.0)).unwrap().1;
+        let col_x = |n: &str| find(n).into_iter().max_by(|a, b| a.1.total_cmp(&b.1)).unwrap().0;
+        for (r, row) in rates.iter().enumerate() {
+            for (c, rate) in row.iter().enumerate() {
+                let Some(v) = rate else { continue };
+                let cell = &find(&format!("{:.0}%", v * 100.0))[0];
+                assert!((cell.1 - row_y(&names[r])).abs() < 30.0, "{v} not in row {}: {cell:?}", names[r]);
+                assert!((cell.0 - col_x(&names[c])).abs() < 40.0, "{v} not in column {}: {cell:?}", names[c]);
+            }
+        }
+        assert!(find("-").len() == 3, "the diagonal is empty");
     }
 }
