@@ -11,7 +11,8 @@ use std::path::{Path, PathBuf};
 pub struct Trial {
     /// The run directory.
     pub dir: PathBuf,
-    /// Its name relative to the directory reported on (`trial-1`, `random-8/d2a/trial-2`, or `.`).
+    /// Its name relative to the directory reported on (`trial-1`, `random-8/d2a/trial-2`), or the run
+    /// directory's own name when the report is of one run.
     pub label: String,
     /// Every record of the trace.
     pub records: Vec<Record>,
@@ -65,7 +66,11 @@ impl Collection {
             let parts: Vec<String> = rel.components().map(|c| c.as_os_str().to_string_lossy().into_owned()).collect();
             // `<setting>/<kind>/trial-k` is how `d2a experiment SPEC` lays trials out.
             let setting = if parts.len() >= 3 { parts[parts.len() - 3].clone() } else { String::new() };
-            let label = if parts.is_empty() { ".".to_owned() } else { parts.join("/") };
+            let label = if parts.is_empty() {
+                dir.file_name().map_or(".".to_owned(), |n| n.to_string_lossy().into_owned())
+            } else {
+                parts.join("/")
+            };
             let records = trace::read(&path)?;
             trials.entry(setting).or_default().push(Trial { dir: run_dir, label, records });
         }

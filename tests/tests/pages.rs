@@ -282,4 +282,35 @@ fn the_watch_page_grows_its_feed_as_steps_happen_and_shows_a_finished_run() {
     assert_eq!(attr(&page, "<body", "data-finished").as_deref(), Some("yes"));
     let curve_points: u32 = attr(&page, "id=\"curve\"", "data-points").unwrap().parse().unwrap();
     assert_eq!(curve_points, 7, "Alice's dissatisfaction: delta^0 and six steps");
+
+    // The report of a plain run: one curve group (Alice as d2a), delta^0 first, her sequence.
+    let run_dir = out.path().join("live");
+    d2a_ok(&["report", run_dir.to_str().unwrap(), "--no-categories"]);
+    let md = std::fs::read_to_string(run_dir.join("report.md")).unwrap();
+    let first = trace_first_alice(&run_dir);
+    let d0 = first["initial_dissatisfaction"].as_f64().unwrap();
+    assert!(md.contains(&format!("| d2a | {d0:.2} |")), "the curve starts at delta^0 = {d0}:\n{md}");
+    assert!(md.contains("### Alice as d2a, live") && md.contains("[10:40 AM - 11:00 AM]: "), "{md}");
+}
+
+fn trace_first_alice(run_dir: &Path) -> Value {
+    let text = std::fs::read_to_string(run_dir.join("trace.jsonl")).unwrap();
+    text.lines()
+        .map(|l| serde_json::from_str::<Value>(l).unwrap())
+        .find(|r| r["agent"] == "Alice" && r["step"] == 1)
+        .unwrap()
+}
+
+#[test]
+fn a_malformed_trace_line_is_reported_with_its_file_and_line() {
+    let dir = tempfile::tempdir().unwrap();
+    let run = dir.path().join("r1");
+    std::fs::create_dir_all(&run).unwrap();
+    let good = r#"{"run":"r1","step":1,"agent":"Alice","kind":"d2a","start":"09:00 AM","end":"09:20 AM","action":"eat","llm":{}}"#;
+    std::fs::write(run.join("trace.jsonl"), format!("{good}\n{{\"step\": \"two\"}}\n")).unwrap();
+    let output = d2a().args(["report", dir.path().to_str().unwrap(), "--no-categories"]).output().unwrap();
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert!(!output.status.success());
+    assert!(stderr.contains(&format!("{}:2: not a trace record", run.join("trace.jsonl").display())), "{stderr}");
+    assert!(!dir.path().join("report.html").exists(), "no half report");
 }
