@@ -343,7 +343,18 @@ pub async fn report(dir: &Path, evaluator: Option<&Evaluator>) -> Result<ReportF
         page.para(&format!(
             "{} comparisons per pair, positions swapped in half of them{}. Cells: the row kind's win rate against the column kind (ties make a pair's two rates sum below 100%).",
             results.k,
-            if results.rewrite { ", sequences rewritten into one style first" } else { "" }
+            rewrite_note(&results)
+        ));
+        let judge_usage = results.usage.iter().fold(PurposeUsage::default(), |mut t, u| {
+            t.add(u);
+            t
+        });
+        page.para(&format!(
+            "The judge's model use: {} calls, {} prompt and {} completion tokens, {:.1} s.",
+            judge_usage.calls,
+            judge_usage.prompt_tokens,
+            judge_usage.completion_tokens,
+            judge_usage.millis as f64 / 1000.0
         ));
         let settings: std::collections::BTreeSet<&String> = results.pairs.iter().map(|p| &p.setting).collect();
         for setting in settings {
@@ -389,6 +400,19 @@ pub async fn report(dir: &Path, evaluator: Option<&Evaluator>) -> Result<ReportF
     std::fs::write(&html_path, html).map_err(EvalError::io(&html_path))?;
     std::fs::write(&md_path, &page.md).map_err(EvalError::io(&md_path))?;
     Ok(ReportFiles { html: html_path, md: md_path, figures: page.figures })
+}
+
+/// How many sequences the judge saw rewritten (a rewrite that lost lines is not used).
+fn rewrite_note(results: &JudgeResults) -> String {
+    if !results.rewrite {
+        return String::new();
+    }
+    let seqs: Vec<_> = results.players.values().flat_map(|k| k.values().flatten()).collect();
+    let rewritten = seqs.iter().filter(|s| s.rewritten.is_some()).count();
+    format!(
+        ", {rewritten} of {} sequences rewritten into one style first (the others, whose rewrite lost lines or time windows, as written)",
+        seqs.len()
+    )
 }
 
 const STYLE: &str = "body{font-family:sans-serif;max-width:900px;margin:2em auto;padding:0 1em;color:#222}\

@@ -31,9 +31,9 @@ fn artefacts() -> PathBuf {
     dir
 }
 
-/// Runs Chromium headless on `url` with `extra` flags and a fresh profile; returns its stdout. A browser
-/// still busy after a minute is killed and fails the test.
-fn browse(url: &str, extra: &[&str]) -> String {
+/// Runs Chromium headless on `url` with `extra` flags and a fresh profile; returns its stdout, or None when
+/// the browser was still busy after `limit` (it is killed then).
+fn browse(url: &str, extra: &[&str], limit: Duration) -> Option<String> {
     let profile = tempfile::tempdir().unwrap();
     let mut child = Command::new(chromium())
         .args([
@@ -59,37 +59,39 @@ fn browse(url: &str, extra: &[&str]) -> String {
         std::io::Read::read_to_string(&mut stdout, &mut s).ok();
         s
     });
-    let deadline = Instant::now() + Duration::from_secs(60);
+    let deadline = Instant::now() + limit;
     loop {
         if child.try_wait().unwrap().is_some() {
             break;
         }
         if Instant::now() > deadline {
             let _ = child.kill();
-            panic!("chromium did not finish with {url} within a minute");
+            let _ = child.wait();
+            eprintln!("chromium did not finish with {url} within {limit:?}");
+            return None;
         }
         std::thread::sleep(Duration::from_millis(100));
     }
-    reader.join().unwrap()
+    Some(reader.join().unwrap())
 }
 
 /// The page's DOM once its scripts ran, with a screenshot of that same page saved under the artefacts as
-/// `name` (checked to be written).
-fn dom_and_screenshot(url: &str, name: &str, size: &str) -> String {
+/// `name` (checked to be written); None when the browser hung past `limit`.
+fn try_dom_and_screenshot(url: &str, name: &str, size: &str, limit: Duration) -> Option<String> {
     let path = artefacts().join(name);
     let _ = std::fs::remove_file(&path);
-    let dom = browse(
-        url,
-        &[
-            "--virtual-time-budget=3000",
-            &format!("--window-size={size}"),
-            &format!("--screenshot={}", path.display()),
-            "--dump-dom",
-        ],
-    );
+    let shot = format!("--screenshot={}", path.display());
+    let dom =
+        browse(url, &["--virtual-time-budget=3000", &format!("--window-size={size}"), &shot, "--dump-dom"], limit)?;
     let len = std::fs::metadata(&path).map(|m| m.len()).unwrap_or(0);
     assert!(len > 1000, "screenshot {} missing or empty", path.display());
-    dom
+    Some(dom)
+}
+
+/// [`try_dom_and_screenshot`], which must finish within a minute.
+fn dom_and_screenshot(url: &str, name: &str, size: &str) -> String {
+    try_dom_and_screenshot(url, name, size, Duration::from_secs(60))
+        .unwrap_or_else(|| panic!("chromium did not finish with {url} within a minute"))
 }
 
 /// The value of `attr="..."` on the element whose opening tag contains `marker`.
@@ -252,7 +254,10 @@ fn the_watch_page_grows_its_feed_as_steps_happen_and_shows_a_finished_run() {
     // Open the page for a few seconds at a time until one saw a step arrive while it was open.
     let deadline = Instant::now() + Duration::from_secs(240);
     let grown = loop {
-        let page = dom_and_screenshot(&format!("{url}?for=4000"), "watch-live.png", "1200,1000");
+        // A browser that hangs on a live page (seen once under heavy load) is killed and the page tried again.
+        let page =
+            try_dom_and_screenshot(&format!("{url}?for=4000"), "watch-live.png", "1200,1000", Duration::from_secs(30))
+                .unwrap_or_default();
         let (at_live, steps) = steps_on(&page);
         if steps > at_live && at_live >= 1 && attr(&page, "<body", "data-finished").is_none() {
             break page;
