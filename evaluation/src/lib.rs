@@ -2,6 +2,8 @@
 //! across trials), the action categories, the pairwise judge and its aggregation, the figures and
 //! `report.html`, and the live page of `d2a watch`. `launch` only wires the commands to it.
 
+#![warn(missing_docs)]
+
 pub mod activity;
 pub mod categories;
 pub mod error;
