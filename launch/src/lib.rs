@@ -3,6 +3,7 @@
 
 pub mod children;
 pub mod credentials;
+pub mod evaluate;
 pub mod experiment;
 pub mod join;
 pub mod locate;
