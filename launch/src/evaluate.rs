@@ -103,7 +103,7 @@ pub async fn watch(
         eprintln!("watch: run {run} is finished; showing it from {} (Ctrl-C stops the page)", trace.display());
         shutdown.await;
     } else {
-        let session = crate::locate::connect(&target.endpoint, wait, "watch").await?;
+        let session = crate::locate::connect(&target.endpoint, &target.security, wait, "watch").await?;
         eprintln!("watch: run {run} at {} (Ctrl-C stops the page)", target.endpoint);
         evaluation::watch::feed_from_bus(hub, session, run, trace.as_deref(), shutdown).await?;
     }

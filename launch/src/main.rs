@@ -165,6 +165,9 @@ enum Command {
         /// Seconds to wait for the router before giving up.
         #[arg(long, default_value_t = 60)]
         wait_secs: u64,
+        /// A --secure run's page reads the bus with the run's read-only tap credential.
+        #[command(flatten)]
+        secure: SecureOpts,
     },
     /// Check a scenario file; errors name the offending key.
     Validate {
@@ -602,13 +605,13 @@ async fn main() -> ExitCode {
         Command::Judge { dirs, k, rewrite, seed, out, model } => {
             launch::evaluate::judge(launch::evaluate::JudgeCommand { dirs, k, rewrite, seed, out }, &model).await
         }
-        Command::Watch { run, run_dir, connect, port, wait_secs } => {
-            match launch::locate::Target::resolve(run_dir.as_deref(), run, connect) {
+        Command::Watch { run, run_dir, connect, port, wait_secs, secure } => {
+            match secure_target(run_dir.as_deref(), run, connect, secure, &launch::credentials::Holder::Tap) {
                 Ok(target) => {
                     let wait = std::time::Duration::from_secs(wait_secs);
                     launch::evaluate::watch(run_dir, target, port, wait, shutdown).await
                 }
-                Err(e) => Err(e.into()),
+                Err(e) => Err(e),
             }
         }
         Command::Validate { file } => launch::validate(&file).map(|summary| println!("{summary}")).map_err(Into::into),

@@ -111,7 +111,10 @@ async fn wait_for_gm(session: &zenoh::Session, keys: &RunKeys) {
 
 #[tokio::test(flavor = "multi_thread")]
 async fn a_turn_from_the_future_is_not_answered_and_the_trace_is_undisturbed() {
-    let llm = ScriptedLlm::start();
+    // Each call takes a while, so a step's chain of calls lasts far longer than the forged turn takes to
+    // reach Alice: she reads it while the run is still at step 1 or 2, never after her real step 3 (with
+    // an instant double the whole run took under 300 ms and the forgery could land after it).
+    let llm = ScriptedLlm::start_with_latency(std::time::Duration::from_millis(100));
     let expected = reference(&llm, "calm-future").await;
 
     let out = tempfile::tempdir().unwrap();
@@ -134,7 +137,8 @@ async fn a_turn_from_the_future_is_not_answered_and_the_trace_is_undisturbed() {
     let output = finish(child).await;
     assert_clean(&output, out.path(), run);
     assert_eq!(essentials(&out.path().join(run).join("trace.jsonl")), expected, "the trace is undisturbed");
-    assert!(log(out.path(), run, "Alice").contains("ignoring a turn the live GM has not issued"));
+    let alice = log(out.path(), run, "Alice");
+    assert!(alice.contains("ignoring a turn the live GM has not issued"), "Alice's log:\n{alice}");
 }
 
 #[tokio::test(flavor = "multi_thread")]
