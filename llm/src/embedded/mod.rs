@@ -32,6 +32,19 @@ pub struct EmbeddedBackend {
     host_lock: PathBuf,
 }
 
+/// Fixes candle's thread count once, in the environment variable it reads. Unset, candle works it out
+/// again on every matrix product, and on a machine like ours (no preferred-CPU list) that means reading
+/// `/proc/cpuinfo` each time: about 650 reads a second while generating, a tenth of the time of a prompt
+/// (measured with `engine_bench`: 1,760-token prefill 17.0 s unset, 15.1 s set). Set before the first
+/// product; a value the user gave is kept.
+fn settle_thread_count() {
+    if std::env::var_os("RAYON_NUM_THREADS").is_none() {
+        let threads = std::thread::available_parallelism().map_or(1, |n| n.get());
+        // Rust's own environment access is locked, and nothing here reads the environment from C.
+        std::env::set_var("RAYON_NUM_THREADS", threads.to_string());
+    }
+}
+
 impl EmbeddedBackend {
     /// Loads the model from `dir`, fetching and preparing it first if it is not there.
     pub fn load(dir: &Path) -> Result<Self, LlmError> {
@@ -41,6 +54,7 @@ impl EmbeddedBackend {
 
     /// Loads a prepared GGUF file.
     pub fn load_file(path: &Path) -> Result<Self, LlmError> {
+        settle_thread_count();
         let err = |e: &dyn std::fmt::Display| LlmError::Setup(format!("loading {}: {e}", path.display()));
         let mut file = std::fs::File::open(path).map_err(|e| err(&e))?;
         let content = gguf_file::Content::read(&mut file).map_err(|e| err(&e))?;
