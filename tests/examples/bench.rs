@@ -115,7 +115,8 @@ async fn embedded(a: &Args) {
     let mut run = tokio::process::Command::from({
         let mut c = d2a_command(a);
         c.arg("run").arg(&a.scenario).args(["--steps", &a.steps.to_string(), "--seed", "1", "--run-id", "bench"]);
-        c.arg("--out").arg(out.path()).args(["--model-dir", models, "--listen", &endpoint]);
+        // By the environment, not --model-dir: builds older than that flag read the variable too.
+        c.arg("--out").arg(out.path()).args(["--listen", &endpoint]).env("D2A_MODEL_DIR", models);
         c.arg("--cache-dir").arg(out.path().join("cache"));
         c.args(&a.extra).stdout(std::process::Stdio::null()).stderr(std::process::Stdio::null());
         c
@@ -158,12 +159,21 @@ async fn embedded(a: &Args) {
                          "completion_tokens": completion_tokens, "by_purpose": by}));
         from = *until;
     }
-    println!("embedded model, {} steps ({}), {:.1} s in all (start-up and model load in step 1)", a.steps, a.scenario, total.as_secs_f64());
+    println!(
+        "embedded model, {} steps ({}), {:.1} s in all (start-up and model load in step 1)",
+        a.steps,
+        a.scenario,
+        total.as_secs_f64()
+    );
     println!("{:>4} {:>8} {:>6} {:>14} {:>18}", "step", "wall s", "calls", "prompt tokens", "completion tokens");
     for r in &rows {
         println!(
             "{:>4} {:>8.1} {:>6} {:>14} {:>18}",
-            r["step"], r["wall_s"].as_f64().unwrap(), r["calls"], r["prompt_tokens"], r["completion_tokens"]
+            r["step"],
+            r["wall_s"].as_f64().unwrap(),
+            r["calls"],
+            r["prompt_tokens"],
+            r["completion_tokens"]
         );
     }
     let col = |k: &str| rows.iter().map(|r| r[k].as_f64().unwrap()).collect::<Vec<_>>();
