@@ -351,7 +351,9 @@ impl ValueTracker {
         let schema = schemas::check();
         let answer = self
             .llm
-            .json_checked(Purpose::Check, self.ask_about_values(prompt)?, &schema, 16, |a: &YesNo| yes_or_no(&a.answer).map(|_| ()))
+            .json_checked(Purpose::Check, self.ask_about_values(prompt)?, &schema, 16, |a: &YesNo| {
+                yes_or_no(&a.answer).map(|_| ())
+            })
             .await;
         match answer {
             Ok(a) => Ok(yes_or_no(&a.answer) == Ok(true)),

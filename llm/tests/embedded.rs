@@ -62,7 +62,9 @@ async fn a_prompt_resumed_from_a_shared_prefix_answers_as_a_fresh_one() {
     let again = warm.chat(&rating("social connectivity")).await.unwrap();
     let third = warm.stats();
 
-    let system_tokens = warm.count_tokens("<|im_start|>system\nYou are Alice, a guest at a party in Central Park.<|im_end|>\n").unwrap() as u64;
+    let system_tokens = warm
+        .count_tokens("<|im_start|>system\nYou are Alice, a guest at a party in Central Park.<|im_end|>\n")
+        .unwrap() as u64;
     let event_tokens = warm.count_tokens(event).unwrap() as u64;
     assert!(
         third.reused - second.reused >= system_tokens + event_tokens - 2,
@@ -102,7 +104,8 @@ fn the_forward_pass_matches_candles_llama() {
     for chunk in prompt.chunks(128) {
         mine = Some(ours.forward(chunk, &mut cache).unwrap());
     }
-    let mut reference = theirs.forward(&Tensor::new(prompt.as_slice(), &Device::Cpu).unwrap().unsqueeze(0).unwrap(), 0).unwrap();
+    let mut reference =
+        theirs.forward(&Tensor::new(prompt.as_slice(), &Device::Cpu).unwrap().unsqueeze(0).unwrap(), 0).unwrap();
     let mut mine = mine.unwrap();
     for step in 0..6 {
         let a: Vec<f32> = mine.squeeze(0).unwrap().to_vec1().unwrap();

@@ -11,7 +11,8 @@ async fn main() {
     if path == "--f16" {
         let from = args.next().expect("from");
         let to = args.next().expect("to");
-        llm::embedded::setup::requantize(from.as_ref(), to.as_ref(), candle_core::quantized::GgmlDType::F16).expect("convert");
+        llm::embedded::setup::requantize(from.as_ref(), to.as_ref(), candle_core::quantized::GgmlDType::F16)
+            .expect("convert");
         return;
     }
     let words: usize = args.next().map(|w| w.parse().expect("a number")).unwrap_or(400);
@@ -22,7 +23,10 @@ async fn main() {
     for (max_tokens, tag) in [(1u32, "prefill"), (64, "prefill+decode64")] {
         let req = ChatRequest {
             purpose: Purpose::NpcAct,
-            messages: vec![ChatMessage::system("You are Bob."), ChatMessage::user(format!("{tag} {body} Now tell a long story about a party."))],
+            messages: vec![
+                ChatMessage::system("You are Bob."),
+                ChatMessage::user(format!("{tag} {body} Now tell a long story about a party.")),
+            ],
             schema: None,
             max_tokens,
             temperature: 0.0,
@@ -31,6 +35,11 @@ async fn main() {
         let t = Instant::now();
         let out = backend.chat(&req).await.expect("answer");
         let s = t.elapsed().as_secs_f64();
-        println!("{tag}: {} prompt tokens, {} generated, {:.2} s", out.prompt_tokens.unwrap_or(0), out.completion_tokens.unwrap_or(0), s);
+        println!(
+            "{tag}: {} prompt tokens, {} generated, {:.2} s",
+            out.prompt_tokens.unwrap_or(0),
+            out.completion_tokens.unwrap_or(0),
+            s
+        );
     }
 }

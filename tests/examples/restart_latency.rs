@@ -16,7 +16,7 @@ const KILLS: usize = 5;
 /// The pid the supervisor last recorded for `who` (None while meta.json is being rewritten).
 fn try_pid_of(meta: &std::path::Path, who: &str) -> Option<u32> {
     let meta: serde_json::Value = serde_json::from_slice(&std::fs::read(meta).ok()?).ok()?;
-    let restarted = meta["restarts"].as_array().into_iter().flatten().filter(|r| r["participant"] == who).last();
+    let restarted = meta["restarts"].as_array().into_iter().flatten().rfind(|r| r["participant"] == who);
     restarted.and_then(|r| r["pid"].as_u64()).or_else(|| meta["processes"][who].as_u64()).map(|p| p as u32)
 }
 

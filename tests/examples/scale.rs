@@ -18,7 +18,11 @@ const MEASURED_STEPS: u32 = 6;
 fn rss_kib(pid: u32) -> u64 {
     std::fs::read_to_string(format!("/proc/{pid}/status"))
         .ok()
-        .and_then(|s| s.lines().find(|l| l.starts_with("VmRSS:")).map(|l| l.split_whitespace().nth(1).unwrap_or("0").parse().unwrap_or(0)))
+        .and_then(|s| {
+            s.lines()
+                .find(|l| l.starts_with("VmRSS:"))
+                .map(|l| l.split_whitespace().nth(1).unwrap_or("0").parse().unwrap_or(0))
+        })
         .unwrap_or(0)
 }
 
@@ -49,9 +53,14 @@ async fn measure(size: usize) -> serde_json::Value {
     let endpoint = free_endpoint();
     let router = {
         let mut c = d2a();
-        c.args(["router", "--listen", &endpoint]).stdout(std::process::Stdio::null()).stderr(std::process::Stdio::piped());
+        c.args(["router", "--listen", &endpoint])
+            .stdout(std::process::Stdio::null())
+            .stderr(std::process::Stdio::piped());
         let mut router = KillOnDrop(c.spawn().expect("start the router"));
-        test_support::procs::wait_for_line(&test_support::procs::stderr_lines(router.0.stderr.take().unwrap()), "router listening");
+        test_support::procs::wait_for_line(
+            &test_support::procs::stderr_lines(router.0.stderr.take().unwrap()),
+            "router listening",
+        );
         router
     };
     let run = "scale";
@@ -63,7 +72,12 @@ async fn measure(size: usize) -> serde_json::Value {
     let mut party = d2a();
     party.arg("run").arg(concat!(env!("CARGO_MANIFEST_DIR"), "/../scenarios/outdoor-party.toml"));
     party.args(["--steps", &steps.to_string(), "--seed", "1", "--run-id", run, "--connect", &endpoint]);
-    party.arg("--out").arg(out.path()).args(model).stdout(std::process::Stdio::null()).stderr(std::process::Stdio::null());
+    party
+        .arg("--out")
+        .arg(out.path())
+        .args(model)
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null());
     let party = KillOnDrop(party.spawn().expect("start d2a run"));
     // The first step's events: the party is up. Then everyone else joins at once.
     loop {
@@ -100,7 +114,8 @@ async fn measure(size: usize) -> serde_json::Value {
         }
     }
     let meta: serde_json::Value =
-        serde_json::from_slice(&std::fs::read(out.path().join(run).join("meta.json")).expect("meta.json")).expect("meta");
+        serde_json::from_slice(&std::fs::read(out.path().join(run).join("meta.json")).expect("meta.json"))
+            .expect("meta");
     let rss = |name: &str| meta["processes"][name].as_u64().map_or(0, |p| rss_kib(p as u32));
     let npc_rss: Vec<f64> = joins.iter().map(|j| rss_kib(j.0.id()) as f64).collect();
     let row = serde_json::json!({
@@ -125,13 +140,20 @@ async fn main() {
     let sizes: Vec<usize> = std::env::args().skip(1).map(|a| a.parse().expect("a party size")).collect();
     let sizes = if sizes.is_empty() { vec![4, 12, 25, 50] } else { sizes };
     let mut rows = Vec::new();
-    println!("{:>12} {:>12} {:>14} {:>12} {:>10} {:>12} {:>14}", "participants", "step ms", "all joined ms", "router MiB", "GM MiB", "Alice MiB", "joined NPC MiB");
+    println!(
+        "{:>12} {:>12} {:>14} {:>12} {:>10} {:>12} {:>14}",
+        "participants", "step ms", "all joined ms", "router MiB", "GM MiB", "Alice MiB", "joined NPC MiB"
+    );
     for size in sizes {
         let r = measure(size).await;
         println!(
             "{:>12} {:>12.1} {:>14.0} {:>12.1} {:>10.1} {:>12.1} {:>14.1}",
-            r["participants"], r["step_ms_median"].as_f64().unwrap(), r["joined_all_ms"].as_f64().unwrap(),
-            r["router_rss_mib"].as_f64().unwrap(), r["gm_rss_mib"].as_f64().unwrap(), r["alice_rss_mib"].as_f64().unwrap(),
+            r["participants"],
+            r["step_ms_median"].as_f64().unwrap(),
+            r["joined_all_ms"].as_f64().unwrap(),
+            r["router_rss_mib"].as_f64().unwrap(),
+            r["gm_rss_mib"].as_f64().unwrap(),
+            r["alice_rss_mib"].as_f64().unwrap(),
             r["joined_npc_rss_mib_median"].as_f64().unwrap()
         );
         rows.push(r);

@@ -8,9 +8,9 @@
 //! check share the desire's anchor, a proposal, its imaginations and the selection share the whole
 //! context). A call that starts with a snapshot's tokens resumes from it instead of prefilling them.
 
+use super::model::{KvCache, Llama};
 use crate::backend::{BackendError, RawCompletion};
 use crate::request::{ChatRequest, Role};
-use super::model::{KvCache, Llama};
 use candle_core::Tensor;
 use llguidance::api::TopLevelGrammar;
 use llguidance::{Matcher, ParserFactory};

@@ -41,6 +41,11 @@ impl KvCache {
         self.len
     }
 
+    /// Whether it holds nothing yet (a fresh cache, or one cut back to the start).
+    pub fn is_empty(&self) -> bool {
+        self.len == 0
+    }
+
     /// Room it has (positions) before it must grow.
     pub fn capacity(&self) -> usize {
         self.capacity
@@ -231,8 +236,10 @@ impl Llama {
         for (layer, (k_room, v_room)) in self.layers.iter().zip(cache.layers.iter_mut()) {
             let h = candle_nn::ops::rms_norm(&x, &layer.attn_norm, self.eps as f32)?;
             let q = layer.wq.forward(&h)?.reshape((1, n, self.heads, self.head_dim))?.transpose(1, 2)?.contiguous()?;
-            let k = layer.wk.forward(&h)?.reshape((1, n, self.kv_heads, self.head_dim))?.transpose(1, 2)?.contiguous()?;
-            let v = layer.wv.forward(&h)?.reshape((1, n, self.kv_heads, self.head_dim))?.transpose(1, 2)?.contiguous()?;
+            let k =
+                layer.wk.forward(&h)?.reshape((1, n, self.kv_heads, self.head_dim))?.transpose(1, 2)?.contiguous()?;
+            let v =
+                layer.wv.forward(&h)?.reshape((1, n, self.kv_heads, self.head_dim))?.transpose(1, 2)?.contiguous()?;
             let q = candle_nn::rotary_emb::rope_i(&q, &cos, &sin)?;
             let k = candle_nn::rotary_emb::rope_i(&k, &cos, &sin)?;
             k_room.slice_set(&k, 2, pos)?;
