@@ -10,7 +10,8 @@
 //! Run by hand (no timing is asserted anywhere):
 //!   cargo build && cargo run -p d2a-tests --example bench -- --latency-ms 200 --steps 6
 //!   cargo build && cargo run -p d2a-tests --example bench -- --embedded --steps 5
-//! It prints a table and writes the figures as JSON (`--json FILE`, default bench.json).
+//! It prints a table and writes the figures as JSON (`--json FILE`, default bench.json); `--calls FILE`
+//! also writes every call the stand-in saw (arrival in ms, caller, schema), to see where a step waits.
 
 use bus_schema::{decode_sample, RunId, RunKeys, StepEvents};
 use serde_json::json;
@@ -28,6 +29,8 @@ struct Args {
     steps: u32,
     scenario: String,
     json: String,
+    /// Where to write every call the stand-in saw (arrival, caller, schema), one JSON line each.
+    calls: Option<String>,
     extra: Vec<String>,
 }
 
@@ -39,6 +42,7 @@ fn args() -> Args {
         steps: 6,
         scenario: concat!(env!("CARGO_MANIFEST_DIR"), "/../scenarios/outdoor-party.toml").to_owned(),
         json: "bench.json".into(),
+        calls: None,
         extra: Vec::new(),
     };
     let mut it = std::env::args().skip(1);
@@ -51,6 +55,7 @@ fn args() -> Args {
             "--steps" => a.steps = value().parse().expect("a number of steps"),
             "--scenario" => a.scenario = value(),
             "--json" => a.json = value(),
+            "--calls" => a.calls = Some(value()),
             other => a.extra.push(other.to_owned()), // passed to d2a run (e.g. --width 1)
         }
     }
@@ -222,6 +227,17 @@ async fn main() {
     }
     assert!(child.wait().await.expect("d2a run ends").success(), "d2a run failed");
     let seen = llm.seen();
+    if let Some(path) = &a.calls {
+        let lines: String = seen
+            .iter()
+            .map(|c| {
+                let line =
+                    json!({"arrived_ms": c.arrived.as_secs_f64() * 1e3, "caller": caller(c), "schema": c.schema});
+                format!("{line}\n")
+            })
+            .collect();
+        std::fs::write(path, lines).expect("write the calls");
+    }
     let first = seen.first().map_or(Duration::ZERO, |s| s.arrived);
     let mut rows = Vec::new();
     let mut from = first;
