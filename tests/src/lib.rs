@@ -5,3 +5,4 @@ pub mod llama_server;
 pub mod party;
 pub mod procs;
 pub mod scripted_llm;
+pub mod trace;

@@ -13,6 +13,7 @@ use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 use test_support::procs::{d2a, free_endpoint, KillOnDrop};
 use test_support::scripted_llm::ScriptedLlm;
+use test_support::trace::essentials;
 use zenoh::sample::SampleKind;
 
 const STEPS: u32 = 6;
@@ -30,22 +31,6 @@ fn party(llm: &ScriptedLlm, out: &Path, run: &str, endpoint: &str) -> std::proce
     cmd.args(["--llm", "openai", "--base-url", llm.url(), "--model", "scripted"]);
     cmd.stdout(std::process::Stdio::piped()).stderr(std::process::Stdio::piped());
     cmd
-}
-
-/// (agent, step) -> the fields that must not change: action, outcome, failure, absence, desire values.
-fn essentials(trace: &Path) -> BTreeMap<(String, u64), Value> {
-    let text = std::fs::read_to_string(trace).unwrap_or_else(|e| panic!("{}: {e}", trace.display()));
-    let mut out = BTreeMap::new();
-    for line in text.lines() {
-        let r: Value = serde_json::from_str(line).unwrap();
-        let key = (r["agent"].as_str().unwrap().to_owned(), r["step"].as_u64().unwrap());
-        let fields = serde_json::json!({
-            "action": r["action"], "outcome": r["outcome"], "failed": r["failed"], "absent": r["absent"],
-            "desires": r.get("desires"), "desires_before": r.get("desires_before"), "perceived": r["perceived"],
-        });
-        assert!(out.insert(key.clone(), fields).is_none(), "{key:?} appears twice in {}", trace.display());
-    }
-    out
 }
 
 /// An uninterrupted run `run` in its own output directory (and so its own completion cache): the trace to match.

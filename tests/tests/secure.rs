@@ -15,6 +15,7 @@ use std::time::{Duration, Instant};
 use test_support::party::OUTDOOR;
 use test_support::procs::{bin_dir, free_endpoint};
 use test_support::scripted_llm::ScriptedLlm;
+use test_support::trace::essentials;
 
 const SEED: &str = "31";
 /// Only a guard against a stalled run; never reached when things work.
@@ -45,22 +46,6 @@ async fn finish(child: tokio::process::Child) -> Output {
         Ok(output) => output.unwrap(),
         Err(_) => panic!("the run stalled"),
     }
-}
-
-/// (agent, step) -> the fields that must not change (as in hazards.rs).
-fn essentials(trace: &Path) -> BTreeMap<(String, u64), Value> {
-    let text = std::fs::read_to_string(trace).unwrap_or_else(|e| panic!("{}: {e}", trace.display()));
-    let mut out = BTreeMap::new();
-    for line in text.lines() {
-        let r: Value = serde_json::from_str(line).unwrap();
-        let key = (r["agent"].as_str().unwrap().to_owned(), r["step"].as_u64().unwrap());
-        let fields = serde_json::json!({
-            "action": r["action"], "outcome": r["outcome"], "failed": r["failed"], "absent": r["absent"],
-            "desires": r.get("desires"), "desires_before": r.get("desires_before"), "perceived": r["perceived"],
-        });
-        assert!(out.insert(key.clone(), fields).is_none(), "{key:?} appears twice in {}", trace.display());
-    }
-    out
 }
 
 /// An undisturbed run of the same seed, without `--secure`: the trace a disturbed secure run must equal.
