@@ -239,12 +239,15 @@ fn steps_on(page: &str) -> (u32, u32) {
 
 #[test]
 fn the_watch_page_grows_its_feed_as_steps_happen_and_shows_a_finished_run() {
-    let llm = ScriptedLlm::start_with_latency(Duration::from_millis(150));
+    // Long enough (12 steps of about ten calls in sequence at 300 ms) that a browser which hangs once and is
+    // killed after 30 s still leaves the run going for another try: at 150 ms and 6 steps, a hang on a busy
+    // machine outlasted the run.
+    let llm = ScriptedLlm::start_with_latency(Duration::from_millis(300));
     let out = tempfile::tempdir().unwrap();
     let endpoint = free_endpoint();
     let mut run = spawn_logged(
         d2a()
-            .args(["run", SCENARIO, "--steps", "6", "--seed", "3", "--run-id", "live", "--out"])
+            .args(["run", SCENARIO, "--steps", "12", "--seed", "3", "--run-id", "live", "--out"])
             .arg(out.path())
             .args(["--llm", "openai", "--base-url", llm.url(), "--listen", &endpoint]),
         &out.path().join("run.log"),
@@ -279,14 +282,14 @@ fn the_watch_page_grows_its_feed_as_steps_happen_and_shows_a_finished_run() {
     assert!(status.success(), "the run failed; see {}", out.path().join("run.log").display());
     drop(watcher);
 
-    // The finished run, from its trace: all six steps, marked finished.
+    // The finished run, from its trace: all twelve steps, marked finished.
     let (_finished_watch, url) =
         watch(&["--run-dir", out.path().join("live").to_str().unwrap()], &out.path().join("watch2.log"));
     let page = dom_and_screenshot(&url, "watch-finished.png", "1200,1000");
-    assert_eq!(steps_on(&page).1, 6, "{page}");
+    assert_eq!(steps_on(&page).1, 12, "{page}");
     assert_eq!(attr(&page, "<body", "data-finished").as_deref(), Some("yes"));
     let curve_points: u32 = attr(&page, "id=\"curve\"", "data-points").unwrap().parse().unwrap();
-    assert_eq!(curve_points, 7, "Alice's dissatisfaction: delta^0 and six steps");
+    assert_eq!(curve_points, 13, "Alice's dissatisfaction: delta^0 and twelve steps");
 
     // The report of a plain run: one curve group (Alice as d2a), delta^0 first, her sequence.
     let run_dir = out.path().join("live");
