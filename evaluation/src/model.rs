@@ -4,7 +4,7 @@
 
 use crate::error::EvalError;
 use llm::client::ClientOptions;
-use llm::{Backend, BackendKind, CompletionCache, LlmClient, OllamaBackend, OpenAiBackend};
+use llm::{Backend, BackendKind, CompletionCache, LlmClient};
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::time::Duration;
@@ -56,25 +56,15 @@ pub struct Evaluator {
 impl Evaluator {
     /// Builds the backend the options describe; the cache defaults to `default_cache`.
     pub fn new(args: &EvaluatorArgs, default_cache: &Path) -> Result<Self, EvalError> {
-        let api_key = std::env::var(&args.api_key_env).ok().filter(|k| !k.is_empty());
         let timeout = Duration::from_secs(args.timeout_secs);
-        let backend: Arc<dyn Backend> = match args.backend {
-            BackendKind::Openai => Arc::new(OpenAiBackend::new(
-                args.base_url.as_deref().unwrap_or("http://127.0.0.1:8080/v1"),
-                args.model.as_deref().unwrap_or("default"),
-                api_key,
-                timeout,
-            )?),
-            BackendKind::Ollama => Arc::new(OllamaBackend::new(
-                args.base_url.as_deref().unwrap_or("http://127.0.0.1:11434"),
-                args.model.as_deref().unwrap_or("smollm2:135m"),
-                timeout,
-            )?),
-            BackendKind::Embedded => {
-                let dir = args.model_dir.clone().unwrap_or_else(|| PathBuf::from("models"));
-                Arc::new(llm::embedded::EmbeddedBackend::load(&dir)?)
-            }
-        };
+        let backend = llm::build_backend(
+            args.backend,
+            args.base_url.as_deref(),
+            args.model.as_deref(),
+            &args.api_key_env,
+            timeout,
+            args.model_dir.as_deref(),
+        )?;
         let embedded = args.backend == BackendKind::Embedded;
         let options = ClientOptions {
             timeout,

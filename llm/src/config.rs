@@ -6,7 +6,7 @@ use crate::embedded::EmbeddedBackend;
 use crate::error::LlmError;
 use crate::ollama::OllamaBackend;
 use crate::openai::OpenAiBackend;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::time::Duration;
 
@@ -79,28 +79,45 @@ impl BackendKind {
 /// The reference implementation's sampling temperature, the default for model servers.
 pub const SERVER_TEMPERATURE: f32 = 0.5;
 
+/// The backend a kind and its options describe, with each kind's default URL, model and model directory:
+/// one place for the agents' client and the evaluator's, which take their options from different flags.
+pub fn build_backend(
+    kind: BackendKind,
+    base_url: Option<&str>,
+    model: Option<&str>,
+    api_key_env: &str,
+    timeout: Duration,
+    model_dir: Option<&Path>,
+) -> Result<Arc<dyn crate::Backend>, LlmError> {
+    let api_key = std::env::var(api_key_env).ok().filter(|k| !k.is_empty());
+    Ok(match kind {
+        BackendKind::Openai => Arc::new(OpenAiBackend::new(
+            base_url.unwrap_or("http://127.0.0.1:8080/v1"),
+            model.unwrap_or("default"),
+            api_key,
+            timeout,
+        )?),
+        BackendKind::Ollama => Arc::new(OllamaBackend::new(
+            base_url.unwrap_or("http://127.0.0.1:11434"),
+            model.unwrap_or("smollm2:135m"),
+            timeout,
+        )?),
+        BackendKind::Embedded => Arc::new(EmbeddedBackend::load(model_dir.unwrap_or(Path::new("models")))?),
+    })
+}
+
 impl LlmArgs {
     /// Builds the client these options describe; `seed` makes sampling reproducible.
     pub fn build(&self, seed: u64) -> Result<LlmClient, LlmError> {
-        let api_key = std::env::var(&self.api_key_env).ok().filter(|k| !k.is_empty());
         let timeout = Duration::from_secs(self.llm_timeout_secs);
-        let backend: Arc<dyn crate::Backend> = match self.backend {
-            BackendKind::Openai => Arc::new(OpenAiBackend::new(
-                self.base_url.as_deref().unwrap_or("http://127.0.0.1:8080/v1"),
-                self.model.as_deref().unwrap_or("default"),
-                api_key,
-                timeout,
-            )?),
-            BackendKind::Ollama => Arc::new(OllamaBackend::new(
-                self.base_url.as_deref().unwrap_or("http://127.0.0.1:11434"),
-                self.model.as_deref().unwrap_or("smollm2:135m"),
-                timeout,
-            )?),
-            BackendKind::Embedded => {
-                let dir = self.model_dir.clone().unwrap_or_else(|| PathBuf::from("models"));
-                Arc::new(EmbeddedBackend::load(&dir)?)
-            }
-        };
+        let backend = build_backend(
+            self.backend,
+            self.base_url.as_deref(),
+            self.model.as_deref(),
+            &self.api_key_env,
+            timeout,
+            self.model_dir.as_deref(),
+        )?;
         let options = ClientOptions {
             timeout,
             max_retries: self.llm_retries,

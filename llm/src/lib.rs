@@ -19,7 +19,7 @@ mod usage;
 pub use backend::{Backend, BackendError, RawCompletion};
 pub use cache::CompletionCache;
 pub use client::LlmClient;
-pub use config::{BackendKind, LlmArgs};
+pub use config::{build_backend, BackendKind, LlmArgs};
 pub use error::LlmError;
 pub use ollama::OllamaBackend;
 pub use openai::{OpenAiBackend, StructuredFormat, MAX_BODY_BYTES};
