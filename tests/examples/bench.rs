@@ -110,23 +110,23 @@ fn d2a_command(a: &Args) -> std::process::Command {
     }
 }
 
-/// The party on the embedded model: wall time per step (between the GM's step events, on this clock),
-/// and each participant's calls, tokens and model time per purpose from the trace. A fresh cache, so
-/// nothing is answered from an earlier run.
-async fn embedded(a: &Args) {
+/// Runs the party (`d2a run`, run id `bench`, seed 1) into `out` with `backend` adding the model options,
+/// and returns when each step's events arrived on `clock`, once `d2a run` has ended well.
+async fn run_party(
+    a: &Args,
+    out: &std::path::Path,
+    clock: impl Fn() -> Duration,
+    backend: impl FnOnce(&mut std::process::Command),
+) -> BTreeMap<u32, Duration> {
     let endpoint = free_endpoint();
-    let out = tempfile::tempdir().expect("a temporary directory");
-    let models = concat!(env!("CARGO_MANIFEST_DIR"), "/../models");
     let mut run = tokio::process::Command::from({
         let mut c = d2a_command(a);
         c.arg("run").arg(&a.scenario).args(["--steps", &a.steps.to_string(), "--seed", "1", "--run-id", "bench"]);
-        // By the environment, not --model-dir: builds older than that flag read the variable too.
-        c.arg("--out").arg(out.path()).args(["--listen", &endpoint]).env("D2A_MODEL_DIR", models);
-        c.arg("--cache-dir").arg(out.path().join("cache"));
+        c.arg("--out").arg(out).args(["--listen", &endpoint]);
+        backend(&mut c);
         c.args(&a.extra).stdout(std::process::Stdio::null()).stderr(std::process::Stdio::null());
         c
     });
-    let started = std::time::Instant::now();
     let mut child = run.spawn().expect("start d2a run");
     let session = bus_schema::open_client(std::slice::from_ref(&endpoint)).await.expect("a session");
     let events = session
@@ -139,9 +139,29 @@ async fn embedded(a: &Args) {
         if ev.finished {
             break;
         }
-        resolved.entry(ev.step).or_insert(started.elapsed());
+        resolved.entry(ev.step).or_insert_with(&clock);
     }
     assert!(child.wait().await.expect("d2a run ends").success(), "d2a run failed");
+    resolved
+}
+
+/// The party on the embedded model: wall time per step (between the GM's step events, on this clock),
+/// and each participant's calls, tokens and model time per purpose from the trace. A fresh cache, so
+/// nothing is answered from an earlier run.
+async fn embedded(a: &Args) {
+    let out = tempfile::tempdir().expect("a temporary directory");
+    let models = concat!(env!("CARGO_MANIFEST_DIR"), "/../models");
+    let started = std::time::Instant::now();
+    let resolved = run_party(
+        a,
+        out.path(),
+        || started.elapsed(),
+        |c| {
+            // By the environment, not --model-dir: builds older than that flag read the variable too.
+            c.env("D2A_MODEL_DIR", models).arg("--cache-dir").arg(out.path().join("cache"));
+        },
+    )
+    .await;
     let total = started.elapsed();
     let trace = std::fs::read_to_string(out.path().join("bench/trace.jsonl")).expect("the trace");
     let records: Vec<serde_json::Value> = trace.lines().filter_map(|l| serde_json::from_str(l).ok()).collect();
@@ -201,31 +221,17 @@ async fn main() {
     }
     let latency = Duration::from_millis(a.latency_ms);
     let llm = ScriptedLlm::start_with_latency(latency);
-    let endpoint = free_endpoint();
     let out = tempfile::tempdir().expect("a temporary directory");
-    let mut run = tokio::process::Command::from({
-        let mut c = d2a_command(&a);
-        c.arg("run").arg(&a.scenario).args(["--steps", &a.steps.to_string(), "--seed", "1", "--run-id", "bench"]);
-        c.arg("--out").arg(out.path()).args(["--llm", "openai", "--base-url", llm.url(), "--listen", &endpoint]);
-        c.args(&a.extra).stdout(std::process::Stdio::null()).stderr(std::process::Stdio::null());
-        c
-    });
-    let mut child = run.spawn().expect("start d2a run");
-    let session = bus_schema::open_client(std::slice::from_ref(&endpoint)).await.expect("a session");
-    let events = session
-        .declare_subscriber(RunKeys::new(RunId::new("bench").unwrap()).event())
-        .await
-        .expect("subscribe to the events");
     // When each step's events arrived, on the double's clock.
-    let mut resolved: BTreeMap<u32, Duration> = BTreeMap::new();
-    while let Ok(sample) = events.recv_async().await {
-        let Ok(ev) = decode_sample::<StepEvents>(&sample) else { continue };
-        if ev.finished {
-            break;
-        }
-        resolved.entry(ev.step).or_insert(llm.now());
-    }
-    assert!(child.wait().await.expect("d2a run ends").success(), "d2a run failed");
+    let resolved = run_party(
+        &a,
+        out.path(),
+        || llm.now(),
+        |c| {
+            c.args(["--llm", "openai", "--base-url", llm.url()]);
+        },
+    )
+    .await;
     let seen = llm.seen();
     if let Some(path) = &a.calls {
         let lines: String = seen
