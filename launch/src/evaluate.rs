@@ -104,6 +104,9 @@ pub async fn watch(
         shutdown.await;
     } else {
         let session = crate::locate::connect(&target.endpoint, &target.security, wait, "watch").await?;
+        // As `d2a tap`: a run id that no GM answers to (a typo, a run that never started) is an error
+        // within --wait-secs, not a page that stays empty.
+        crate::locate::gm_status(&session, &run, &target.endpoint, wait, "watch").await?;
         eprintln!("watch: run {run} at {} (Ctrl-C stops the page)", target.endpoint);
         evaluation::watch::feed_from_bus(hub, session, run, trace.as_deref(), shutdown).await?;
     }

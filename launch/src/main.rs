@@ -162,7 +162,7 @@ enum Command {
         /// Port on 127.0.0.1 (0: any free one; the page's address is printed).
         #[arg(long, default_value_t = 8737)]
         port: u16,
-        /// Seconds to wait for the router before giving up.
+        /// Seconds to wait for the router and the run's GM before giving up.
         #[arg(long, default_value_t = 60)]
         wait_secs: u64,
         /// A --secure run's page reads the bus with the run's read-only tap credential.
