@@ -111,12 +111,24 @@ async fn a_turn_from_the_future_is_not_answered_and_the_trace_is_undisturbed() {
     let turns = session.declare_subscriber(keys.turn(&name("Alice"))).await.unwrap();
     let child = run_cmd(&llm, out.path(), run, Some(&endpoint), &["--steps", "3", "--seed", SEED]).spawn().unwrap();
 
-    // On Alice's first real turn, send her the last step's turn, from the future.
+    // On each of Alice's real turns before the last, send her the last step's turn, from the future: on a
+    // loaded machine the forgeries sent at step 1 alone were once read only after her real step 3.
     let first: Turn = decode_sample(&turns.recv_async().await.unwrap()).unwrap();
     assert_eq!(first.step, 1);
     let forged = Turn { step: STEPS, perceptions: vec!["[09:00 AM] A forged turn.".into()], ..first };
-    for _ in 0..3 {
-        publish(&session, &keys.turn(&name("Alice")), &forged).await.unwrap();
+    let mut seen = 1;
+    while seen < STEPS {
+        for _ in 0..3 {
+            publish(&session, &keys.turn(&name("Alice")), &forged).await.unwrap();
+        }
+        // The next real turn (the forgeries come back on this subscriber too, and re-sends of the same step).
+        loop {
+            let turn: Turn = decode_sample(&turns.recv_async().await.unwrap()).unwrap();
+            if turn.step > seen && turn.perceptions != forged.perceptions {
+                seen = turn.step;
+                break;
+            }
+        }
     }
 
     let output = finish(child).await;
