@@ -30,11 +30,12 @@ fn an_action_typed_in_reaches_the_trace_and_a_time_out_keeps_the_party_going() {
     let _charlie = party.agent("Charlie", "charlie", &[]);
 
     let play = format!(
-        "{} play Alice --run played --connect {} --scenario {OUTDOOR} --seed 9 --timeout-secs 2 --llm openai --base-url {} --state-dir {}",
+        "{} play Alice --run played --connect {} --scenario {OUTDOOR} --seed 9 --timeout-secs 2 --llm openai --base-url {} --state-dir {} --cache-dir {}",
         bin_dir().join("d2a").display(),
         party.endpoint,
         llm.url(),
-        party.state_dir().display()
+        party.state_dir().display(),
+        party.state_dir().with_file_name("cache").display()
     );
     let mut terminal = KillOnDrop(
         Command::new("script")
