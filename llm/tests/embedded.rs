@@ -79,52 +79,20 @@ async fn a_prompt_resumed_from_a_shared_prefix_answers_as_a_fresh_one() {
     assert!(!again.text.trim().is_empty());
 }
 
-/// Our forward pass (a cache written in place, queries grouped by key/value head) computes what
-/// candle-transformers' llama computes on the same weights: the same next tokens, logits within float
-/// rounding, for a prompt run in chunks and then token by token.
+/// The engine tokenizes with our tokenizer (built from the GGUF, needed by the grammar machinery) and
+/// hands the ids to llama.cpp: both must cut every prompt the same way, special tokens included.
 #[test]
-fn the_forward_pass_matches_candles_llama() {
-    use candle_core::quantized::gguf_file;
-    use candle_core::{Device, Tensor};
-    use candle_transformers::models::quantized_llama::ModelWeights;
-    let path = llm::embedded::setup::ensure_model(&model_dir()).unwrap();
-    let read = || {
-        let mut file = std::fs::File::open(&path).unwrap();
-        let content = gguf_file::Content::read(&mut file).unwrap();
-        (content, file)
-    };
-    let (content, mut file) = read();
-    let mut ours = llm::embedded::model::Llama::from_gguf(&content, &mut file, &Device::Cpu).unwrap();
-    let (content, mut file) = read();
-    let mut theirs = ModelWeights::from_gguf(content, &mut file, &Device::Cpu).unwrap();
-
-    let prompt: Vec<u32> = (0..300u32).map(|i| 1 + (i * 7919) % 49000).collect();
-    let mut cache = ours.new_cache().unwrap();
-    let mut mine = None;
-    for chunk in prompt.chunks(128) {
-        mine = Some(ours.forward(chunk, &mut cache).unwrap());
+fn our_tokenizer_cuts_prompts_as_llama_cpp_does() {
+    let backend = EmbeddedBackend::load(&model_dir()).expect("the embedded model loads");
+    let texts = [
+        "<|im_start|>system\nYou are Alice, a guest at a party in Central Park.<|im_end|>\n<|im_start|>assistant\n",
+        "Rate Alice's social connectivity from 0 to 10: {\"value\": 7, \"reason\": \"she chats with Bob\"}",
+        "[09:00 AM - 09:20 AM]: Alice grills burgers;  then   naps\t\u{e9}t\u{e9} \u{1f600} 1234567",
+        "  leading spaces, trailing newline\n\n",
+    ];
+    for text in texts {
+        let ours = backend.tokens(text).unwrap();
+        assert!(!ours.is_empty());
+        assert_eq!(ours, backend.llama_tokens(text), "the tokenizers disagree on {text:?}");
     }
-    let mut reference =
-        theirs.forward(&Tensor::new(prompt.as_slice(), &Device::Cpu).unwrap().unsqueeze(0).unwrap(), 0).unwrap();
-    let mut mine = mine.unwrap();
-    for step in 0..6 {
-        let a: Vec<f32> = mine.squeeze(0).unwrap().to_vec1().unwrap();
-        let b: Vec<f32> = reference.squeeze(0).unwrap().to_vec1().unwrap();
-        let argmax = |v: &[f32]| v.iter().enumerate().max_by(|x, y| x.1.total_cmp(y.1)).unwrap().0 as u32;
-        let diff = a.iter().zip(&b).map(|(x, y)| (x - y).abs()).fold(0.0f32, f32::max);
-        let spread = b.iter().fold(0.0f32, |m, y| m.max(y.abs()));
-        assert!(diff <= 1e-3 * spread.max(1.0), "step {step}: logits differ by {diff} (largest {spread})");
-        assert_eq!(argmax(&a), argmax(&b), "step {step}: another next token");
-        let next = argmax(&a);
-        mine = ours.forward(&[next], &mut cache).unwrap();
-        let input = Tensor::new(&[next], &Device::Cpu).unwrap().unsqueeze(0).unwrap();
-        reference = theirs.forward(&input, prompt.len() + step).unwrap();
-    }
-    // Cut back and run the same tokens again: the same logits as the first time.
-    cache.truncate(200);
-    let again = ours.forward(&prompt[200..], &mut cache).unwrap();
-    let mut fresh = ours.new_cache().unwrap();
-    let first = ours.forward(&prompt, &mut fresh).unwrap();
-    let diff = (again - first).unwrap().abs().unwrap().max_all().unwrap().to_scalar::<f32>().unwrap();
-    assert!(diff < 1e-3, "a truncated cache gave other logits (by {diff})");
 }

@@ -1,10 +1,10 @@
-//! The embedded default model: SmolLM2-135M-Instruct run in this process with candle, no server needed.
+//! The embedded default model: SmolLM2-135M-Instruct run in this process on llama.cpp (built from source
+//! by cargo through the `llama-cpp-2` crate), no server needed.
 //!
 //! It is real but small: right formats (constrained decoding guarantees schema-valid JSON), weak judgement.
 //! Meaningful behaviour needs a capable model behind the OpenAI-compatible or Ollama backend.
 
 mod engine;
-pub mod model;
 pub mod setup;
 mod tokenizer;
 
@@ -15,34 +15,46 @@ use crate::error::LlmError;
 use crate::request::ChatRequest;
 use async_trait::async_trait;
 use candle_core::quantized::gguf_file;
-use candle_core::Device;
 use engine::Engine;
+use llama_cpp_2::llama_backend::LlamaBackend;
+use llama_cpp_2::model::params::LlamaModelParams;
+use llama_cpp_2::model::LlamaModel;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::{Arc, Mutex};
+use std::sync::{mpsc, Arc, Mutex, OnceLock};
+use tokenizers::Tokenizer;
 
-/// SmolLM2-135M-Instruct in-process. Calls are served one at a time (the CPU is the limit), and one at a
-/// time per host: every participant of a run loads its own copy, and four processes decoding at once on
-/// two cores each ran its threads against the others' (an NPC's one 1,100-token call took 150 s beside
-/// Alice's). A file lock beside the model (`.generate.lock`) lets one generation run at a time; the lock
+/// SmolLM2-135M-Instruct in-process. Calls are served one at a time, by the engine's own thread (llama.cpp's
+/// context stays on the thread that made it), and one at a time per host: every participant of a run
+/// loads its own copy, and four processes computing at once on two cores each ran its threads against the
+/// others'. A file lock beside the model (`.generate.lock`) lets one generation run at a time; the lock
 /// goes with its process, however it dies.
 pub struct EmbeddedBackend {
-    engine: Arc<Mutex<Engine>>,
+    jobs: Mutex<mpsc::Sender<Job>>,
+    model: Arc<LlamaModel>,
+    tokenizer: Tokenizer,
+    stats: Arc<Mutex<EngineStats>>,
     path: PathBuf,
-    host_lock: PathBuf,
 }
 
-/// Fixes candle's thread count once, in the environment variable it reads. Unset, candle works it out
-/// again on every matrix product, and on a machine like ours (no preferred-CPU list) that means reading
-/// `/proc/cpuinfo` each time: about 650 reads a second while generating, a tenth of the time of a prompt
-/// (measured with `engine_bench`: 1,760-token prefill 17.0 s unset, 15.1 s set). Set before the first
-/// product; a value the user gave is kept.
-fn settle_thread_count() {
-    if std::env::var_os("RAYON_NUM_THREADS").is_none() {
-        let threads = std::thread::available_parallelism().map_or(1, |n| n.get());
-        // Rust's own environment access is locked, and nothing here reads the environment from C.
-        std::env::set_var("RAYON_NUM_THREADS", threads.to_string());
-    }
+/// One call for the engine thread, with where to send its answer.
+struct Job {
+    request: ChatRequest,
+    cancel: Arc<AtomicBool>,
+    reply: tokio::sync::oneshot::Sender<Result<RawCompletion, BackendError>>,
+}
+
+/// llama.cpp's process-wide state: initialised once, whatever number of models a process loads.
+fn llama() -> Result<&'static LlamaBackend, LlmError> {
+    static LLAMA: OnceLock<Result<LlamaBackend, String>> = OnceLock::new();
+    LLAMA
+        .get_or_init(|| {
+            // llama.cpp's own messages go to tracing (target `llama-cpp-2`), not straight to stderr.
+            llama_cpp_2::send_logs_to_tracing(llama_cpp_2::LogOptions::default());
+            LlamaBackend::init().map_err(|e| e.to_string())
+        })
+        .as_ref()
+        .map_err(|e| LlmError::Setup(format!("starting llama.cpp: {e}")))
 }
 
 impl EmbeddedBackend {
@@ -52,28 +64,69 @@ impl EmbeddedBackend {
         Self::load_file(&path)
     }
 
-    /// Loads a prepared GGUF file.
+    /// Loads a prepared GGUF file, and starts the thread that serves its calls.
     pub fn load_file(path: &Path) -> Result<Self, LlmError> {
-        settle_thread_count();
         let err = |e: &dyn std::fmt::Display| LlmError::Setup(format!("loading {}: {e}", path.display()));
         let mut file = std::fs::File::open(path).map_err(|e| err(&e))?;
         let content = gguf_file::Content::read(&mut file).map_err(|e| err(&e))?;
         let tokenizer = tokenizer::from_gguf(&content)?;
-        let vocab = tokenizer.get_vocab_size(true);
-        let model = model::Llama::from_gguf(&content, &mut file, &Device::Cpu).map_err(|e| err(&e))?;
-        let engine = Engine::new(model, tokenizer, vocab).map_err(|e| err(&e))?;
+        drop(content);
+        let llama = llama()?;
+        let model =
+            Arc::new(LlamaModel::load_from_file(llama, path, &LlamaModelParams::default()).map_err(|e| err(&e))?);
+        let engine_model = model.clone();
+        let threads = std::thread::available_parallelism().map_or(1, |n| n.get()) as i32;
         let host_lock = path.parent().unwrap_or(Path::new(".")).join(".generate.lock");
-        Ok(Self { engine: Arc::new(Mutex::new(engine)), path: path.to_owned(), host_lock })
+        let stats = Arc::new(Mutex::new(EngineStats::default()));
+        let (jobs, queue) = mpsc::channel::<Job>();
+        let (ready, started) = mpsc::sync_channel::<Result<(), String>>(1);
+        let vocab = tokenizer.get_vocab_size(true);
+        let engine_tokenizer = tokenizer.clone();
+        let engine_stats = stats.clone();
+        std::thread::Builder::new()
+            .name("embedded-model".into())
+            .spawn(move || {
+                let mut engine = match Engine::new(llama, &engine_model, engine_tokenizer, vocab, threads) {
+                    Ok(engine) => {
+                        let _ = ready.send(Ok(()));
+                        engine
+                    }
+                    Err(e) => {
+                        let _ = ready.send(Err(e));
+                        return;
+                    }
+                };
+                // Ends when the backend is dropped (its sender with it).
+                for job in queue {
+                    let answer = HostTurn::take(&host_lock).and_then(|_host| engine.generate(&job.request, &job.cancel));
+                    *engine_stats.lock().unwrap_or_else(|e| e.into_inner()) = engine.stats;
+                    let _ = job.reply.send(answer);
+                }
+            })
+            .map_err(|e| err(&e))?;
+        started.recv().map_err(|e| err(&e))?.map_err(|e| err(&e))?;
+        Ok(Self { jobs: Mutex::new(jobs), model, tokenizer, stats, path: path.to_owned() })
     }
 
     /// Prompt tokens prefilled and reused so far (for the prefix-reuse benchmark).
     pub fn stats(&self) -> EngineStats {
-        self.engine.lock().unwrap_or_else(|e| e.into_inner()).stats
+        *self.stats.lock().unwrap_or_else(|e| e.into_inner())
     }
 
     /// Token count of a text, as this model sees it.
     pub fn count_tokens(&self, text: &str) -> Result<usize, BackendError> {
-        Ok(self.engine.lock().unwrap_or_else(|e| e.into_inner()).encode(text)?.len())
+        Ok(Engine::encode(&self.tokenizer, text)?.len())
+    }
+
+    /// Token ids of a text, as this model's tokenizer gives them (special tokens recognised).
+    pub fn tokens(&self, text: &str) -> Result<Vec<u32>, BackendError> {
+        Engine::encode(&self.tokenizer, text)
+    }
+
+    /// llama.cpp's own token ids for a text (special tokens recognised): what ours must equal, since the
+    /// engine hands our ids to llama.cpp.
+    pub fn llama_tokens(&self, text: &str) -> Vec<u32> {
+        self.model.vocab().tokenize(text.as_bytes(), false, true).into_iter().map(|t| t.0 as u32).collect()
     }
 }
 
@@ -84,19 +137,16 @@ impl Backend for EmbeddedBackend {
     }
 
     async fn chat(&self, request: &ChatRequest) -> Result<RawCompletion, BackendError> {
-        let engine = self.engine.clone();
-        let request = request.clone();
-        // Set when this future is dropped (the client's timeout gave up on it): the blocking task stops.
+        // Set when this future is dropped (the client's timeout gave up on it): the engine stops.
         let guard = CancelOnDrop(Arc::new(AtomicBool::new(false)));
-        let cancel = guard.0.clone();
-        let host_lock = self.host_lock.clone();
-        tokio::task::spawn_blocking(move || {
-            let mut engine = engine.lock().unwrap_or_else(|e| e.into_inner());
-            let _host = HostTurn::take(&host_lock)?;
-            engine.generate(&request, &cancel)
-        })
-        .await
-        .map_err(|e| BackendError::Permanent(format!("embedded model task: {e}")))?
+        let (reply, answer) = tokio::sync::oneshot::channel();
+        let job = Job { request: request.clone(), cancel: guard.0.clone(), reply };
+        self.jobs
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .send(job)
+            .map_err(|_| BackendError::Permanent("embedded model: its thread has stopped".into()))?;
+        answer.await.map_err(|_| BackendError::Permanent("embedded model: its thread stopped mid-call".into()))?
     }
 }
 
