@@ -3,10 +3,10 @@
 
 use tracing_subscriber::EnvFilter;
 
-/// Logs to stderr, filtered by `RUST_LOG` (default: info for this project, warnings for zenoh).
+/// Logs to stderr, filtered by `RUST_LOG` (default: info for this project, warnings for zenoh and llama.cpp).
 pub fn init_tracing() {
-    let filter =
-        EnvFilter::try_from_default_env().unwrap_or_else(|_| EnvFilter::new("info,zenoh=warn,zenoh_transport=warn,llama-cpp-2=warn"));
+    let filter = EnvFilter::try_from_default_env()
+        .unwrap_or_else(|_| EnvFilter::new("info,zenoh=warn,zenoh_transport=warn,llama-cpp-2=warn"));
     // Colours only on a terminal: logs that go to files (`runs/<id>/logs`) stay greppable.
     let ansi = std::io::IsTerminal::is_terminal(&std::io::stderr());
     let _ = tracing_subscriber::fmt().with_env_filter(filter).with_writer(std::io::stderr).with_ansi(ansi).try_init();

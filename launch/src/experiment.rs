@@ -182,6 +182,7 @@ fn three() -> u32 {
 pub async fn run_spec(
     path: &Path,
     trials: Option<u32>,
+    steps: Option<u32>,
     id: Option<String>,
     base: RunOptions,
 ) -> anyhow::Result<PathBuf> {
@@ -190,6 +191,9 @@ pub async fn run_spec(
         toml::from_str(&text).with_context(|| format!("{} is not a valid experiment spec", path.display()))?;
     if let Some(t) = trials {
         spec.trials = t;
+    }
+    if steps.is_some() {
+        spec.steps = steps;
     }
     anyhow::ensure!(
         spec.trials >= 1 && !spec.kinds.is_empty() && !spec.settings.is_empty(),

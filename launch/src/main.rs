@@ -21,7 +21,7 @@ enum Command {
     Run(RunArgs),
     /// Run one of the paper's experiments: N trials with different seeds under one directory.
     ///
-    /// `--steps` overrides the setting's step count, `--seed` is the first trial's seed minus one (trial k
+    /// `--steps` overrides the setting's (and a spec's) step count, `--seed` is the first trial's seed minus one (trial k
     /// runs with seed + k; default 0), and `--run-id` names the experiment's directory.
     Experiment {
         /// A spec file of kinds x settings x trials (e.g. experiments/paper.toml), or one setting: random-8 (one
@@ -521,9 +521,10 @@ async fn main() -> ExitCode {
             let printed = |dir: std::path::PathBuf| println!("{}", dir.join("experiment.json").display());
             if what.ends_with(".toml") {
                 let spec = PathBuf::from(&what);
+                let steps = run.steps;
                 let options = run.options();
                 tokio::select! {
-                    r = launch::experiment::run_spec(&spec, trials, id, options) => r.map(printed),
+                    r = launch::experiment::run_spec(&spec, trials, steps, id, options) => r.map(printed),
                     _ = shutdown => Err(anyhow::anyhow!("interrupted; run the same command again to carry on")),
                 }
             } else {

@@ -301,3 +301,29 @@ fn a_spec_runs_kinds_by_settings_by_trials_and_a_second_run_keeps_what_is_finish
     );
     assert_eq!(llm.served(), served);
 }
+
+/// `--steps` cuts a spec's runs short (the paper's spec at 3 steps instead of each setting's 8 or 12).
+#[test]
+fn steps_on_the_command_line_override_a_specs_settings() {
+    let llm = ScriptedLlm::start();
+    let out = tempfile::tempdir().unwrap();
+    let spec = out.path().join("short.toml");
+    let scenario = concat!(env!("CARGO_MANIFEST_DIR"), "/../scenarios/outdoor-party.toml");
+    std::fs::write(
+        &spec,
+        format!(
+            "scenario = {scenario:?}\nagent = \"Alice\"\nkinds = [\"react\"]\nsettings = [\"fixed-12\"]\ntrials = 1\n"
+        ),
+    )
+    .unwrap();
+    succeeds(
+        &llm,
+        out.path(),
+        [std::ffi::OsStr::new("experiment"), spec.as_os_str(), "--steps".as_ref(), "2".as_ref()],
+    );
+    let dir = out.path().join("short");
+    assert_eq!(jsonl(&dir.join("fixed-12/react/trial-1/trace.jsonl")).len(), 2 * 3, "2 steps x 3 participants");
+    let summary: Value = serde_json::from_slice(&std::fs::read(dir.join("experiment.json")).unwrap()).unwrap();
+    let curve = summary["settings"]["fixed-12"]["dissatisfaction"]["react"].as_array().expect("a curve");
+    assert_eq!(curve.len(), 3, "delta^0 and 2 steps, not 12");
+}

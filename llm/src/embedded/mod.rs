@@ -98,7 +98,8 @@ impl EmbeddedBackend {
                 };
                 // Ends when the backend is dropped (its sender with it).
                 for job in queue {
-                    let answer = HostTurn::take(&host_lock).and_then(|_host| engine.generate(&job.request, &job.cancel));
+                    let answer =
+                        HostTurn::take(&host_lock).and_then(|_host| engine.generate(&job.request, &job.cancel));
                     *engine_stats.lock().unwrap_or_else(|e| e.into_inner()) = engine.stats;
                     let _ = job.reply.send(answer);
                 }
