@@ -42,6 +42,8 @@ struct State {
     started: std::time::Instant,
     latency: Duration,
     faults: Mutex<VecDeque<Fault>>,
+    /// Faults for the next requests asking for one schema (by name), before the queue of any request's.
+    schema_faults: Mutex<std::collections::HashMap<String, VecDeque<Fault>>>,
     seen: Mutex<Vec<Seen>>,
     served: AtomicUsize,
 }
@@ -64,9 +66,10 @@ impl Respond for Script {
         };
         let schema = body["response_format"]["json_schema"]["name"].as_str().unwrap_or("").to_owned();
         let arrived = self.0.started.elapsed();
-        self.0.seen.lock().unwrap().push(Seen { schema, body: body.clone(), arrived });
+        self.0.seen.lock().unwrap().push(Seen { schema: schema.clone(), body: body.clone(), arrived });
         self.0.served.fetch_add(1, Ordering::SeqCst);
-        let fault = self.0.faults.lock().unwrap().pop_front();
+        let for_schema = self.0.schema_faults.lock().unwrap().get_mut(&schema).and_then(|q| q.pop_front());
+        let fault = for_schema.or_else(|| self.0.faults.lock().unwrap().pop_front());
         let api = self.1;
         let wrap = move |content: &str| match api {
             Api::OpenAi => completion(content),
@@ -123,6 +126,7 @@ impl ScriptedLlm {
             started: std::time::Instant::now(),
             latency,
             faults: Mutex::default(),
+            schema_faults: Mutex::default(),
             seen: Mutex::default(),
             served: AtomicUsize::default(),
         });
@@ -157,6 +161,12 @@ impl ScriptedLlm {
     /// Queues faults for the next requests, in order.
     pub fn inject(&self, faults: impl IntoIterator<Item = Fault>) {
         self.state.faults.lock().unwrap().extend(faults);
+    }
+
+    /// Queues faults for the next requests that ask for the schema `name`, in order (other requests are
+    /// answered as scripted): how a test aims bad answers at one purpose while other processes call too.
+    pub fn inject_for(&self, name: &str, faults: impl IntoIterator<Item = Fault>) {
+        self.state.schema_faults.lock().unwrap().entry(name.to_owned()).or_default().extend(faults);
     }
 
     /// Requests served so far.

@@ -132,6 +132,26 @@ fn babyagi_makes_prioritises_and_extends_its_task_list_from_each_result() {
     assert_tracked(&trace, "babyagi");
 }
 
+/// A model that keeps copying the schedule's placeholders (as the embedded 135M one did in the paper's
+/// experiment) leaves LLMob without a plan for that step, not without a process: it stays put, plans again
+/// the next step, and the run goes on with no restart.
+#[test]
+fn llmob_without_a_usable_schedule_stays_put_and_plans_again_next_step() {
+    let llm = ScriptedLlm::start();
+    let placeholder =
+        r#"{"plan": ["<the activity from 09:00 AM>", "<the activity from 09:20 AM>", "<the activity from 09:40 AM>"]}"#;
+    // The first schedule and its re-ask (every schedule call the client makes for step 1).
+    llm.inject_for("schedule", (0..2).map(|_| test_support::scripted_llm::Fault::Content(placeholder.to_owned())));
+    let out = tempfile::tempdir().unwrap();
+    let trace = run(&llm, out.path(), "llmob", 2);
+    assert_eq!(alice(&trace, 1)["action"], "Alice stays put", "no plan, no activity from it");
+    assert_eq!(alice(&trace, 2)["action"], LLMOB_REPLANNED, "planned again at step 2, from the double's script");
+    let log = std::fs::read_to_string(out.path().join("llmob/logs/Alice.log")).unwrap();
+    assert!(log.contains("no usable schedule from the model"), "{log}");
+    let meta: Value = serde_json::from_slice(&std::fs::read(out.path().join("llmob/meta.json")).unwrap()).unwrap();
+    assert_eq!(meta["restarts"].as_array().map(Vec::len), Some(0), "no restart: {meta}");
+}
+
 #[test]
 fn llmob_replans_when_an_outcome_contradicts_its_plan() {
     let llm = ScriptedLlm::start();

@@ -8,7 +8,7 @@ use crate::prompts::render;
 use crate::schemas;
 use crate::snapshot::MindState;
 use bus_schema::Turn;
-use llm::{content_problem, Purpose};
+use llm::{content_problem, LlmError, Purpose};
 use minijinja::context;
 use serde::{Deserialize, Serialize};
 
@@ -62,8 +62,20 @@ impl Planner {
             let prompt =
                 render("llmob_motivation", context! { ..core.observed(turn), ..context! { habits => self.habits } })?;
             self.motivation = core.llm.text(Purpose::Motivation, core.tracker.ask(prompt)?, 80).await?;
-            self.plan = Some(self.schedule(core, turn).await?);
-            tracing::info!(step = turn.step, motivation = %self.motivation, "LLMob wrote a new plan");
+            match self.schedule(core, turn).await {
+                Ok(plan) => {
+                    self.plan = Some(plan);
+                    tracing::info!(step = turn.step, motivation = %self.motivation, "LLMob wrote a new plan");
+                }
+                // A model that cannot write a schedule in format (a small one copying the placeholders,
+                // say) must not stop the participant: exiting would only restart it into the same answer.
+                // Without a plan it stays put this step and plans again next step.
+                Err(AgentError::Llm(LlmError::Malformed { reason, .. })) => {
+                    tracing::warn!(step = turn.step, %reason, "no usable schedule from the model; staying put and planning again next step");
+                    self.plan = None;
+                }
+                Err(e) => return Err(e),
+            }
         }
         let plan = self.plan.as_ref();
         let activity = plan.and_then(|p| p.activity_at(turn.step).or_else(|| p.activities.first().cloned()));
@@ -79,15 +91,22 @@ impl Planner {
             context! { name => core.name, start => turn.start, motivation => self.motivation, habits => self.habits,
             plan => plan, situation => situation },
         )?;
-        let answer: Answer = core
+        let answer: Result<Answer, LlmError> = core
             .llm
             .json_checked(Purpose::Replan, core.tracker.ask(prompt)?, &schemas::replan(), 16, |a: &Answer| {
                 matches!(a.answer.trim(), "a" | "b")
                     .then_some(())
                     .ok_or_else(|| format!("{:?} is neither a nor b", a.answer))
             })
-            .await?;
-        Ok(answer.answer.trim() == "a")
+            .await;
+        match answer {
+            Ok(answer) => Ok(answer.answer.trim() == "a"),
+            Err(LlmError::Malformed { reason, .. }) => {
+                tracing::warn!(step = turn.step, %reason, "no usable re-plan answer from the model; keeping the plan");
+                Ok(false)
+            }
+            Err(e) => Err(e.into()),
+        }
     }
 
     async fn schedule(&self, core: &BaselineCore, turn: &Turn) -> Result<Plan, AgentError> {
