@@ -152,6 +152,21 @@ fn llmob_without_a_usable_schedule_stays_put_and_plans_again_next_step() {
     assert_eq!(meta["restarts"].as_array().map(Vec::len), Some(0), "no restart: {meta}");
 }
 
+/// ReAct with no usable action after the re-ask stays put for the step; the run goes on, no restart.
+#[test]
+fn react_without_a_usable_action_stays_put_and_the_run_goes_on() {
+    let llm = ScriptedLlm::start();
+    llm.inject_for("react", (0..2).map(|_| test_support::scripted_llm::Fault::BadContent));
+    let out = tempfile::tempdir().unwrap();
+    let trace = run(&llm, out.path(), "react", 2);
+    assert_eq!(alice(&trace, 1)["action"], "Alice stays put");
+    assert_ne!(alice(&trace, 2)["action"], "Alice stays put", "step 2 reasons and acts as usual");
+    let log = std::fs::read_to_string(out.path().join("react/logs/Alice.log")).unwrap();
+    assert!(log.contains("no usable action from the model"), "{log}");
+    let meta: Value = serde_json::from_slice(&std::fs::read(out.path().join("react/meta.json")).unwrap()).unwrap();
+    assert_eq!(meta["restarts"].as_array().map(Vec::len), Some(0), "no restart: {meta}");
+}
+
 #[test]
 fn llmob_replans_when_an_outcome_contradicts_its_plan() {
     let llm = ScriptedLlm::start();

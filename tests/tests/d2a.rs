@@ -141,3 +141,22 @@ fn a_whole_day_keeps_memory_within_its_budget_with_the_morning_in_the_summary() 
     assert!(summary.contains("[09:00 AM]"), "the first step is still in the summary: {summary}");
     assert!(llm.seen().iter().any(|s| s.body.to_string().contains("memory of the day")), "summaries were asked for");
 }
+
+/// A model that gives no usable proposal even after the re-ask leaves D2A staying put for that step, not
+/// exiting (a restart would ask the same question into the same answer): the run goes on and step 2 is
+/// planned as usual.
+#[test]
+fn without_a_usable_proposal_d2a_stays_put_and_the_run_goes_on() {
+    let llm = ScriptedLlm::start();
+    llm.inject_for("proposal", (0..2).map(|_| test_support::scripted_llm::Fault::BadContent));
+    let out = tempfile::tempdir().unwrap();
+    let trace = run(&llm, out.path(), 2);
+    let alice: Vec<&Value> = trace.iter().filter(|r| r["agent"] == "Alice").collect();
+    assert_eq!(alice.len(), 2);
+    assert_eq!(alice[0]["action"], "Alice stays put");
+    assert_eq!(alice[1]["action"], "Get a fresh orange juice at the juice bars", "step 2 proposed and selected");
+    let log = std::fs::read_to_string(out.path().join("d2a-proc/logs/Alice.log")).unwrap();
+    assert!(log.contains("no usable proposal from the model"), "{log}");
+    let meta: Value = serde_json::from_slice(&std::fs::read(out.path().join("d2a-proc/meta.json")).unwrap()).unwrap();
+    assert_eq!(meta["restarts"].as_array().map(Vec::len), Some(0), "no restart: {meta}");
+}

@@ -19,7 +19,7 @@ use crate::values::ValueSystem;
 use crate::Decision;
 use bus_schema::{CandidateRecord, DesireReport, PlanRecord, Turn};
 use futures::future::try_join_all;
-use llm::{LlmClient, Purpose};
+use llm::{LlmClient, LlmError, Purpose};
 use minijinja::context;
 use rand::seq::SliceRandom;
 use rand::Rng;
@@ -182,7 +182,7 @@ impl D2aMind {
 
         let phase = self.tracker.phase();
         phase.set("proposing");
-        let proposal: Proposal = self
+        let proposal: Proposal = match self
             .llm
             .json_checked(
                 Purpose::Proposal,
@@ -191,7 +191,19 @@ impl D2aMind {
                 70 * width as u32 + 40,
                 |p: &Proposal| p.candidates(&slots).check(),
             )
-            .await?;
+            .await
+        {
+            Ok(proposal) => proposal,
+            // No usable activity even after the re-ask (a small model copying the placeholders): staying put
+            // is the one candidate. Exiting would only restart the process into the same answer.
+            Err(LlmError::Malformed { reason, .. }) => {
+                tracing::warn!(step = turn.step, %reason, "no usable proposal from the model; staying put");
+                let only = format!("{} stays put", self.name);
+                let record = CandidateRecord { activity: only.clone(), imagined: Vec::new() };
+                return Ok((only, PlanRecord { candidates: vec![record], choice: None }));
+            }
+            Err(e) => return Err(e.into()),
+        };
         let proposal::Candidates { usable: candidates, problems } = proposal.candidates(&slots);
         if !problems.is_empty() {
             tracing::warn!(?problems, kept = candidates.len(), "some proposed activities were unusable and left out");
