@@ -42,6 +42,7 @@ async fn prose_and_constrained_json_from_the_real_model() {
     let value: serde_json::Value =
         serde_json::from_str(&answer.text).unwrap_or_else(|e| panic!("{e}: {}", answer.text));
     assert_eq!(value["activities"].as_array().unwrap().len(), 3, "{}", answer.text);
+    assert!(!answer.text.contains('\n'), "compact JSON, no blank lines between tokens: {}", answer.text);
     eprintln!("prose: {:?}\njson: {}\n{:?} in {:?}", prose.text, answer.text, backend.stats(), started.elapsed());
     assert!(backend.stats().reused > 0, "the second call reused the system prompt's prefix");
 }

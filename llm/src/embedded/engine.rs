@@ -256,7 +256,7 @@ impl<'m> Engine<'m> {
 
         let mut matcher = match &request.schema {
             Some(schema) => {
-                let parser = self.factory.create_parser(TopLevelGrammar::from_json_schema(schema.schema.clone()));
+                let parser = self.factory.create_parser(TopLevelGrammar::from_json_schema(compact(&schema.schema)));
                 let m = Matcher::new(parser);
                 if let Some(e) = m.get_error() {
                     return Err(fail(&format!("schema {}", schema.name), e));
@@ -319,6 +319,19 @@ impl<'m> Engine<'m> {
             completion_tokens: Some(generated.len() as u64),
         })
     }
+}
+
+/// The schema with llguidance told to allow no whitespace between JSON tokens but one space after each
+/// comma and colon. Flexible whitespace let the 135M model fill an answer with blank lines until its token
+/// cap cut the JSON short (an imagination in the paper experiment, five restarts in a row).
+fn compact(schema: &serde_json::Value) -> serde_json::Value {
+    let mut schema = schema.clone();
+    if let Some(object) = schema.as_object_mut() {
+        object.entry("x-guidance").or_insert_with(
+            || serde_json::json!({"whitespace_flexible": false, "item_separator": ", ", "key_separator": ": "}),
+        );
+    }
+    schema
 }
 
 /// How many leading tokens two prompts share.

@@ -134,7 +134,10 @@ impl EmbeddedBackend {
 #[async_trait]
 impl Backend for EmbeddedBackend {
     fn id(&self) -> String {
-        format!("embedded:{}", self.path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default())
+        // The engine and its JSON grammar are part of the id (and so of the completion cache's keys): an
+        // answer cached from candle or from the whitespace-flexible grammar is not this engine's answer.
+        let file = self.path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+        format!("embedded:{file}:llama.cpp:compact-json")
     }
 
     async fn chat(&self, request: &ChatRequest) -> Result<RawCompletion, BackendError> {
