@@ -239,10 +239,11 @@ fn steps_on(page: &str) -> (u32, u32) {
 
 #[test]
 fn the_watch_page_grows_its_feed_as_steps_happen_and_shows_a_finished_run() {
-    // Long enough (12 steps of about ten calls in sequence at 300 ms) that a browser which hangs once and is
+    // Long enough (12 steps of about ten calls in sequence at 400 ms) that a browser which hangs once and is
     // killed after 30 s still leaves the run going for another try: at 150 ms and 6 steps, a hang on a busy
-    // machine outlasted the run.
-    let llm = ScriptedLlm::start_with_latency(Duration::from_millis(300));
+    // machine outlasted the run. Each page stays live for 7 s, about two steps: at 300 ms and 4 s, pages on
+    // a loaded machine missed every step (2 of 3 runs failed beside an embedded experiment).
+    let llm = ScriptedLlm::start_with_latency(Duration::from_millis(400));
     let out = tempfile::tempdir().unwrap();
     let endpoint = free_endpoint();
     let mut run = spawn_logged(
@@ -257,12 +258,15 @@ fn the_watch_page_grows_its_feed_as_steps_happen_and_shows_a_finished_run() {
     // Open the page for a few seconds at a time until one saw a step arrive while it was open.
     let deadline = Instant::now() + Duration::from_secs(240);
     let grown = loop {
-        // A browser that hangs on a live page (seen once under heavy load) is killed and the page tried again.
+        // A browser that hangs on a live page (seen under heavy load) is killed after 20 s (a page takes about 8 s)
+        // and the page tried again.
         let page =
-            try_dom_and_screenshot(&format!("{url}?for=4000"), "watch-live.png", "1200,1000", Duration::from_secs(30))
+            try_dom_and_screenshot(&format!("{url}?for=7000"), "watch-live.png", "1200,1000", Duration::from_secs(20))
                 .unwrap_or_default();
         let (at_live, steps) = steps_on(&page);
-        if steps > at_live && at_live >= 1 && attr(&page, "<body", "data-finished").is_none() {
+        // Steps that arrived while the page was open (from before the first step too: a page opened
+        // early once waited out the whole run while a later one hung).
+        if steps > at_live && attr(&page, "<body", "data-finished").is_none() {
             break page;
         }
         let finished = run.0.try_wait().unwrap().is_some();
