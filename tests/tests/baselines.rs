@@ -27,6 +27,14 @@ fn run(llm: &ScriptedLlm, out: &Path, kind: &str, steps: u32) -> Vec<Value> {
     text.lines().map(|l| serde_json::from_str(l).unwrap()).collect()
 }
 
+/// Alice's log in the run directory says `why`, and the run's meta.json records no restart.
+fn assert_went_on_without_restart(run_dir: &Path, why: &str) {
+    let log = std::fs::read_to_string(run_dir.join("logs/Alice.log")).unwrap();
+    assert!(log.contains(why), "{log}");
+    let meta: Value = serde_json::from_slice(&std::fs::read(run_dir.join("meta.json")).unwrap()).unwrap();
+    assert_eq!(meta["restarts"].as_array().map(Vec::len), Some(0), "no restart: {meta}");
+}
+
 /// Alice's requests, in the order the double served them.
 fn alice_calls(llm: &ScriptedLlm) -> Vec<Seen> {
     llm.seen()
@@ -146,10 +154,7 @@ fn llmob_without_a_usable_schedule_stays_put_and_plans_again_next_step() {
     let trace = run(&llm, out.path(), "llmob", 2);
     assert_eq!(alice(&trace, 1)["action"], "Alice stays put", "no plan, no activity from it");
     assert_eq!(alice(&trace, 2)["action"], LLMOB_REPLANNED, "planned again at step 2, from the double's script");
-    let log = std::fs::read_to_string(out.path().join("llmob/logs/Alice.log")).unwrap();
-    assert!(log.contains("no usable schedule from the model"), "{log}");
-    let meta: Value = serde_json::from_slice(&std::fs::read(out.path().join("llmob/meta.json")).unwrap()).unwrap();
-    assert_eq!(meta["restarts"].as_array().map(Vec::len), Some(0), "no restart: {meta}");
+    assert_went_on_without_restart(&out.path().join("llmob"), "no usable schedule from the model");
 }
 
 /// ReAct with no usable action after the re-ask stays put for the step; the run goes on, no restart.
@@ -161,10 +166,7 @@ fn react_without_a_usable_action_stays_put_and_the_run_goes_on() {
     let trace = run(&llm, out.path(), "react", 2);
     assert_eq!(alice(&trace, 1)["action"], "Alice stays put");
     assert_ne!(alice(&trace, 2)["action"], "Alice stays put", "step 2 reasons and acts as usual");
-    let log = std::fs::read_to_string(out.path().join("react/logs/Alice.log")).unwrap();
-    assert!(log.contains("no usable action from the model"), "{log}");
-    let meta: Value = serde_json::from_slice(&std::fs::read(out.path().join("react/meta.json")).unwrap()).unwrap();
-    assert_eq!(meta["restarts"].as_array().map(Vec::len), Some(0), "no restart: {meta}");
+    assert_went_on_without_restart(&out.path().join("react"), "no usable action from the model");
 }
 
 #[test]

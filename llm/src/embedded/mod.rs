@@ -30,7 +30,7 @@ use tokenizers::Tokenizer;
 /// others'. A file lock beside the model (`.generate.lock`) lets one generation run at a time; the lock
 /// goes with its process, however it dies.
 pub struct EmbeddedBackend {
-    jobs: Mutex<mpsc::Sender<Job>>,
+    jobs: mpsc::Sender<Job>,
     model: Arc<LlamaModel>,
     tokenizer: Tokenizer,
     stats: Arc<Mutex<EngineStats>>,
@@ -106,7 +106,7 @@ impl EmbeddedBackend {
             })
             .map_err(|e| err(&e))?;
         started.recv().map_err(|e| err(&e))?.map_err(|e| err(&e))?;
-        Ok(Self { jobs: Mutex::new(jobs), model, tokenizer, stats, path: path.to_owned() })
+        Ok(Self { jobs, model, tokenizer, stats, path: path.to_owned() })
     }
 
     /// Prompt tokens prefilled and reused so far (for the prefix-reuse benchmark).
@@ -116,7 +116,7 @@ impl EmbeddedBackend {
 
     /// Token count of a text, as this model sees it.
     pub fn count_tokens(&self, text: &str) -> Result<usize, BackendError> {
-        Ok(Engine::encode(&self.tokenizer, text)?.len())
+        Ok(self.tokens(text)?.len())
     }
 
     /// Token ids of a text, as this model's tokenizer gives them (special tokens recognised).
@@ -145,11 +145,7 @@ impl Backend for EmbeddedBackend {
         let guard = CancelOnDrop(Arc::new(AtomicBool::new(false)));
         let (reply, answer) = tokio::sync::oneshot::channel();
         let job = Job { request: request.clone(), cancel: guard.0.clone(), reply };
-        self.jobs
-            .lock()
-            .unwrap_or_else(|e| e.into_inner())
-            .send(job)
-            .map_err(|_| BackendError::Permanent("embedded model: its thread has stopped".into()))?;
+        self.jobs.send(job).map_err(|_| BackendError::Permanent("embedded model: its thread has stopped".into()))?;
         answer.await.map_err(|_| BackendError::Permanent("embedded model: its thread stopped mid-call".into()))?
     }
 }
