@@ -31,7 +31,7 @@ pub struct EvaluatorArgs {
     /// Seconds to wait for one of the evaluator's answers.
     #[arg(long = "judge-timeout-secs", default_value_t = 300)]
     pub timeout_secs: u64,
-    /// The evaluator's calls in flight at once (embedded: always 1).
+    /// The evaluator's calls in flight at once (the embedded model decodes them together).
     #[arg(long = "judge-concurrency", default_value_t = 4)]
     pub concurrency: usize,
     /// Completion cache directory (default: DIR/cache of the first directory).
@@ -64,11 +64,11 @@ impl Evaluator {
             &args.api_key_env,
             timeout,
             args.model_dir.as_deref(),
+            args.concurrency,
         )?;
-        let embedded = args.backend == BackendKind::Embedded;
         let options = ClientOptions {
             timeout,
-            concurrency: if embedded { 1 } else { args.concurrency.max(1) },
+            concurrency: args.backend.concurrency(args.concurrency),
             temperature: args.temperature.unwrap_or(args.backend.default_temperature()),
             cache: Some(CompletionCache::new(args.cache_dir.clone().unwrap_or_else(|| default_cache.to_owned()))),
             replay: args.replay,

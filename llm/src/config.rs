@@ -2,7 +2,7 @@
 
 use crate::cache::CompletionCache;
 use crate::client::{ClientOptions, LlmClient};
-use crate::embedded::EmbeddedBackend;
+use crate::embedded::{EmbeddedBackend, EmbeddedOptions};
 use crate::error::LlmError;
 use crate::ollama::OllamaBackend;
 use crate::openai::OpenAiBackend;
@@ -48,7 +48,8 @@ pub struct LlmArgs {
     /// Model calls in flight at once from this process. 16 lets a step's independent calls (ten ratings,
     /// then ten checks; three imaginations) all go out together, so the step waits for its chain of
     /// dependent calls, not for queues: at 4 the ratings went in three waves. A server that serves fewer at
-    /// once queues the rest itself.
+    /// once queues the rest itself; the embedded model decodes this many together (at most 16; 1 serves
+    /// its calls one after another).
     #[arg(long, default_value_t = 16)]
     pub llm_concurrency: usize,
     /// Sampling temperature; 0 is greedy. Default: 0.5 for servers (the reference's), 0 for the embedded
@@ -74,6 +75,16 @@ impl BackendKind {
             Self::Openai | Self::Ollama => SERVER_TEMPERATURE,
         }
     }
+
+    /// Calls in flight at once for a wanted number: the embedded model decodes at most
+    /// [`EmbeddedOptions::MOST_SEQUENCES`] together, and a call queued behind those would be timed while it
+    /// waits, so the client queues it instead (its semaphore's waiting is not timed).
+    pub fn concurrency(self, wanted: usize) -> usize {
+        match self {
+            Self::Embedded => wanted.clamp(1, EmbeddedOptions::MOST_SEQUENCES),
+            Self::Openai | Self::Ollama => wanted.max(1),
+        }
+    }
 }
 
 /// The reference implementation's sampling temperature, the default for model servers.
@@ -88,6 +99,7 @@ pub fn build_backend(
     api_key_env: &str,
     timeout: Duration,
     model_dir: Option<&Path>,
+    concurrency: usize,
 ) -> Result<Arc<dyn crate::Backend>, LlmError> {
     let api_key = std::env::var(api_key_env).ok().filter(|k| !k.is_empty());
     Ok(match kind {
@@ -102,7 +114,10 @@ pub fn build_backend(
             model.unwrap_or("smollm2:135m"),
             timeout,
         )?),
-        BackendKind::Embedded => Arc::new(EmbeddedBackend::load(model_dir.unwrap_or(Path::new("models")))?),
+        BackendKind::Embedded => Arc::new(EmbeddedBackend::load_with(
+            model_dir.unwrap_or(Path::new("models")),
+            EmbeddedOptions { sequences: kind.concurrency(concurrency), ..EmbeddedOptions::default() },
+        )?),
     })
 }
 
@@ -117,14 +132,13 @@ impl LlmArgs {
             &self.api_key_env,
             timeout,
             self.model_dir.as_deref(),
+            self.llm_concurrency,
         )?;
         let options = ClientOptions {
             timeout,
             max_retries: self.llm_retries,
             retry_budget: self.llm_retry_budget,
-            // The embedded model serves one call at a time: queue on the client's semaphore, where waiting is
-            // not timed, rather than on the model's lock, where a queued call would time out and be re-sent.
-            concurrency: if self.backend == BackendKind::Embedded { 1 } else { self.llm_concurrency },
+            concurrency: self.backend.concurrency(self.llm_concurrency),
             temperature: self.temperature.unwrap_or(self.backend.default_temperature()),
             seed: Some(seed),
             cache: self.cache_dir.clone().map(CompletionCache::new),

@@ -1,7 +1,7 @@
 //! The embedded backend on the real SmolLM2-135M-Instruct model: fetched and prepared by the project's
 //! own setup, then asked for prose and for schema-constrained JSON.
 
-use llm::embedded::EmbeddedBackend;
+use llm::embedded::{EmbeddedBackend, EmbeddedOptions};
 use llm::{Backend, ChatMessage, ChatRequest, Purpose, Schema};
 use serde_json::json;
 use std::path::PathBuf;
@@ -95,5 +95,132 @@ fn our_tokenizer_cuts_prompts_as_llama_cpp_does() {
         let ours = backend.tokens(text).unwrap();
         assert!(!ours.is_empty());
         assert_eq!(ours, backend.llama_tokens(text), "the tokenizers disagree on {text:?}");
+    }
+}
+
+/// Ten ratings of one event, as a step sends them: all at once.
+fn ratings() -> Vec<ChatRequest> {
+    let event = "Alice's action: Alice walks to the grill and eats a burger with Bob.\n\
+                 What happened: Alice eats a warm burger beside Bob, who tells her about his garden.\n";
+    let schema = Schema::new(
+        "rating",
+        json!({"type": "object", "properties": {"value": {"type": "integer", "minimum": 0, "maximum": 10},
+               "reason": {"type": "string", "maxLength": 120}}, "required": ["value", "reason"], "additionalProperties": false}),
+    );
+    ["hunger", "thirst", "comfort", "social connectivity", "fun", "energy", "health", "safety", "passion", "order"]
+        .iter()
+        .map(|d| {
+            request(Some(schema.clone()), &format!("{event}Rate Alice's {d} after this event, 0 to 10, as JSON."), 60)
+        })
+        .collect()
+}
+
+/// How many answers are the same in two lists.
+fn same(a: &[String], b: &[String]) -> usize {
+    a.iter().zip(b).filter(|(x, y)| x == y).count()
+}
+
+/// Calls sent together are decoded together (one forward pass runs a token of each), and answer as they
+/// do one after another. Not always token for token: a pass over several sequences sums in another order,
+/// and where the model's two best tokens nearly tie the other can win (one prompt in ten already answers
+/// differently resumed from a prefix than fresh). A fault in the sequences' positions or cells would
+/// change nearly every answer, so most must be the same.
+#[tokio::test(flavor = "multi_thread")]
+async fn calls_sent_together_decode_together_and_answer_as_one_at_a_time() {
+    let requests = ratings();
+    let alone = EmbeddedBackend::load_with(&model_dir(), EmbeddedOptions { sequences: 1, ..Default::default() })
+        .expect("the embedded model loads");
+    let mut one_at_a_time = Vec::new();
+    for r in &requests {
+        one_at_a_time.push(alone.chat(r).await.unwrap().text);
+    }
+    assert_eq!(alone.stats().widest_pass, 1);
+
+    let together = EmbeddedBackend::load(&model_dir()).expect("the embedded model loads");
+    let started = Instant::now();
+    let answers = futures::future::try_join_all(requests.iter().map(|r| together.chat(r))).await.unwrap();
+    let stats = together.stats();
+    eprintln!("together: {stats:?} in {:?}", started.elapsed());
+    let tokens: u64 = answers.iter().filter_map(|a| a.completion_tokens).sum();
+    assert!(stats.widest_pass >= 2, "no pass ran two calls: {stats:?}");
+    assert!(
+        stats.decode_passes < tokens,
+        "{} passes for {tokens} tokens: nothing was decoded together",
+        stats.decode_passes
+    );
+    let texts: Vec<String> = answers.into_iter().map(|a| a.text).collect();
+    for text in &texts {
+        serde_json::from_str::<serde_json::Value>(text).unwrap_or_else(|e| panic!("{e}: {text}"));
+    }
+    let same = same(&texts, &one_at_a_time);
+    assert!(
+        same * 2 > texts.len(),
+        "only {same} of {} answers as one at a time: {texts:#?}\n{one_at_a_time:#?}",
+        texts.len()
+    );
+}
+
+/// A cache too small for every call in flight makes some wait (or start again later): all are still
+/// answered, and as they are with room to spare.
+#[tokio::test(flavor = "multi_thread")]
+async fn calls_that_find_no_cache_room_wait_and_are_answered() {
+    let requests: Vec<ChatRequest> = ratings()
+        .into_iter()
+        .enumerate()
+        .map(|(i, mut r)| {
+            // Prompts that share nothing, so each needs cells of its own: six of them need about 1,300.
+            r.messages[0].content = format!("Guest {i}. {}{}", "Note the time. ".repeat(25 + i), r.messages[0].content);
+            r
+        })
+        .take(6)
+        .collect();
+    let roomy = EmbeddedBackend::load(&model_dir()).expect("the embedded model loads");
+    let expected: Vec<String> = futures::future::try_join_all(requests.iter().map(|r| roomy.chat(r)))
+        .await
+        .unwrap()
+        .into_iter()
+        .map(|a| a.text)
+        .collect();
+    let cramped = EmbeddedBackend::load_with(&model_dir(), EmbeddedOptions { sequences: 6, cells: 512 })
+        .expect("the embedded model loads");
+    let answers: Vec<String> = futures::future::try_join_all(requests.iter().map(|r| cramped.chat(r)))
+        .await
+        .unwrap()
+        .into_iter()
+        .map(|a| a.text)
+        .collect();
+    let stats = cramped.stats();
+    eprintln!("cramped: {stats:?}");
+    assert!(stats.deferred + stats.preempted > 0, "every call found room: {stats:?}");
+    for text in &answers {
+        serde_json::from_str::<serde_json::Value>(text).unwrap_or_else(|e| panic!("{e}: {text}"));
+    }
+    let same = same(&answers, &expected);
+    assert!(
+        same * 2 > answers.len(),
+        "only {same} of {} answers as with room: {answers:#?}\n{expected:#?}",
+        answers.len()
+    );
+}
+
+/// Calls that start with room but whose answers then fill the cache: the newest is sent back to wait and
+/// starts again from its prompt once another ends; every call is still answered, in full.
+#[tokio::test(flavor = "multi_thread")]
+async fn calls_whose_answers_outgrow_the_cache_start_again_and_are_answered() {
+    let requests: Vec<ChatRequest> = (0..3)
+        .map(|i| {
+            let mut r = request(None, "Tell the long story of Alice's day at the party, hour by hour.", 200);
+            r.messages[0].content = format!("Guest {i}. {}{}", "Note the time. ".repeat(10 + i), r.messages[0].content);
+            r
+        })
+        .collect();
+    let cramped = EmbeddedBackend::load_with(&model_dir(), EmbeddedOptions { sequences: 3, cells: 512 })
+        .expect("the embedded model loads");
+    let answers = futures::future::try_join_all(requests.iter().map(|r| cramped.chat(r))).await.unwrap();
+    let stats = cramped.stats();
+    eprintln!("outgrown: {stats:?} {:?}", answers.iter().map(|a| a.completion_tokens).collect::<Vec<_>>());
+    assert!(stats.preempted > 0, "no call had to start again: {stats:?}");
+    for a in &answers {
+        assert!(!a.text.trim().is_empty());
     }
 }

@@ -1,16 +1,20 @@
-//! Text generation with the embedded model on llama.cpp: ChatML prompts, a key/value cache reused across
-//! calls that share a prompt prefix, and constrained decoding (llguidance) from the same JSON schemas the
-//! servers get. Our tokenizer (built from the GGUF) turns prompts into ids and llguidance masks the logits;
-//! llama.cpp runs the forward passes.
+//! The embedded model's llama.cpp context: ChatML prompts, a key/value cache reused across calls that
+//! share a prompt prefix, and several calls decoded together. Our tokenizer (built from the GGUF) turns
+//! prompts into ids; llama.cpp runs the forward passes.
 //!
-//! Prefix reuse: the context's sequence 0 keeps what the last call left in it, and a new call whose prompt
-//! starts the same way cuts it back to the shared part and goes on from there. Copies of the sequence
+//! Prefix reuse: the context's sequence 0 keeps the last prompt prefilled, and a new prompt that starts
+//! the same way cuts it back to the shared part and goes on from there. Copies of the sequence
 //! (snapshots) are kept at the points where prompts part ways: the end of the system message, and the
 //! longest prefix a new prompt shares with any recent one (the ten ratings of a step share the event, a
 //! rating and its check share the desire's anchor, a proposal, its imaginations and the selection share the
 //! whole context). A call that starts with a snapshot's tokens resumes from it instead of prefilling them.
+//!
+//! Decoding together: once its prompt is in sequence 0, a call gets a sequence of its own that shares
+//! those cells (a copy of the cell's sequence set, not of its keys and values), and every call in flight
+//! runs its next tokens in one forward pass. On two cores a pass of ten tokens costs about two passes of
+//! one: the weights are read once for all of them.
 
-use crate::backend::{BackendError, RawCompletion};
+use crate::backend::BackendError;
 use crate::request::{ChatRequest, Role};
 use llama_cpp_2::context::params::LlamaContextParams;
 use llama_cpp_2::context::session::{LlamaStateSeqFlags, SeqState};
@@ -19,30 +23,22 @@ use llama_cpp_2::llama_backend::LlamaBackend;
 use llama_cpp_2::llama_batch::LlamaBatch;
 use llama_cpp_2::model::LlamaModel;
 use llama_cpp_2::token::LlamaToken;
-use llguidance::api::TopLevelGrammar;
-use llguidance::{Matcher, ParserFactory};
-use rand::distr::{weighted::WeightedIndex, Distribution};
-use rand::SeedableRng;
-use rand_chacha::ChaCha8Rng;
+use llama_cpp_2::DecodeError;
+use llguidance::ParserFactory;
 use std::num::NonZeroU32;
 use tokenizers::Tokenizer;
 
-/// `<|im_end|>`: ends a ChatML turn.
-pub const IM_END: u32 = 2;
-/// `<|endoftext|>`.
-pub const END_OF_TEXT: u32 = 0;
+use super::decoding::{Decoding, END_OF_TEXT, IM_END};
 /// Prefix snapshots kept (each holds its prefix's keys and values: about 23 KB a token for this model).
 const SNAPSHOTS: usize = 8;
 /// Recent prompts remembered (as token ids) to find where a new prompt parts from them.
 const RECENT_PROMPTS: usize = 24;
-/// Tokens per forward pass while prefilling (llama.cpp's batch size).
-const CHUNK: usize = 512;
-/// Positions the context holds: SmolLM2's training context, room for any prompt and answer of ours.
-const CONTEXT: u32 = 8192;
-/// Penalty on recently generated tokens: a 135M model decoding greedily otherwise loops on a phrase.
-const REPEAT_PENALTY: f32 = 1.15;
-/// How many recent tokens the penalty looks at.
-const REPEAT_WINDOW: usize = 48;
+/// Tokens per forward pass (llama.cpp's batch size): prompts are prefilled in chunks of this many, and
+/// the calls decoded together run at most this many tokens in one pass.
+pub(super) const CHUNK: usize = 512;
+/// Key/value cells the context holds, over all its sequences: SmolLM2's training context. The calls in
+/// flight share it (their common prefix once); one that finds no room waits for others to finish.
+pub const CONTEXT: u32 = 8192;
 
 /// Counters for the prefix-reuse benchmark.
 #[derive(Debug, Default, Clone, Copy)]
@@ -51,6 +47,28 @@ pub struct EngineStats {
     pub prefilled: u64,
     /// Prompt tokens skipped thanks to a snapshot.
     pub reused: u64,
+    /// Forward passes that ran generated tokens (one pass serves every call in flight).
+    pub decode_passes: u64,
+    /// The most calls one of those passes served.
+    pub widest_pass: u64,
+    /// Calls that found no cache room to start, and waited for calls in flight to end.
+    pub deferred: u64,
+    /// Calls in flight sent back to wait because the cache filled up (they start again from their prompt).
+    pub preempted: u64,
+}
+
+/// Why a forward pass did not run.
+pub(super) enum PassError {
+    /// The key/value cache has no free cells for it: room comes back when other calls end.
+    NoRoom,
+    /// Anything else: the call fails with this.
+    Failed(BackendError),
+}
+
+impl From<BackendError> for PassError {
+    fn from(e: BackendError) -> Self {
+        Self::Failed(e)
+    }
 }
 
 /// A llama.cpp context on the model, our tokenizer and grammar machinery, and the prefix snapshots.
@@ -64,6 +82,8 @@ pub struct Engine<'m> {
     vocab: usize,
     snapshots: Vec<(Vec<u32>, SeqState)>,
     recent: std::collections::VecDeque<Vec<u32>>,
+    /// Sequence ids no call holds (sequence 0 is the prefill sequence, never handed out).
+    free: Vec<i32>,
     /// Running counters.
     pub stats: EngineStats,
 }
@@ -73,13 +93,16 @@ fn fail(what: &str, e: impl std::fmt::Display) -> BackendError {
 }
 
 impl<'m> Engine<'m> {
-    /// A context on a loaded model, computing with `threads` threads.
+    /// A context on a loaded model of `cells` key/value cells, decoding up to `sequences` calls together,
+    /// computing with `threads` threads.
     pub fn new(
         backend: &LlamaBackend,
         model: &'m LlamaModel,
         tokenizer: Tokenizer,
         vocab: usize,
         threads: i32,
+        sequences: usize,
+        cells: u32,
     ) -> Result<Self, String> {
         let mut bytes =
             toktrie_hf_tokenizers::ByteTokenizer::from_tokenizer(tokenizer.clone()).map_err(|e| e.to_string())?;
@@ -87,10 +110,13 @@ impl<'m> Engine<'m> {
         let env = bytes.into_tok_env(Some(vocab)).map_err(|e| e.to_string())?;
         let factory = ParserFactory::new_simple(&env).map_err(|e| e.to_string())?;
         let params = LlamaContextParams::default()
-            .with_n_ctx(NonZeroU32::new(CONTEXT))
+            .with_n_ctx(NonZeroU32::new(cells))
             .with_n_batch(CHUNK as u32)
             .with_n_ubatch(CHUNK as u32)
-            .with_n_seq_max(1)
+            // One stream of cells for every sequence: a call's sequence then shares its prompt's cells
+            // with sequence 0 (separate streams would copy them, and split the cells evenly).
+            .with_kv_unified(true)
+            .with_n_seq_max(sequences as u32 + 1)
             .with_n_threads(threads)
             .with_n_threads_batch(threads);
         let ctx = model.new_context(backend, params).map_err(|e| e.to_string())?;
@@ -102,8 +128,19 @@ impl<'m> Engine<'m> {
             vocab,
             snapshots: Vec::new(),
             recent: std::collections::VecDeque::new(),
+            free: (1..=sequences as i32).rev().collect(),
             stats: EngineStats::default(),
         })
+    }
+
+    /// Whether another call can start now (a sequence is free for it).
+    pub fn has_free_sequence(&self) -> bool {
+        !self.free.is_empty()
+    }
+
+    /// The tokenizer, to turn answers back into text.
+    pub fn tokenizer(&self) -> &Tokenizer {
+        &self.tokenizer
     }
 
     /// The ChatML rendering of a conversation, ending with the assistant's header.
@@ -132,16 +169,19 @@ impl<'m> Engine<'m> {
         self.cached.clear();
     }
 
-    /// Runs `ids` after what sequence 0 holds; the logits after the last one.
-    fn forward(&mut self, ids: &[u32]) -> Result<Vec<f32>, BackendError> {
+    /// Runs `ids` after what sequence 0 holds; the logits after the last one. After a failed pass
+    /// sequence 0 is emptied (the cells of calls in flight are theirs and stay).
+    fn forward(&mut self, ids: &[u32]) -> Result<Vec<f32>, PassError> {
         if ids.is_empty() {
-            return Err(fail("forward pass", "no tokens"));
+            return Err(fail("forward pass", "no tokens").into());
         }
-        if self.cached.len() + ids.len() > CONTEXT as usize {
+        let cells = self.ctx.n_ctx() as usize;
+        if self.cached.len() + ids.len() > cells {
             return Err(fail(
                 "forward pass",
-                format!("{} tokens do not fit the model's context of {CONTEXT}", self.cached.len() + ids.len()),
-            ));
+                format!("{} tokens do not fit the model's context of {cells}", self.cached.len() + ids.len()),
+            )
+            .into());
         }
         let chunks = ids.len().div_ceil(CHUNK);
         let mut last = 0;
@@ -156,7 +196,7 @@ impl<'m> Engine<'m> {
             }
             if let Err(e) = self.ctx.decode(&mut batch) {
                 self.reset_working();
-                return Err(fail("forward pass", e));
+                return Err(pass_error(e));
             }
             self.cached.extend_from_slice(chunk);
             last = chunk.len() - 1;
@@ -166,7 +206,7 @@ impl<'m> Engine<'m> {
 
     /// Brings sequence 0 to the longest known prefix of `ids` (what it holds already, or a snapshot),
     /// always leaving at least one token to run; returns that prefix's length.
-    fn resume(&mut self, ids: &[u32]) -> Result<usize, BackendError> {
+    fn resume(&mut self, ids: &[u32]) -> usize {
         let working = common_prefix(&self.cached, ids).min(ids.len().saturating_sub(1));
         let best = self
             .snapshots
@@ -179,11 +219,14 @@ impl<'m> Engine<'m> {
             Some(i) => {
                 let snap = self.snapshots.remove(i);
                 self.reset_working();
-                if let Err(e) = self.ctx.state_seq_set(&snap.1, 0) {
-                    self.reset_working();
-                    return Err(fail("restoring a prefix", e));
+                match self.ctx.state_seq_set(&snap.1, 0) {
+                    Ok(_) => self.cached = snap.0.clone(),
+                    // No room for the copy beside the calls in flight: prefill instead.
+                    Err(e) => {
+                        tracing::debug!(error = %e, "restoring a prefix failed; prefilling it");
+                        self.reset_working();
+                    }
                 }
-                self.cached = snap.0.clone();
                 self.snapshots.push(snap); // most recently used last
             }
             None => {
@@ -195,7 +238,7 @@ impl<'m> Engine<'m> {
                 }
             }
         }
-        Ok(self.cached.len())
+        self.cached.len()
     }
 
     /// Prefix lengths of `ids` worth a snapshot, in order: the end of the system message, and the longest
@@ -222,22 +265,17 @@ impl<'m> Engine<'m> {
         Ok(())
     }
 
-    /// Generates an answer; with a schema, only tokens the grammar allows are ever chosen. `cancel` is
-    /// checked before every token: a call whose caller gave up (its timeout passed) stops generating at
-    /// once instead of holding the model for the rest of its tokens.
-    pub fn generate(
-        &mut self,
-        request: &ChatRequest,
-        cancel: &std::sync::atomic::AtomicBool,
-    ) -> Result<RawCompletion, BackendError> {
-        let cancelled = || cancel.load(std::sync::atomic::Ordering::Relaxed);
-        if cancelled() {
-            return Err(BackendError::Transient("embedded model: the call was cancelled before it started".into()));
-        }
+    /// Runs a call's prompt (resuming from the longest known prefix, keeping snapshots where prompts part
+    /// ways) and gives the call a sequence of its own holding it, ready to decode.
+    pub fn start(&mut self, request: &ChatRequest) -> Result<Decoding, PassError> {
+        let Some(&seq) = self.free.last() else {
+            return Err(PassError::NoRoom);
+        };
+        let started = std::time::Instant::now();
         let ids = Self::encode(&self.tokenizer, &Self::chatml(request))?;
-        let mut pos = self.resume(&ids)?;
+        let mut pos = self.resume(&ids);
+        let reused = pos;
         self.stats.reused += pos as u64;
-        // Where to keep snapshots: after the system message, and where this prompt parts from a recent one.
         for split in self.split_points(&ids) {
             if split <= pos {
                 continue;
@@ -247,140 +285,78 @@ impl<'m> Engine<'m> {
             pos = split;
             self.keep_snapshot(ids[..split].to_vec())?;
         }
+        let logits = self.forward(&ids[pos..])?;
+        self.stats.prefilled += (ids.len() - pos) as u64;
         if self.recent.len() >= RECENT_PROMPTS {
             self.recent.pop_front();
         }
         self.recent.push_back(ids.clone());
-        let mut logits = self.forward(&ids[pos..])?;
-        self.stats.prefilled += (ids.len() - pos) as u64;
+        let decoding = Decoding::new(&self.factory, request, ids.len(), seq, logits, self.vocab, reused, started)?;
+        self.ctx.copy_kv_cache_seq(0, seq, None, None).map_err(|e| fail("giving a call its sequence", e))?;
+        self.free.pop();
+        Ok(decoding)
+    }
 
-        let mut matcher = match &request.schema {
-            Some(schema) => {
-                let parser = self.factory.create_parser(TopLevelGrammar::from_json_schema(compact(&schema.schema)));
-                let m = Matcher::new(parser);
-                if let Some(e) = m.get_error() {
-                    return Err(fail(&format!("schema {}", schema.name), e));
-                }
-                Some(m)
-            }
-            None => None,
-        };
-        let mut rng = ChaCha8Rng::seed_from_u64(
-            request.seed.unwrap_or(0) ^ (ids.len() as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15),
-        );
-        let mut generated: Vec<u32> = Vec::new();
-        while generated.len() < request.max_tokens.max(1) as usize {
-            if cancelled() {
-                return Err(BackendError::Transient(format!(
-                    "embedded model: the call was cancelled after {} tokens",
-                    generated.len()
-                )));
-            }
-            let recent = &generated[generated.len().saturating_sub(REPEAT_WINDOW)..];
-            let scores = &mut logits;
-            scores.truncate(self.vocab);
-            penalise_repeats(scores, recent);
-            if let Some(m) = matcher.as_mut() {
-                let mask = m.compute_mask().map_err(|e| fail("grammar mask", e))?;
-                for (tok, s) in scores.iter_mut().enumerate() {
-                    if !mask.is_allowed(tok as u32) {
-                        *s = f32::NEG_INFINITY;
-                    }
-                }
-            }
-            let next =
-                pick(scores, request.temperature, &mut rng).ok_or_else(|| fail("sampling", "no token is allowed"))?;
-            if next == IM_END || next == END_OF_TEXT {
-                break;
-            }
-            generated.push(next);
-            let mut run = vec![next];
-            if let Some(m) = matcher.as_mut() {
-                m.consume_token(next).map_err(|e| fail("grammar", e))?;
-                if m.is_stopped() {
-                    break;
-                }
-                // Tokens the grammar leaves no choice about (a JSON key, the quotes and colon after it)
-                // are taken at once and run in one pass: a pass of several tokens costs about what one
-                // costs.
-                let forced = m.consume_ff_tokens();
-                generated.extend_from_slice(&forced);
-                run.extend_from_slice(&forced);
-                if m.is_stopped() {
-                    break;
-                }
-            }
-            logits = self.forward(&run)?;
+    /// Runs the chosen tokens of `calls` in one forward pass (they must total at most [`CHUNK`]), leaving
+    /// each call's next logits. On failure no call has moved.
+    pub fn decode(&mut self, calls: &mut [&mut Decoding]) -> Result<(), PassError> {
+        let total: usize = calls.iter().map(|c| c.run.len()).sum();
+        if total == 0 {
+            return Ok(());
         }
-        let text = self.tokenizer.decode(&generated, true).map_err(|e| fail("decoding", e))?;
-        Ok(RawCompletion {
-            text,
-            prompt_tokens: Some(ids.len() as u64),
-            completion_tokens: Some(generated.len() as u64),
-        })
+        let cells = self.ctx.n_ctx() as usize;
+        if let Some(c) = calls.iter().find(|c| c.pos + c.run.len() > cells) {
+            return Err(
+                fail("decoding", format!("the answer runs past the model's context of {cells} at {}", c.pos)).into()
+            );
+        }
+        let mut batch = LlamaBatch::new(total, 1);
+        let mut last = Vec::with_capacity(calls.len());
+        let mut index = 0;
+        for call in calls.iter() {
+            for (i, &token) in call.run.iter().enumerate() {
+                let wanted = i + 1 == call.run.len();
+                batch
+                    .add(LlamaToken(token as i32), (call.pos + i) as i32, &[call.seq], wanted)
+                    .map_err(|e| fail("decoding", e))?;
+                index += 1;
+            }
+            last.push(index - 1);
+        }
+        self.ctx.decode(&mut batch).map_err(pass_error)?;
+        for (call, &i) in calls.iter_mut().zip(&last) {
+            call.logits = self.ctx.get_logits_ith(i as i32).to_vec();
+            call.pos += call.run.len();
+            call.run.clear();
+        }
+        self.stats.decode_passes += 1;
+        self.stats.widest_pass = self.stats.widest_pass.max(calls.len() as u64);
+        Ok(())
+    }
+
+    /// Frees a call's sequence (it finished, failed, or waits to start again).
+    pub fn release(&mut self, call: &Decoding) {
+        let _ = self.ctx.clear_kv_cache_seq(Some(call.seq as u32), None, None);
+        self.free.push(call.seq);
+    }
+
+    /// Frees the cells only sequence 0 holds (the last prompt, kept for reuse): room for calls in flight.
+    /// Returns whether it held any.
+    pub fn drop_working(&mut self) -> bool {
+        let held = !self.cached.is_empty();
+        self.reset_working();
+        held
     }
 }
 
-/// The schema with llguidance told to allow no whitespace between JSON tokens but one space after each
-/// comma and colon. Flexible whitespace let the 135M model fill an answer with blank lines until its token
-/// cap cut the JSON short (an imagination in the paper experiment, five restarts in a row).
-fn compact(schema: &serde_json::Value) -> serde_json::Value {
-    let mut schema = schema.clone();
-    if let Some(object) = schema.as_object_mut() {
-        object.entry("x-guidance").or_insert_with(
-            || serde_json::json!({"whitespace_flexible": false, "item_separator": ", ", "key_separator": ": "}),
-        );
+fn pass_error(e: DecodeError) -> PassError {
+    match e {
+        DecodeError::NoKvCacheSlot => PassError::NoRoom,
+        e => PassError::Failed(fail("forward pass", e)),
     }
-    schema
 }
 
 /// How many leading tokens two prompts share.
 fn common_prefix(a: &[u32], b: &[u32]) -> usize {
     a.iter().zip(b).take_while(|(x, y)| x == y).count()
-}
-
-/// Makes each token of `recent` less likely, once however often it occurs: a positive score is divided by
-/// the penalty, a negative one multiplied (CTRL's repetition penalty, as llama.cpp and candle apply it).
-fn penalise_repeats(scores: &mut [f32], recent: &[u32]) {
-    let mut seen = std::collections::HashSet::new();
-    for &token in recent {
-        if seen.insert(token) {
-            if let Some(s) = scores.get_mut(token as usize) {
-                *s = if *s >= 0.0 { *s / REPEAT_PENALTY } else { *s * REPEAT_PENALTY };
-            }
-        }
-    }
-}
-
-/// Greedy at temperature 0, otherwise seeded sampling from the softmax.
-fn pick(scores: &[f32], temperature: f32, rng: &mut ChaCha8Rng) -> Option<u32> {
-    if temperature <= 0.0 {
-        return scores
-            .iter()
-            .enumerate()
-            .filter(|(_, s)| s.is_finite())
-            .max_by(|a, b| a.1.total_cmp(b.1))
-            .map(|(i, _)| i as u32);
-    }
-    let max = scores.iter().copied().filter(|s| s.is_finite()).fold(f32::NEG_INFINITY, f32::max);
-    if !max.is_finite() {
-        return None;
-    }
-    let weights: Vec<f64> =
-        scores.iter().map(|s| if s.is_finite() { f64::from((s - max) / temperature).exp() } else { 0.0 }).collect();
-    WeightedIndex::new(&weights).ok().map(|d| d.sample(rng) as u32)
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn a_repeated_token_is_penalised_once_in_the_direction_of_its_sign() {
-        let mut scores = vec![2.3, -1.0, 0.5];
-        penalise_repeats(&mut scores, &[0, 1, 0, 0]);
-        assert!((scores[0] - 2.3 / REPEAT_PENALTY).abs() < 1e-6);
-        assert!((scores[1] + 1.0 * REPEAT_PENALTY).abs() < 1e-6);
-        assert_eq!(scores[2], 0.5);
-    }
 }

@@ -4,11 +4,13 @@
 //! It is real but small: right formats (constrained decoding guarantees schema-valid JSON), weak judgement.
 //! Meaningful behaviour needs a capable model behind the OpenAI-compatible or Ollama backend.
 
+mod decoding;
 mod engine;
+mod serve;
 pub mod setup;
 mod tokenizer;
 
-pub use engine::EngineStats;
+pub use engine::{EngineStats, CONTEXT};
 
 use crate::backend::{Backend, BackendError, RawCompletion};
 use crate::error::LlmError;
@@ -19,16 +21,18 @@ use engine::Engine;
 use llama_cpp_2::llama_backend::LlamaBackend;
 use llama_cpp_2::model::params::LlamaModelParams;
 use llama_cpp_2::model::LlamaModel;
+use serve::Job;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{mpsc, Arc, Mutex, OnceLock};
 use tokenizers::Tokenizer;
 
-/// SmolLM2-135M-Instruct in-process. Calls are served one at a time, by the engine's own thread (llama.cpp's
-/// context stays on the thread that made it), and one at a time per host: every participant of a run
-/// loads its own copy, and four processes computing at once on two cores each ran its threads against the
-/// others'. A file lock beside the model (`.generate.lock`) lets one generation run at a time; the lock
-/// goes with its process, however it dies.
+/// SmolLM2-135M-Instruct in-process. Calls are served by the engine's own thread (llama.cpp's context stays
+/// on the thread that made it), which decodes the calls in flight together, and by one process at a time
+/// per host: every participant of a run loads its own copy, and four processes computing at once on two
+/// cores each ran its threads against the others'. A file lock beside the model (`.generate.lock`) gives
+/// one process at a time its turn, for as long as it has calls in flight; the lock goes with its
+/// process, however it dies.
 pub struct EmbeddedBackend {
     jobs: mpsc::Sender<Job>,
     model: Arc<LlamaModel>,
@@ -37,11 +41,25 @@ pub struct EmbeddedBackend {
     path: PathBuf,
 }
 
-/// One call for the engine thread, with where to send its answer.
-struct Job {
-    request: ChatRequest,
-    cancel: Arc<AtomicBool>,
-    reply: tokio::sync::oneshot::Sender<Result<RawCompletion, BackendError>>,
+/// How the embedded model serves calls.
+#[derive(Debug, Clone, Copy)]
+pub struct EmbeddedOptions {
+    /// Calls decoded together (at most this many in flight; 1 serves them one after another).
+    pub sequences: usize,
+    /// Key/value cells, shared by the calls in flight (the default is the model's training context).
+    pub cells: u32,
+}
+
+impl Default for EmbeddedOptions {
+    fn default() -> Self {
+        Self { sequences: Self::MOST_SEQUENCES, cells: CONTEXT }
+    }
+}
+
+impl EmbeddedOptions {
+    /// The most calls decoded together: a step's ten ratings and their checks, with room to spare. More
+    /// would mostly wait for cache room.
+    pub const MOST_SEQUENCES: usize = 16;
 }
 
 /// llama.cpp's process-wide state: initialised once, whatever number of models a process loads.
@@ -60,12 +78,22 @@ fn llama() -> Result<&'static LlamaBackend, LlmError> {
 impl EmbeddedBackend {
     /// Loads the model from `dir`, fetching and preparing it first if it is not there.
     pub fn load(dir: &Path) -> Result<Self, LlmError> {
+        Self::load_with(dir, EmbeddedOptions::default())
+    }
+
+    /// [`load`](Self::load) with options.
+    pub fn load_with(dir: &Path, options: EmbeddedOptions) -> Result<Self, LlmError> {
         let path = setup::ensure_model(dir)?;
-        Self::load_file(&path)
+        Self::load_file_with(&path, options)
     }
 
     /// Loads a prepared GGUF file, and starts the thread that serves its calls.
     pub fn load_file(path: &Path) -> Result<Self, LlmError> {
+        Self::load_file_with(path, EmbeddedOptions::default())
+    }
+
+    /// [`load_file`](Self::load_file) with options.
+    pub fn load_file_with(path: &Path, options: EmbeddedOptions) -> Result<Self, LlmError> {
         let err = |e: &dyn std::fmt::Display| LlmError::Setup(format!("loading {}: {e}", path.display()));
         let mut file = std::fs::File::open(path).map_err(|e| err(&e))?;
         let content = gguf_file::Content::read(&mut file).map_err(|e| err(&e))?;
@@ -83,10 +111,13 @@ impl EmbeddedBackend {
         let vocab = tokenizer.get_vocab_size(true);
         let engine_tokenizer = tokenizer.clone();
         let engine_stats = stats.clone();
+        let sequences = options.sequences.clamp(1, EmbeddedOptions::MOST_SEQUENCES);
+        let cells = options.cells.clamp(256, CONTEXT);
         std::thread::Builder::new()
             .name("embedded-model".into())
             .spawn(move || {
-                let mut engine = match Engine::new(llama, &engine_model, engine_tokenizer, vocab, threads) {
+                let engine = Engine::new(llama, &engine_model, engine_tokenizer, vocab, threads, sequences, cells);
+                let mut engine = match engine {
                     Ok(engine) => {
                         let _ = ready.send(Ok(()));
                         engine
@@ -96,13 +127,7 @@ impl EmbeddedBackend {
                         return;
                     }
                 };
-                // Ends when the backend is dropped (its sender with it).
-                for job in queue {
-                    let answer =
-                        HostTurn::take(&host_lock).and_then(|_host| engine.generate(&job.request, &job.cancel));
-                    *engine_stats.lock().unwrap_or_else(|e| e.into_inner()) = engine.stats;
-                    let _ = job.reply.send(answer);
-                }
+                serve::serve(&mut engine, queue, &host_lock, &engine_stats);
             })
             .map_err(|e| err(&e))?;
         started.recv().map_err(|e| err(&e))?.map_err(|e| err(&e))?;
@@ -147,33 +172,6 @@ impl Backend for EmbeddedBackend {
         let job = Job { request: request.clone(), cancel: guard.0.clone(), reply };
         self.jobs.send(job).map_err(|_| BackendError::Permanent("embedded model: its thread has stopped".into()))?;
         answer.await.map_err(|_| BackendError::Permanent("embedded model: its thread stopped mid-call".into()))?
-    }
-}
-
-/// This host's turn at the model: an exclusive lock on a file beside it, released on drop (or by the
-/// kernel when the process dies). A lock that cannot be taken (a read-only model directory) is logged and
-/// skipped: generation still works, only without the host-wide turn-taking.
-struct HostTurn(Option<std::fs::File>);
-
-impl HostTurn {
-    fn take(path: &Path) -> Result<Self, BackendError> {
-        let file = match std::fs::OpenOptions::new().create(true).truncate(false).write(true).open(path) {
-            Ok(file) => file,
-            Err(e) => {
-                tracing::warn!(lock = %path.display(), error = %e, "cannot open the host's model lock; generating without it");
-                return Ok(Self(None));
-            }
-        };
-        file.lock().map_err(|e| BackendError::Transient(format!("locking {}: {e}", path.display())))?;
-        Ok(Self(Some(file)))
-    }
-}
-
-impl Drop for HostTurn {
-    fn drop(&mut self) {
-        if let Some(file) = &self.0 {
-            let _ = file.unlock();
-        }
     }
 }
 
