@@ -239,6 +239,11 @@ async fn events(hub: Hub, uri: axum::http::Uri) -> Sse<impl futures::Stream<Item
     use futures::StreamExt;
     let window = window_of(uri.query());
     let (history, rx) = hub.subscribe();
+    tracing::info!(
+        history = history.len(),
+        window_ms = window.map(|w| w.as_millis() as u64),
+        "a page subscribed to live updates"
+    );
     let next = history.len();
     let data = |v: Value| Ok(Event::default().data(v.to_string()));
     // The history, then a marker (the page notes how much it had before live updates), then live updates.

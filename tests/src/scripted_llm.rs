@@ -46,6 +46,10 @@ struct State {
     schema_faults: Mutex<std::collections::HashMap<String, VecDeque<Fault>>>,
     seen: Mutex<Vec<Seen>>,
     served: AtomicUsize,
+    /// While true, requests wait before they are answered (see [`ScriptedLlm::hold`]).
+    held: Mutex<bool>,
+    /// Wakes the waiting requests when `held` turns false.
+    released: std::sync::Condvar,
 }
 
 /// Which API a request came through: the answer is wrapped the way that API wraps it.
@@ -59,6 +63,13 @@ struct Script(Arc<State>, Api);
 
 impl Respond for Script {
     fn respond(&self, request: &Request) -> ResponseTemplate {
+        // A held double answers nothing until released (the waiting blocks the double's own threads, so
+        // every request waits, however many arrive).
+        let mut held = self.0.held.lock().unwrap();
+        while *held {
+            held = self.0.released.wait(held).unwrap();
+        }
+        drop(held);
         let raw: Value = serde_json::from_slice(&request.body).unwrap_or(Value::Null);
         let body = match self.1 {
             Api::OpenAi => raw,
@@ -129,6 +140,8 @@ impl ScriptedLlm {
             schema_faults: Mutex::default(),
             seen: Mutex::default(),
             served: AtomicUsize::default(),
+            held: Mutex::new(false),
+            released: std::sync::Condvar::new(),
         });
         let (ready_tx, ready_rx) = std::sync::mpsc::channel();
         let (stop, stop_rx) = std::sync::mpsc::channel::<()>();
@@ -169,6 +182,18 @@ impl ScriptedLlm {
         self.state.schema_faults.lock().unwrap().entry(name.to_owned()).or_default().extend(faults);
     }
 
+    /// Holds every request unanswered until [`release`](Self::release): the run cannot move on, so a
+    /// test can be sure something (a page, a watcher) is in place before the next step happens.
+    pub fn hold(&self) {
+        *self.state.held.lock().unwrap() = true;
+    }
+
+    /// Answers the held requests, and the next ones as they come.
+    pub fn release(&self) {
+        *self.state.held.lock().unwrap() = false;
+        self.state.released.notify_all();
+    }
+
     /// Requests served so far.
     pub fn served(&self) -> usize {
         self.state.served.load(Ordering::SeqCst)
@@ -192,6 +217,7 @@ impl ScriptedLlm {
 
 impl Drop for ScriptedLlm {
     fn drop(&mut self) {
+        self.release();
         drop(self.stop.take());
         if let Some(t) = self.thread.take() {
             let _ = t.join();

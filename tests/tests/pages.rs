@@ -5,7 +5,7 @@
 //! (CI installs Debian's `chromium`).
 
 use serde_json::Value;
-use std::io::{BufRead, BufReader};
+use std::io::{BufRead, BufReader, Write};
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
@@ -237,13 +237,35 @@ fn steps_on(page: &str) -> (u32, u32) {
     (n("data-steps-at-live"), n("data-steps"))
 }
 
+/// `d2a watch` with its stderr copied to `log`, and a signal each time a page subscribes to its live
+/// updates (the line it logs then): how a test knows a page is open before it lets the run move.
+fn watch_signalling(args: &[&str], log: &Path) -> (KillOnDrop, String, std::sync::mpsc::Receiver<()>) {
+    let mut command = d2a();
+    command.arg("watch").args(args).args(["--port", "0"]).stdout(Stdio::piped()).stderr(Stdio::piped());
+    let mut child = KillOnDrop(command.spawn().unwrap());
+    let stderr = child.0.stderr.take().expect("piped stderr");
+    let (subscribed, pages) = std::sync::mpsc::channel();
+    let mut file = std::fs::File::create(log).unwrap();
+    std::thread::spawn(move || {
+        for line in BufReader::new(stderr).lines().map_while(Result::ok) {
+            let _ = writeln!(file, "{line}");
+            if line.contains("a page subscribed to live updates") {
+                let _ = subscribed.send(());
+            }
+        }
+    });
+    let url = first_line(&mut child);
+    assert!(url.starts_with("http://127.0.0.1:"), "d2a watch printed {url:?}; see {}", log.display());
+    (child, url, pages)
+}
+
 #[test]
 fn the_watch_page_grows_its_feed_as_steps_happen_and_shows_a_finished_run() {
-    // Long enough (12 steps of about ten calls in sequence at 400 ms) that a browser which hangs once and is
-    // killed after 30 s still leaves the run going for another try: at 150 ms and 6 steps, a hang on a busy
-    // machine outlasted the run. Each page stays live for 7 s, about two steps: at 300 ms and 4 s, pages on
-    // a loaded machine missed every step (2 of 3 runs failed beside an embedded experiment).
-    let llm = ScriptedLlm::start_with_latency(Duration::from_millis(400));
+    // The double holds every model call until a page is open and subscribed, then lets the run go on for
+    // the page's live window (8 s, about four steps at 200 ms a call), then holds it again: the page sees
+    // steps arrive however slowly the browser starts on a busy machine.
+    let llm = ScriptedLlm::start_with_latency(Duration::from_millis(200));
+    llm.hold();
     let out = tempfile::tempdir().unwrap();
     let endpoint = free_endpoint();
     let mut run = spawn_logged(
@@ -253,28 +275,33 @@ fn the_watch_page_grows_its_feed_as_steps_happen_and_shows_a_finished_run() {
             .args(["--llm", "openai", "--base-url", llm.url(), "--listen", &endpoint]),
         &out.path().join("run.log"),
     );
-    let (watcher, url) = watch(&["--run", "live", "--connect", &endpoint], &out.path().join("watch.log"));
+    let (watcher, url, pages) =
+        watch_signalling(&["--run", "live", "--connect", &endpoint], &out.path().join("watch.log"));
 
-    // Open the page for a few seconds at a time until one saw a step arrive while it was open.
-    let deadline = Instant::now() + Duration::from_secs(240);
+    let mut tries = 0;
     let grown = loop {
-        // A browser that hangs on a live page (seen under heavy load) is killed after 20 s (a page takes about 8 s)
-        // and the page tried again.
-        let page =
-            try_dom_and_screenshot(&format!("{url}?for=7000"), "watch-live.png", "1200,1000", Duration::from_secs(20))
-                .unwrap_or_default();
+        tries += 1;
+        assert!(tries <= 3, "three pages in a row saw no step arrive; see {}", out.path().join("watch.log").display());
+        while pages.try_recv().is_ok() {}
+        let page_url = format!("{url}?for=8000");
+        // A browser that hangs on a live page (seen under heavy load) is killed after 40 s and tried again.
+        let browser = std::thread::spawn(move || {
+            try_dom_and_screenshot(&page_url, "watch-live.png", "1200,1000", Duration::from_secs(40))
+        });
+        let opened = pages.recv_timeout(Duration::from_secs(40)).is_ok();
+        llm.release();
+        let page = browser.join().unwrap().unwrap_or_default();
+        llm.hold();
         let (at_live, steps) = steps_on(&page);
-        // Steps that arrived while the page was open (from before the first step too: a page opened
-        // early once waited out the whole run while a later one hung).
-        if steps > at_live && attr(&page, "<body", "data-finished").is_none() {
+        if opened && steps > at_live && attr(&page, "<body", "data-finished").is_none() {
             break page;
         }
-        let finished = run.0.try_wait().unwrap().is_some();
         assert!(
-            !finished && Instant::now() < deadline,
-            "the run ended (or time ran out) before a page saw its feed grow; last page:\n{page}"
+            run.0.try_wait().unwrap().is_none(),
+            "the run ended before a page saw its feed grow; last page:\n{page}"
         );
     };
+    llm.release();
     assert!(attr(&grown, "<body", "data-growth").unwrap().contains(','), "the feed grew one step at a time");
     assert!(grown.contains("class=\"gauge\""), "Alice's gauges are shown");
     assert!(grown.contains("<b>Alice</b>: "), "the feed names who did what");
