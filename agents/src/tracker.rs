@@ -50,6 +50,8 @@ pub struct ValueTracker {
     roster: Vec<String>,
     descriptions: Vec<String>,
     description_cache: HashMap<(String, i32), String>,
+    /// Whether a rating's description is asked for beside its check (see [`Self::describe_ahead`]).
+    describe_ahead: bool,
     phase: crate::phase::PhaseReporter,
 }
 
@@ -77,8 +79,18 @@ impl ValueTracker {
             seed,
             descriptions: Vec::new(),
             description_cache: HashMap::new(),
+            describe_ahead: false,
             phase: crate::phase::PhaseReporter::default(),
         }
+    }
+
+    /// For a mind that describes its values every turn (D2A): each new rating's description (of the value
+    /// as this step's decay will leave it) is asked for together with the rating's check, not after
+    /// every check, so the step's chain of dependent calls is one call shorter. A rating the check rejects
+    /// leaves its description unused in the cache (one call more); a baseline, which never describes, must
+    /// not turn this on.
+    pub fn describe_ahead(&mut self, on: bool) {
+        self.describe_ahead = on;
     }
 
     /// Where the tracker (and the mind that owns it) reports what it is doing.
@@ -216,12 +228,7 @@ impl ValueTracker {
             })
             .collect();
         let fresh = try_join_all(missing.iter().map(|d| async move {
-            let prompt = render(
-                "describe",
-                context! { anchor => d.dimension.description, name => this.name, dimension => d.dimension.name, value => d.value },
-            )?;
-            let text = this.llm.text(Purpose::Describe, this.ask_about_values(prompt)?, 48).await?;
-            Ok::<_, AgentError>(((d.dimension.name.clone(), d.value), first_sentence(&text)))
+            Ok::<_, AgentError>(((d.dimension.name.clone(), d.value), this.describe_value(d, d.value).await?))
         }))
         .await?;
         self.description_cache.extend(fresh);
@@ -238,6 +245,16 @@ impl ValueTracker {
         Ok(())
     }
 
+    /// One value of a desire in words (its first sentence).
+    async fn describe_value(&self, d: &DesireState, value: i32) -> Result<String, AgentError> {
+        let prompt = render(
+            "describe",
+            context! { anchor => d.dimension.description, name => self.name, dimension => d.dimension.name, value => value },
+        )?;
+        let text = self.llm.text(Purpose::Describe, self.ask_about_values(prompt)?, 48).await?;
+        Ok(first_sentence(&text))
+    }
+
     // ---- Value update ----
 
     /// The start of every tracked turn: who is present now, and the last outcome settled into the values.
@@ -248,43 +265,67 @@ impl ValueTracker {
         let mut reasoning = Reasoning::default();
         if turn.step > 1 {
             if let Some(outcome) = &turn.last_outcome {
-                reasoning.updates = self.settle(outcome).await?;
+                reasoning.updates = self.settle(outcome, turn.step).await?;
             }
         }
         Ok((reasoning, self.bare_report()))
     }
 
-    /// Settles an outcome into every value; returns how each was rated.
-    pub async fn settle(&mut self, outcome: &Outcome) -> Result<Vec<ValueUpdateRecord>, AgentError> {
+    /// Settles an outcome into every value at the start of step `step`; returns how each was rated.
+    pub async fn settle(&mut self, outcome: &Outcome, step: u32) -> Result<Vec<ValueUpdateRecord>, AgentError> {
         let retries = self.scenario.d2a.value_update_retries;
+        let ahead = (self.describe_ahead && self.scenario.d2a.description == DescriptionMode::Llm).then_some(step);
         let counter = self.phase.counter("value update", self.values.desires.len());
         let updated = try_join_all(self.values.desires.iter().map(|d| async {
-            let update = self.update_one(d, outcome, retries).await;
+            let update = self.update_one(d, outcome, retries, ahead).await;
             counter.tick();
             update
         }))
         .await?;
-        for (d, update) in self.values.desires.iter_mut().zip(&updated) {
+        let mut records = Vec::with_capacity(updated.len());
+        for (d, (update, described)) in self.values.desires.iter_mut().zip(updated) {
             d.value = update.value;
+            self.description_cache.extend(described);
+            records.push(update);
         }
-        Ok(updated)
+        Ok(records)
     }
 
     /// Rates one dimension after the outcome and checks every rating, an unchanged one too (as the
-    /// reference does); a rating judged unreasonable is reflected on and re-rated.
+    /// reference does); a rating judged unreasonable is reflected on and re-rated. With `describe_ahead`
+    /// (the step), each rating's value is also described, as that step's decay will leave it, beside its
+    /// check; the descriptions made come back with the record.
     async fn update_one(
         &self,
         d: &DesireState,
         outcome: &Outcome,
         retries: u32,
-    ) -> Result<ValueUpdateRecord, AgentError> {
+        describe_ahead: Option<u32>,
+    ) -> Result<(ValueUpdateRecord, Vec<((String, i32), String)>), AgentError> {
+        let mut described: Vec<((String, i32), String)> = Vec::new();
         let previous = d.value;
         let mut reflections: Vec<String> = Vec::new();
         let mut record =
             ValueUpdateRecord { dimension: d.dimension.name.clone(), previous, value: previous, attempts: Vec::new() };
         for round in 0..=retries {
             let (value, reason) = self.rate(d, outcome, &reflections).await?;
-            let reasonable = self.reasonable(d, outcome, previous, value).await?;
+            let key = |v: i32| (d.dimension.name.clone(), v);
+            let to_describe =
+                describe_ahead.map(|step| self.values.decayed(d, value, self.seed, &self.name, step)).filter(|&v| {
+                    !self.description_cache.contains_key(&key(v)) && !described.iter().any(|(k, _)| *k == key(v))
+                });
+            let reasonable = match to_describe {
+                Some(v) => {
+                    let (reasonable, text) = futures::future::try_join(
+                        self.reasonable(d, outcome, previous, value),
+                        self.describe_value(d, v),
+                    )
+                    .await?;
+                    described.push((key(v), text));
+                    reasonable
+                }
+                None => self.reasonable(d, outcome, previous, value).await?,
+            };
             let mut attempt = RatingAttempt { value, reason, reasonable, reflection: None };
             record.value = value;
             if !reasonable && round < retries {
@@ -297,7 +338,7 @@ impl ValueTracker {
                 break;
             }
         }
-        Ok(record)
+        Ok((record, described))
     }
 
     fn event_context(&self, d: &DesireState, outcome: &Outcome) -> minijinja::Value {

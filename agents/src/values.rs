@@ -34,6 +34,16 @@ pub fn decay_probability(degree: Degree, step_minutes: u32) -> f64 {
     (degree.per_hour() / (60.0 / f64::from(step_minutes))).min(1.0)
 }
 
+/// `value` of `d` after step `step`'s decay draw.
+fn decayed(d: &DesireState, value: i32, step_minutes: u32, seed: u64, name: &str, step: u32) -> i32 {
+    let p = decay_probability(d.degree, step_minutes);
+    if rng_for(seed, name, step, &format!("decay:{}", d.dimension.name)).random_bool(p) {
+        worsen(value, d.dimension.lower_is_better)
+    } else {
+        value
+    }
+}
+
 /// All desire dimensions of one agent.
 #[derive(Debug, Clone)]
 pub struct ValueSystem {
@@ -66,12 +76,16 @@ impl ValueSystem {
 
     /// Quantitative value deduction at the start of a step: each value worsens by 1 with its probability.
     pub fn decay(&mut self, seed: u64, name: &str, step: u32) {
+        let step_minutes = self.step_minutes;
         for d in &mut self.desires {
-            let p = decay_probability(d.degree, self.step_minutes);
-            if rng_for(seed, name, step, &format!("decay:{}", d.dimension.name)).random_bool(p) {
-                d.value = worsen(d.value, d.dimension.lower_is_better);
-            }
+            d.value = decayed(d, d.value, step_minutes, seed, name, step);
         }
+    }
+
+    /// What `value` of desire `d` becomes when step `step` decays it: the same draw [`decay`](Self::decay)
+    /// makes, so a caller can know it before the decay runs (to describe the value ahead of time).
+    pub fn decayed(&self, d: &DesireState, value: i32, seed: u64, name: &str, step: u32) -> i32 {
+        decayed(d, value, self.step_minutes, seed, name, step)
     }
 
     /// The paper's dissatisfaction: the sum of shortfalls.

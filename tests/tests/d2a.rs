@@ -160,3 +160,31 @@ fn without_a_usable_proposal_d2a_stays_put_and_the_run_goes_on() {
     let meta: Value = serde_json::from_slice(&std::fs::read(out.path().join("d2a-proc/meta.json")).unwrap()).unwrap();
     assert_eq!(meta["restarts"].as_array().map(Vec::len), Some(0), "no restart: {meta}");
 }
+
+/// Each new rating's description is asked for together with the rating's check (of the value as the
+/// step's decay leaves it), so describing adds no call to the step's chain: after step 1 no description
+/// waits for the checks to end, and none is asked for after them.
+#[test]
+fn descriptions_of_new_ratings_go_out_with_their_checks() {
+    let latency = std::time::Duration::from_millis(300);
+    let llm = ScriptedLlm::start_with_latency(latency);
+    let out = tempfile::tempdir().unwrap();
+    run(&llm, out.path(), 2);
+    let seen = llm.seen();
+    let is_description = |s: &&test_support::scripted_llm::Seen| {
+        s.schema.is_empty() && s.body.to_string().contains("say how Alice feels")
+    };
+    let first_rating =
+        seen.iter().filter(|s| s.schema == "value_update").map(|s| s.arrived).min().expect("step 2 rated");
+    let checks: Vec<_> = seen.iter().filter(|s| s.schema == "check").map(|s| s.arrived).collect();
+    let later: Vec<_> = seen.iter().filter(is_description).filter(|s| s.arrived > first_rating).collect();
+    assert!(!later.is_empty(), "step 2 described its new values");
+    for d in &later {
+        let with_a_check = checks.iter().any(|c| c.abs_diff(d.arrived) < latency / 3);
+        assert!(
+            with_a_check,
+            "a description at {:?} went out alone, not with a check (checks at {checks:?})",
+            d.arrived
+        );
+    }
+}

@@ -51,7 +51,8 @@ impl D2aMind {
     /// `draws` seeds what the scenario leaves open (traits, initial values): the run seed, or an experiment's
     /// initialisation seed shared by its trials.
     pub fn new(scenario: Arc<Scenario>, me: &Participant, llm: LlmClient, seed: u64, draws: u64) -> Self {
-        let tracker = ValueTracker::new(scenario.clone(), me, llm.clone(), seed, draws);
+        let mut tracker = ValueTracker::new(scenario.clone(), me, llm.clone(), seed, draws);
+        tracker.describe_ahead(true);
         tracing::info!(traits = %tracker.trait_lines().join("; "), "the traits every call of mine shows");
         Self {
             name: me.name.to_string(),
