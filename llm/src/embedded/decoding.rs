@@ -64,8 +64,6 @@ impl Decoding {
         seq: i32,
         logits: Vec<f32>,
         vocab: usize,
-        reused: usize,
-        started: std::time::Instant,
     ) -> Result<Self, BackendError> {
         let matcher = match &request.schema {
             Some(schema) => {
@@ -86,8 +84,8 @@ impl Decoding {
             pos: prompt_tokens,
             run: Vec::new(),
             logits,
-            reused,
-            started,
+            reused: 0,
+            started: std::time::Instant::now(),
             prompt_tokens,
             matcher,
             rng,

@@ -291,7 +291,8 @@ impl<'m> Engine<'m> {
             self.recent.pop_front();
         }
         self.recent.push_back(ids.clone());
-        let decoding = Decoding::new(&self.factory, request, ids.len(), seq, logits, self.vocab, reused, started)?;
+        let mut decoding = Decoding::new(&self.factory, request, ids.len(), seq, logits, self.vocab)?;
+        (decoding.reused, decoding.started) = (reused, started);
         self.ctx.copy_kv_cache_seq(0, seq, None, None).map_err(|e| fail("giving a call its sequence", e))?;
         self.free.pop();
         Ok(decoding)
@@ -325,7 +326,7 @@ impl<'m> Engine<'m> {
         }
         self.ctx.decode(&mut batch).map_err(pass_error)?;
         for (call, &i) in calls.iter_mut().zip(&last) {
-            call.logits = self.ctx.get_logits_ith(i as i32).to_vec();
+            call.logits = self.ctx.get_logits_ith(i).to_vec();
             call.pos += call.run.len();
             call.run.clear();
         }
