@@ -224,3 +224,29 @@ async fn calls_whose_answers_outgrow_the_cache_start_again_and_are_answered() {
         assert!(!a.text.trim().is_empty());
     }
 }
+
+/// A system message's prefix outlives a burst of other prompts: an agent's thirty value-system calls of
+/// a step once pushed its main system message out, and every step's proposal prefilled it again.
+#[tokio::test(flavor = "multi_thread")]
+async fn a_system_message_prefix_survives_a_burst_of_other_prompts() {
+    let backend = EmbeddedBackend::load(&model_dir()).expect("the embedded model loads");
+    let main = format!(
+        "You are Alice, a guest at a party in Central Park. {}",
+        "The park has a lake and a grill. ".repeat(20)
+    );
+    let ask = |system: &str, user: String| ChatRequest {
+        messages: vec![ChatMessage::system(system), ChatMessage::user(user)],
+        ..request(None, "", 2)
+    };
+    backend.chat(&ask(&main, "Propose an activity.".into())).await.unwrap();
+    // Thirty prompts under another system message, each parting from the others at its own place.
+    for i in 0..30 {
+        let user = format!("{} Rate desire number {i}.", "Event. ".repeat(i % 7 + 1));
+        backend.chat(&ask("You are simulating Alice's desires.", user)).await.unwrap();
+    }
+    let before = backend.stats().reused;
+    backend.chat(&ask(&main, "Propose another activity.".into())).await.unwrap();
+    let system = backend.count_tokens(&format!("<|im_start|>system\n{main}<|im_end|>")).unwrap() as u64;
+    let reused = backend.stats().reused - before;
+    assert!(reused >= system, "the main system message ({system} tokens) was prefilled again: {reused} reused");
+}

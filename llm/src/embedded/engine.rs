@@ -29,8 +29,13 @@ use std::num::NonZeroU32;
 use tokenizers::Tokenizer;
 
 use super::decoding::{Decoding, END_OF_TEXT, IM_END};
-/// Prefix snapshots kept (each holds its prefix's keys and values: about 23 KB a token for this model).
+/// Prefix snapshots kept where prompts part ways (each holds its prefix's keys and values: about 23 KB a
+/// token for this model).
 const SNAPSHOTS: usize = 8;
+/// Snapshots of whole system messages, kept apart from the others: a step's thirty value-system calls
+/// made eight new ones and pushed out the agent's own system message (about 700 tokens), which each
+/// step's proposal then prefilled again.
+const SYSTEM_SNAPSHOTS: usize = 4;
 /// Recent prompts remembered (as token ids) to find where a new prompt parts from them.
 const RECENT_PROMPTS: usize = 24;
 /// Tokens per forward pass (llama.cpp's batch size): prompts are prefilled in chunks of this many, and
@@ -71,6 +76,14 @@ impl From<BackendError> for PassError {
     }
 }
 
+/// A copy of sequence 0 when it held exactly `prefix`.
+struct Snapshot {
+    prefix: Vec<u32>,
+    state: SeqState,
+    /// Whether `prefix` is a whole system message (kept in its own pool).
+    system: bool,
+}
+
 /// A llama.cpp context on the model, our tokenizer and grammar machinery, and the prefix snapshots.
 /// Not `Send` (llama.cpp's context is not): it lives on the thread that made it.
 pub struct Engine<'m> {
@@ -80,7 +93,8 @@ pub struct Engine<'m> {
     tokenizer: Tokenizer,
     factory: ParserFactory,
     vocab: usize,
-    snapshots: Vec<(Vec<u32>, SeqState)>,
+    /// Most recently used last.
+    snapshots: Vec<Snapshot>,
     recent: std::collections::VecDeque<Vec<u32>>,
     /// Sequence ids no call holds (sequence 0 is the prefill sequence, never handed out).
     free: Vec<i32>,
@@ -212,15 +226,15 @@ impl<'m> Engine<'m> {
             .snapshots
             .iter()
             .enumerate()
-            .filter(|(_, (p, _))| p.len() < ids.len() && p.len() > working && ids.starts_with(p))
-            .max_by_key(|(_, (p, _))| p.len())
+            .filter(|(_, s)| s.prefix.len() < ids.len() && s.prefix.len() > working && ids.starts_with(&s.prefix))
+            .max_by_key(|(_, s)| s.prefix.len())
             .map(|(i, _)| i);
         match best {
             Some(i) => {
                 let snap = self.snapshots.remove(i);
                 self.reset_working();
-                match self.ctx.state_seq_set(&snap.1, 0) {
-                    Ok(_) => self.cached = snap.0.clone(),
+                match self.ctx.state_seq_set(&snap.state, 0) {
+                    Ok(_) => self.cached = snap.prefix.clone(),
                     // No room for the copy beside the calls in flight: prefill instead.
                     Err(e) => {
                         tracing::debug!(error = %e, "restoring a prefix failed; prefilling it");
@@ -241,27 +255,33 @@ impl<'m> Engine<'m> {
         self.cached.len()
     }
 
-    /// Prefix lengths of `ids` worth a snapshot, in order: the end of the system message, and the longest
-    /// prefix shared with a recent prompt. Both leave at least one token to run (the answer needs logits).
-    fn split_points(&self, ids: &[u32]) -> Vec<usize> {
+    /// Prefix lengths of `ids` worth a snapshot, in order, each with whether it is the whole system
+    /// message: the end of the system message, and the longest prefix shared with a recent prompt. Both
+    /// leave at least one token to run (the answer needs logits).
+    fn split_points(&self, ids: &[u32]) -> Vec<(usize, bool)> {
         let fixed = ids.iter().position(|&t| t == IM_END).map_or(0, |i| i + 1);
         let shared = self.recent.iter().map(|r| common_prefix(r, ids)).max().unwrap_or(0).min(ids.len() - 1);
-        let mut points: Vec<usize> = [fixed, shared].into_iter().filter(|&p| p > 0 && p < ids.len()).collect();
+        let mut points: Vec<(usize, bool)> =
+            [(fixed, true), (shared, shared == fixed)].into_iter().filter(|&(p, _)| p > 0 && p < ids.len()).collect();
         points.sort_unstable();
-        points.dedup();
+        points.dedup_by_key(|(p, _)| *p);
         points
     }
 
-    /// Keeps a copy of sequence 0, which holds exactly `prefix`, dropping the least recently used.
-    fn keep_snapshot(&mut self, prefix: Vec<u32>) -> Result<(), BackendError> {
-        if self.snapshots.iter().any(|(p, _)| *p == prefix) {
+    /// Keeps a copy of sequence 0, which holds exactly `prefix`, dropping the least recently used of its
+    /// pool (system messages, or the other prefixes).
+    fn keep_snapshot(&mut self, prefix: Vec<u32>, system: bool) -> Result<(), BackendError> {
+        if self.snapshots.iter().any(|s| s.prefix == prefix) {
             return Ok(());
         }
-        if self.snapshots.len() >= SNAPSHOTS {
-            self.snapshots.remove(0);
+        let limit = if system { SYSTEM_SNAPSHOTS } else { SNAPSHOTS };
+        if self.snapshots.iter().filter(|s| s.system == system).count() >= limit {
+            if let Some(oldest) = self.snapshots.iter().position(|s| s.system == system) {
+                self.snapshots.remove(oldest);
+            }
         }
-        let copy = self.ctx.state_seq_get(0, LlamaStateSeqFlags::empty()).map_err(|e| fail("keeping a prefix", e))?;
-        self.snapshots.push((prefix, copy));
+        let state = self.ctx.state_seq_get(0, LlamaStateSeqFlags::empty()).map_err(|e| fail("keeping a prefix", e))?;
+        self.snapshots.push(Snapshot { prefix, state, system });
         Ok(())
     }
 
@@ -276,14 +296,14 @@ impl<'m> Engine<'m> {
         let mut pos = self.resume(&ids);
         let reused = pos;
         self.stats.reused += pos as u64;
-        for split in self.split_points(&ids) {
+        for (split, system) in self.split_points(&ids) {
             if split <= pos {
                 continue;
             }
             self.forward(&ids[pos..split])?;
             self.stats.prefilled += (split - pos) as u64;
             pos = split;
-            self.keep_snapshot(ids[..split].to_vec())?;
+            self.keep_snapshot(ids[..split].to_vec(), system)?;
         }
         let logits = self.forward(&ids[pos..])?;
         self.stats.prefilled += (ids.len() - pos) as u64;
