@@ -262,8 +262,9 @@ fn watch_signalling(args: &[&str], log: &Path) -> (KillOnDrop, String, std::sync
 #[test]
 fn the_watch_page_grows_its_feed_as_steps_happen_and_shows_a_finished_run() {
     // The double holds every model call until a page is open and subscribed, then lets the run go on for
-    // the page's live window (8 s, about four steps at 200 ms a call), then holds it again: the page sees
-    // steps arrive however slowly the browser starts on a busy machine.
+    // the page's live window (6 s, about three steps at 200 ms a call), then holds it again: the page sees
+    // steps arrive however slowly the browser starts on a busy machine, and a hung browser costs the run
+    // at most 9 s of its 12 steps.
     let llm = ScriptedLlm::start_with_latency(Duration::from_millis(200));
     llm.hold();
     let out = tempfile::tempdir().unwrap();
@@ -283,17 +284,26 @@ fn the_watch_page_grows_its_feed_as_steps_happen_and_shows_a_finished_run() {
         tries += 1;
         assert!(tries <= 3, "three pages in a row saw no step arrive; see {}", out.path().join("watch.log").display());
         while pages.try_recv().is_ok() {}
-        let page_url = format!("{url}?for=8000");
-        // A browser that hangs on a live page (seen under heavy load) is killed after 40 s and tried again.
-        let browser = std::thread::spawn(move || {
-            try_dom_and_screenshot(&page_url, "watch-live.png", "1200,1000", Duration::from_secs(40))
+        let page_url = format!("{url}?for=6000");
+        // A browser that hangs (seen under heavy load) is killed after 40 s and the page tried again.
+        let (done, browsed) = std::sync::mpsc::channel();
+        std::thread::spawn(move || {
+            let _ =
+                done.send(try_dom_and_screenshot(&page_url, "watch-live.png", "1200,1000", Duration::from_secs(40)));
         });
-        let opened = pages.recv_timeout(Duration::from_secs(40)).is_ok();
+        if pages.recv_timeout(Duration::from_secs(40)).is_err() {
+            // It never subscribed: the run is still held; try another browser.
+            let _ = browsed.recv();
+            continue;
+        }
         llm.release();
-        let page = browser.join().unwrap().unwrap_or_default();
+        // The page stays live 6 s from subscribing; a browser not done 9 s after that has hung, and the run
+        // is held again so that it does not run out while that browser is killed.
+        let page = browsed.recv_timeout(Duration::from_secs(9)).ok();
         llm.hold();
+        let page = page.or_else(|| browsed.recv().ok()).flatten().unwrap_or_default();
         let (at_live, steps) = steps_on(&page);
-        if opened && steps > at_live && attr(&page, "<body", "data-finished").is_none() {
+        if steps > at_live && attr(&page, "<body", "data-finished").is_none() {
             break page;
         }
         assert!(
