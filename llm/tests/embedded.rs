@@ -115,9 +115,13 @@ fn ratings() -> Vec<ChatRequest> {
         .collect()
 }
 
-/// How many answers are the same in two lists.
-fn same(a: &[String], b: &[String]) -> usize {
-    a.iter().zip(b).filter(|(x, y)| x == y).count()
+/// Every answer is JSON, and most are the same as `expected`'s (`how` names the other way of answering).
+fn assert_json_and_mostly_as(answers: &[String], expected: &[String], how: &str) {
+    for text in answers {
+        serde_json::from_str::<serde_json::Value>(text).unwrap_or_else(|e| panic!("{e}: {text}"));
+    }
+    let same = answers.iter().zip(expected).filter(|(x, y)| x == y).count();
+    assert!(same * 2 > answers.len(), "only {same} of {} answers as {how}: {answers:#?}\n{expected:#?}", answers.len());
 }
 
 /// Calls sent together are decoded together (one forward pass runs a token of each), and answer as they
@@ -149,15 +153,7 @@ async fn calls_sent_together_decode_together_and_answer_as_one_at_a_time() {
         stats.decode_passes
     );
     let texts: Vec<String> = answers.into_iter().map(|a| a.text).collect();
-    for text in &texts {
-        serde_json::from_str::<serde_json::Value>(text).unwrap_or_else(|e| panic!("{e}: {text}"));
-    }
-    let same = same(&texts, &one_at_a_time);
-    assert!(
-        same * 2 > texts.len(),
-        "only {same} of {} answers as one at a time: {texts:#?}\n{one_at_a_time:#?}",
-        texts.len()
-    );
+    assert_json_and_mostly_as(&texts, &one_at_a_time, "one at a time");
 }
 
 /// A cache too small for every call in flight makes some wait (or start again later): all are still
@@ -174,33 +170,20 @@ async fn calls_that_find_no_cache_room_wait_and_are_answered() {
         })
         .take(6)
         .collect();
-    let roomy = EmbeddedBackend::load(&model_dir()).expect("the embedded model loads");
-    let expected: Vec<String> = futures::future::try_join_all(requests.iter().map(|r| roomy.chat(r)))
-        .await
-        .unwrap()
-        .into_iter()
-        .map(|a| a.text)
-        .collect();
+    let all_at_once = |backend: EmbeddedBackend| {
+        let requests = requests.clone();
+        async move {
+            let answers = futures::future::try_join_all(requests.iter().map(|r| backend.chat(r))).await.unwrap();
+            (answers.into_iter().map(|a| a.text).collect::<Vec<String>>(), backend.stats())
+        }
+    };
+    let (expected, _) = all_at_once(EmbeddedBackend::load(&model_dir()).expect("the embedded model loads")).await;
     let cramped = EmbeddedBackend::load_with(&model_dir(), EmbeddedOptions { sequences: 6, cells: 512 })
         .expect("the embedded model loads");
-    let answers: Vec<String> = futures::future::try_join_all(requests.iter().map(|r| cramped.chat(r)))
-        .await
-        .unwrap()
-        .into_iter()
-        .map(|a| a.text)
-        .collect();
-    let stats = cramped.stats();
+    let (answers, stats) = all_at_once(cramped).await;
     eprintln!("cramped: {stats:?}");
     assert!(stats.deferred + stats.preempted > 0, "every call found room: {stats:?}");
-    for text in &answers {
-        serde_json::from_str::<serde_json::Value>(text).unwrap_or_else(|e| panic!("{e}: {text}"));
-    }
-    let same = same(&answers, &expected);
-    assert!(
-        same * 2 > answers.len(),
-        "only {same} of {} answers as with room: {answers:#?}\n{expected:#?}",
-        answers.len()
-    );
+    assert_json_and_mostly_as(&answers, &expected, "with room");
 }
 
 /// Calls that start with room but whose answers then fill the cache: the newest is sent back to wait and
