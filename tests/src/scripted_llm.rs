@@ -50,6 +50,10 @@ struct State {
     held: Mutex<bool>,
     /// Wakes the waiting requests when `held` turns false.
     released: std::sync::Condvar,
+    /// Requests received so far, for [`ScriptedLlm::wait_served`] (its condition variable is `answered`).
+    answered_count: Mutex<usize>,
+    /// Notified as each request comes in.
+    answered: std::sync::Condvar,
 }
 
 /// Which API a request came through: the answer is wrapped the way that API wraps it.
@@ -79,6 +83,8 @@ impl Respond for Script {
         let arrived = self.0.started.elapsed();
         self.0.seen.lock().unwrap().push(Seen { schema: schema.clone(), body: body.clone(), arrived });
         self.0.served.fetch_add(1, Ordering::SeqCst);
+        *self.0.answered_count.lock().unwrap() += 1;
+        self.0.answered.notify_all();
         let for_schema = self.0.schema_faults.lock().unwrap().get_mut(&schema).and_then(|q| q.pop_front());
         let fault = for_schema.or_else(|| self.0.faults.lock().unwrap().pop_front());
         let api = self.1;
@@ -142,6 +148,8 @@ impl ScriptedLlm {
             served: AtomicUsize::default(),
             held: Mutex::new(false),
             released: std::sync::Condvar::new(),
+            answered_count: Mutex::new(0),
+            answered: std::sync::Condvar::new(),
         });
         let (ready_tx, ready_rx) = std::sync::mpsc::channel();
         let (stop, stop_rx) = std::sync::mpsc::channel::<()>();
@@ -192,6 +200,13 @@ impl ScriptedLlm {
     pub fn release(&self) {
         *self.state.held.lock().unwrap() = false;
         self.state.released.notify_all();
+    }
+
+    /// Waits until `n` requests in all have been served, or `limit` has passed; whether they were.
+    pub fn wait_served(&self, n: usize, limit: Duration) -> bool {
+        let count = self.state.answered_count.lock().unwrap();
+        let (count, _) = self.state.answered.wait_timeout_while(count, limit, |c| *c < n).unwrap();
+        *count >= n
     }
 
     /// Requests served so far.
