@@ -6,7 +6,6 @@
 
 use serde_json::{json, Value};
 use std::collections::VecDeque;
-use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
 use wiremock::matchers::{method, path};
@@ -45,13 +44,12 @@ struct State {
     /// Faults for the next requests asking for one schema (by name), before the queue of any request's.
     schema_faults: Mutex<std::collections::HashMap<String, VecDeque<Fault>>>,
     seen: Mutex<Vec<Seen>>,
-    served: AtomicUsize,
     /// While true, requests wait before they are answered (see [`ScriptedLlm::hold`]).
     held: Mutex<bool>,
     /// Wakes the waiting requests when `held` turns false.
     released: std::sync::Condvar,
-    /// Requests received so far, for [`ScriptedLlm::wait_served`] (its condition variable is `answered`).
-    answered_count: Mutex<usize>,
+    /// Requests received so far (its condition variable is `answered`, for [`ScriptedLlm::wait_served`]).
+    served: Mutex<usize>,
     /// Notified as each request comes in.
     answered: std::sync::Condvar,
 }
@@ -82,8 +80,7 @@ impl Respond for Script {
         let schema = body["response_format"]["json_schema"]["name"].as_str().unwrap_or("").to_owned();
         let arrived = self.0.started.elapsed();
         self.0.seen.lock().unwrap().push(Seen { schema: schema.clone(), body: body.clone(), arrived });
-        self.0.served.fetch_add(1, Ordering::SeqCst);
-        *self.0.answered_count.lock().unwrap() += 1;
+        *self.0.served.lock().unwrap() += 1;
         self.0.answered.notify_all();
         let for_schema = self.0.schema_faults.lock().unwrap().get_mut(&schema).and_then(|q| q.pop_front());
         let fault = for_schema.or_else(|| self.0.faults.lock().unwrap().pop_front());
@@ -145,10 +142,9 @@ impl ScriptedLlm {
             faults: Mutex::default(),
             schema_faults: Mutex::default(),
             seen: Mutex::default(),
-            served: AtomicUsize::default(),
             held: Mutex::new(false),
             released: std::sync::Condvar::new(),
-            answered_count: Mutex::new(0),
+            served: Mutex::new(0),
             answered: std::sync::Condvar::new(),
         });
         let (ready_tx, ready_rx) = std::sync::mpsc::channel();
@@ -204,14 +200,14 @@ impl ScriptedLlm {
 
     /// Waits until `n` requests in all have been served, or `limit` has passed; whether they were.
     pub fn wait_served(&self, n: usize, limit: Duration) -> bool {
-        let count = self.state.answered_count.lock().unwrap();
+        let count = self.state.served.lock().unwrap();
         let (count, _) = self.state.answered.wait_timeout_while(count, limit, |c| *c < n).unwrap();
         *count >= n
     }
 
     /// Requests served so far.
     pub fn served(&self) -> usize {
-        self.state.served.load(Ordering::SeqCst)
+        *self.state.served.lock().unwrap()
     }
 
     /// Every request seen so far.

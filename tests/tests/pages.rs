@@ -218,17 +218,9 @@ fn first_line(child: &mut KillOnDrop) -> String {
     line.trim().to_owned()
 }
 
+/// `d2a watch` with its stderr copied to `log`.
 fn watch(args: &[&str], log: &Path) -> (KillOnDrop, String) {
-    let mut command = d2a();
-    command
-        .arg("watch")
-        .args(args)
-        .args(["--port", "0"])
-        .stdout(Stdio::piped())
-        .stderr(std::fs::File::create(log).unwrap());
-    let mut child = KillOnDrop(command.spawn().unwrap());
-    let url = first_line(&mut child);
-    assert!(url.starts_with("http://127.0.0.1:"), "d2a watch printed {url:?}; see {}", log.display());
+    let (child, url, _pages) = watch_signalling(args, log);
     (child, url)
 }
 
