@@ -4,12 +4,14 @@
 //! fixed, schema-valid answer, reading only what a real model would read: the prompt. A `Fault` queue lets
 //! tests make it fail (429, 500, hang, truncated body, schema-violating answer) before answering.
 
+use axum::body::Bytes;
+use axum::extract::State as Shared;
+use axum::http::{header, StatusCode};
+use axum::response::{IntoResponse, Response};
 use serde_json::{json, Value};
 use std::collections::VecDeque;
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
-use wiremock::matchers::{method, path};
-use wiremock::{Mock, MockServer, Request, Respond, ResponseTemplate};
 
 /// A failure to inject for the next request.
 #[derive(Debug, Clone)]
@@ -35,6 +37,9 @@ pub struct Seen {
     pub body: Value,
     /// When it arrived, counted from the double's start (its answer leaves one latency later).
     pub arrived: Duration,
+    /// When its answer was ready to leave, on the same clock: `arrived` plus the latency (or the injected
+    /// hang) plus the double's own work, which is the model's time as a caller sees it.
+    pub answered: Duration,
 }
 
 struct State {
@@ -45,9 +50,7 @@ struct State {
     schema_faults: Mutex<std::collections::HashMap<String, VecDeque<Fault>>>,
     seen: Mutex<Vec<Seen>>,
     /// While true, requests wait before they are answered (see [`ScriptedLlm::hold`]).
-    held: Mutex<bool>,
-    /// Wakes the waiting requests when `held` turns false.
-    released: std::sync::Condvar,
+    held: tokio::sync::watch::Sender<bool>,
     /// Requests received so far (its condition variable is `answered`, for [`ScriptedLlm::wait_served`]).
     served: Mutex<usize>,
     /// Notified as each request comes in.
@@ -61,53 +64,63 @@ enum Api {
     Ollama,
 }
 
-struct Script(Arc<State>, Api);
+fn json_response(status: StatusCode, body: &[u8]) -> Response {
+    (status, [(header::CONTENT_TYPE, "application/json")], body.to_vec()).into_response()
+}
 
-impl Respond for Script {
-    fn respond(&self, request: &Request) -> ResponseTemplate {
-        // A held double answers nothing until released (the waiting blocks the double's own threads, so
-        // every request waits, however many arrive).
-        let mut held = self.0.held.lock().unwrap();
-        while *held {
-            held = self.0.released.wait(held).unwrap();
+/// Answers one request: waits while the double is held, records it, then answers as scripted (after the
+/// latency) or as the next injected fault says. Requests are served concurrently, as a model server
+/// serves them; only the bookkeeping is behind locks, never the waiting.
+async fn respond(state: Arc<State>, api: Api, request: Bytes) -> Response {
+    let mut held = state.held.subscribe();
+    // The sender lives in `state`, so the channel cannot close while a request is served.
+    let _ = held.wait_for(|held| !*held).await;
+    let raw: Value = serde_json::from_slice(&request).unwrap_or(Value::Null);
+    let body = match api {
+        Api::OpenAi => raw,
+        Api::Ollama => from_ollama(raw),
+    };
+    let schema = body["response_format"]["json_schema"]["name"].as_str().unwrap_or("").to_owned();
+    let arrived = state.started.elapsed();
+    let index = {
+        let mut seen = state.seen.lock().unwrap();
+        seen.push(Seen { schema: schema.clone(), body: body.clone(), arrived, answered: arrived });
+        seen.len() - 1
+    };
+    *state.served.lock().unwrap() += 1;
+    state.answered.notify_all();
+    let for_schema = state.schema_faults.lock().unwrap().get_mut(&schema).and_then(|q| q.pop_front());
+    let fault = for_schema.or_else(|| state.faults.lock().unwrap().pop_front());
+    let wrap = |content: &str| match api {
+        Api::OpenAi => completion(content),
+        Api::Ollama => {
+            json!({"model": "scripted", "message": {"role": "assistant", "content": content}, "done": true,
+                               "prompt_eval_count": 11, "eval_count": 7})
         }
-        drop(held);
-        let raw: Value = serde_json::from_slice(&request.body).unwrap_or(Value::Null);
-        let body = match self.1 {
-            Api::OpenAi => raw,
-            Api::Ollama => from_ollama(raw),
-        };
-        let schema = body["response_format"]["json_schema"]["name"].as_str().unwrap_or("").to_owned();
-        let arrived = self.0.started.elapsed();
-        self.0.seen.lock().unwrap().push(Seen { schema: schema.clone(), body: body.clone(), arrived });
-        *self.0.served.lock().unwrap() += 1;
-        self.0.answered.notify_all();
-        let for_schema = self.0.schema_faults.lock().unwrap().get_mut(&schema).and_then(|q| q.pop_front());
-        let fault = for_schema.or_else(|| self.0.faults.lock().unwrap().pop_front());
-        let api = self.1;
-        let wrap = move |content: &str| match api {
-            Api::OpenAi => completion(content),
-            Api::Ollama => {
-                json!({"model": "scripted", "message": {"role": "assistant", "content": content}, "done": true,
-                                   "prompt_eval_count": 11, "eval_count": 7})
-            }
-        };
-        let latency = self.0.latency;
-        let ok = || ResponseTemplate::new(200).set_body_json(wrap(&answer(&body))).set_delay(latency);
-        match fault {
-            None => ok(),
-            Some(Fault::Status(code)) => {
-                ResponseTemplate::new(code).set_body_json(json!({"error": {"message": "scripted failure"}}))
-            }
-            Some(Fault::Hang(d)) => ok().set_delay(d),
-            Some(Fault::Truncated) => {
-                let full = wrap(&answer(&body)).to_string();
-                ResponseTemplate::new(200).set_body_raw(full.as_bytes()[..full.len() / 2].to_vec(), "application/json")
-            }
-            Some(Fault::BadContent) => ResponseTemplate::new(200).set_body_json(wrap("this is not json at all")),
-            Some(Fault::Content(content)) => ResponseTemplate::new(200).set_body_json(wrap(&content)),
+    };
+    let (delay, status, bytes) = match fault {
+        None => (state.latency, StatusCode::OK, wrap(&answer(&body)).to_string().into_bytes()),
+        Some(Fault::Status(code)) => (
+            Duration::ZERO,
+            StatusCode::from_u16(code).unwrap_or(StatusCode::INTERNAL_SERVER_ERROR),
+            json!({"error": {"message": "scripted failure"}}).to_string().into_bytes(),
+        ),
+        Some(Fault::Hang(d)) => (d, StatusCode::OK, wrap(&answer(&body)).to_string().into_bytes()),
+        Some(Fault::Truncated) => {
+            let full = wrap(&answer(&body)).to_string().into_bytes();
+            (Duration::ZERO, StatusCode::OK, full[..full.len() / 2].to_vec())
         }
+        Some(Fault::BadContent) => {
+            (Duration::ZERO, StatusCode::OK, wrap("this is not json at all").to_string().into_bytes())
+        }
+        Some(Fault::Content(content)) => (Duration::ZERO, StatusCode::OK, wrap(&content).to_string().into_bytes()),
+    };
+    // No timer at all for an instant double: even a zero sleep waits for the timer wheel's next tick.
+    if !delay.is_zero() {
+        tokio::time::sleep(delay).await;
     }
+    state.seen.lock().unwrap()[index].answered = state.started.elapsed();
+    json_response(status, &bytes)
 }
 
 /// The running double on 127.0.0.1, served from its own thread and runtime (so it works from sync and
@@ -116,7 +129,7 @@ pub struct ScriptedLlm {
     state: Arc<State>,
     url: String,
     address: std::net::SocketAddr,
-    stop: Option<std::sync::mpsc::Sender<()>>,
+    stop: Option<tokio::sync::oneshot::Sender<()>>,
     thread: Option<std::thread::JoinHandle<()>>,
 }
 
@@ -136,33 +149,43 @@ impl ScriptedLlm {
     /// namespaces reach it).
     pub fn start_on(address: &str, latency: Duration) -> Self {
         let listener = std::net::TcpListener::bind(address).expect("bind the scripted server");
+        listener.set_nonblocking(true).expect("a non-blocking listener");
+        let bound = listener.local_addr().expect("the scripted server's address");
         let state = Arc::new(State {
             started: std::time::Instant::now(),
             latency,
             faults: Mutex::default(),
             schema_faults: Mutex::default(),
             seen: Mutex::default(),
-            held: Mutex::new(false),
-            released: std::sync::Condvar::new(),
+            held: tokio::sync::watch::Sender::new(false),
             served: Mutex::new(0),
             answered: std::sync::Condvar::new(),
         });
-        let (ready_tx, ready_rx) = std::sync::mpsc::channel();
-        let (stop, stop_rx) = std::sync::mpsc::channel::<()>();
-        let (openai, ollama) = (Script(state.clone(), Api::OpenAi), Script(state.clone(), Api::Ollama));
+        let (stop, stopped) = tokio::sync::oneshot::channel::<()>();
+        let router = axum::Router::new()
+            .route(
+                "/v1/chat/completions",
+                axum::routing::post(|Shared(state): Shared<Arc<State>>, body: Bytes| respond(state, Api::OpenAi, body)),
+            )
+            .route(
+                "/api/chat",
+                axum::routing::post(|Shared(state): Shared<Arc<State>>, body: Bytes| respond(state, Api::Ollama, body)),
+            )
+            .with_state(state.clone());
         let thread = std::thread::spawn(move || {
             let runtime =
                 tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build().expect("runtime");
             runtime.block_on(async move {
-                let server = MockServer::builder().listener(listener).start().await;
-                Mock::given(method("POST")).and(path("/v1/chat/completions")).respond_with(openai).mount(&server).await;
-                Mock::given(method("POST")).and(path("/api/chat")).respond_with(ollama).mount(&server).await;
-                ready_tx.send((server.uri(), *server.address())).expect("the test is waiting");
-                let _ = tokio::task::spawn_blocking(move || stop_rx.recv()).await;
+                let listener = tokio::net::TcpListener::from_std(listener).expect("a tokio listener");
+                // Stopping drops the runtime with this thread, which ends every connection and request.
+                tokio::select! {
+                    served = axum::serve(listener, router) => served.expect("the scripted server runs"),
+                    _ = stopped => {}
+                }
             });
         });
-        let (uri, address) = ready_rx.recv().expect("the scripted server started");
-        Self { state, url: format!("{uri}/v1"), address, stop: Some(stop), thread: Some(thread) }
+        let url = format!("http://{bound}/v1");
+        Self { state, url, address: bound, stop: Some(stop), thread: Some(thread) }
     }
 
     /// The base URL to pass as `--base-url` for `--llm openai`.
@@ -189,13 +212,12 @@ impl ScriptedLlm {
     /// Holds every request unanswered until [`release`](Self::release): the run cannot move on, so a
     /// test can be sure something (a page, a watcher) is in place before the next step happens.
     pub fn hold(&self) {
-        *self.state.held.lock().unwrap() = true;
+        self.state.held.send_replace(true);
     }
 
     /// Answers the held requests, and the next ones as they come.
     pub fn release(&self) {
-        *self.state.held.lock().unwrap() = false;
-        self.state.released.notify_all();
+        self.state.held.send_replace(false);
     }
 
     /// Waits until `n` requests in all have been served, or `limit` has passed; whether they were.
@@ -229,7 +251,9 @@ impl ScriptedLlm {
 impl Drop for ScriptedLlm {
     fn drop(&mut self) {
         self.release();
-        drop(self.stop.take());
+        if let Some(stop) = self.stop.take() {
+            let _ = stop.send(());
+        }
         if let Some(t) = self.thread.take() {
             let _ = t.join();
         }
