@@ -1,7 +1,8 @@
 //! BENCHMARK HARNESS: the outdoor party (`d2a run`, real processes, real zenoh) against a fixed-latency
 //! stand-in for an OpenAI-compatible server (the scripted TEST DOUBLE answering every call after a fixed
 //! delay), reporting per step: wall time, model calls per purpose, the longest chain of dependent calls,
-//! prompt characters, and orchestration overhead (wall time minus the latency of the critical chain).
+//! prompt characters, and orchestration overhead: wall time minus the model time on the critical path, the
+//! chain of calls (each sent after the one before was answered) with the most time inside the stand-in.
 //!
 //! With `--embedded` it runs the party on the embedded model instead and reports per step the wall time
 //! and the participants' calls, tokens and model time per purpose from the trace; `--d2a PATH` runs another
@@ -11,7 +12,8 @@
 //!   cargo build && cargo run -p d2a-tests --example bench -- --latency-ms 200 --steps 6
 //!   cargo build && cargo run -p d2a-tests --example bench -- --embedded --steps 5
 //! It prints a table and writes the figures as JSON (`--json FILE`, default bench.json); `--calls FILE`
-//! also writes every call the stand-in saw (arrival in ms, caller, schema), to see where a step waits.
+//! also writes every call the stand-in saw (arrival in ms, caller, schema), to see where a step waits;
+//! `--out DIR` keeps the run's directory (logs, journals, trace) instead of a temporary one.
 
 use bus_schema::{decode_sample, RunId, RunKeys, StepEvents};
 use serde_json::json;
@@ -31,6 +33,8 @@ struct Args {
     json: String,
     /// Where to write every call the stand-in saw (arrival, caller, schema), one JSON line each.
     calls: Option<String>,
+    /// Where to keep the run's directory (logs, journals, trace); a temporary one otherwise.
+    out: Option<std::path::PathBuf>,
     extra: Vec<String>,
 }
 
@@ -43,6 +47,7 @@ fn args() -> Args {
         scenario: concat!(env!("CARGO_MANIFEST_DIR"), "/../scenarios/outdoor-party.toml").to_owned(),
         json: "bench.json".into(),
         calls: None,
+        out: None,
         extra: Vec::new(),
     };
     let mut it = std::env::args().skip(1);
@@ -56,25 +61,31 @@ fn args() -> Args {
             "--scenario" => a.scenario = value(),
             "--json" => a.json = value(),
             "--calls" => a.calls = Some(value()),
+            "--out" => a.out = Some(value().into()),
             other => a.extra.push(other.to_owned()), // passed to d2a run (e.g. --width 1)
         }
     }
     a
 }
 
-/// The longest chain of calls each starting after the one before it answered.
-fn longest_chain(calls: &[&Seen], latency: Duration) -> usize {
+/// The step's critical path through its calls: the chain of calls, each starting after the one before it
+/// was answered, with the most model time (the double's time from a call's arrival to its answer). Returns
+/// that chain's length in calls and its model time; the rest of the step's wall time is ours.
+fn critical_path(calls: &[&Seen]) -> (usize, Duration) {
     let mut sorted: Vec<&&Seen> = calls.iter().collect();
     sorted.sort_by_key(|s| s.arrived);
-    let mut chain = vec![1usize; sorted.len()];
-    for j in 0..sorted.len() {
-        for i in 0..j {
-            if sorted[i].arrived + latency <= sorted[j].arrived {
-                chain[j] = chain[j].max(chain[i] + 1);
-            }
-        }
+    // For each call, the best chain ending with it: (model time, calls).
+    let mut best: Vec<(Duration, usize)> = Vec::with_capacity(sorted.len());
+    for (j, call) in sorted.iter().enumerate() {
+        let own = call.answered.saturating_sub(call.arrived);
+        let before = (0..j)
+            .filter(|&i| sorted[i].answered <= call.arrived)
+            .map(|i| best[i])
+            .max()
+            .unwrap_or((Duration::ZERO, 0));
+        best.push((before.0 + own, before.1 + 1));
     }
-    chain.into_iter().max().unwrap_or(0)
+    best.into_iter().max().map_or((0, Duration::ZERO), |(time, n)| (n, time))
 }
 
 /// Who made a call, read off its system message (each participant kind opens its own way).
@@ -149,21 +160,22 @@ async fn run_party(
 /// and each participant's calls, tokens and model time per purpose from the trace. A fresh cache, so
 /// nothing is answered from an earlier run.
 async fn embedded(a: &Args) {
-    let out = tempfile::tempdir().expect("a temporary directory");
+    let temporary = tempfile::tempdir().expect("a temporary directory");
+    let out = a.out.as_deref().unwrap_or(temporary.path());
     let models = concat!(env!("CARGO_MANIFEST_DIR"), "/../models");
     let started = std::time::Instant::now();
     let resolved = run_party(
         a,
-        out.path(),
+        out,
         || started.elapsed(),
         |c| {
             // By the environment, not --model-dir: builds older than that flag read the variable too.
-            c.env("D2A_MODEL_DIR", models).arg("--cache-dir").arg(out.path().join("cache"));
+            c.env("D2A_MODEL_DIR", models).arg("--cache-dir").arg(out.join("cache"));
         },
     )
     .await;
     let total = started.elapsed();
-    let trace = std::fs::read_to_string(out.path().join("bench/trace.jsonl")).expect("the trace");
+    let trace = std::fs::read_to_string(out.join("bench/trace.jsonl")).expect("the trace");
     let records: Vec<serde_json::Value> = trace.lines().filter_map(|l| serde_json::from_str(l).ok()).collect();
     let mut rows = Vec::new();
     let mut from = Duration::ZERO;
@@ -221,11 +233,12 @@ async fn main() {
     }
     let latency = Duration::from_millis(a.latency_ms);
     let llm = ScriptedLlm::start_with_latency(latency);
-    let out = tempfile::tempdir().expect("a temporary directory");
+    let temporary = tempfile::tempdir().expect("a temporary directory");
+    let out = a.out.as_deref().unwrap_or(temporary.path());
     // When each step's events arrived, on the double's clock.
     let resolved = run_party(
         &a,
-        out.path(),
+        out,
         || llm.now(),
         |c| {
             c.args(["--llm", "openai", "--base-url", llm.url()]);
@@ -260,29 +273,34 @@ async fn main() {
         let purposes: BTreeMap<String, serde_json::Value> =
             purposes.into_iter().map(|(k, (n, chars))| (k, json!({"calls": n, "prompt_chars": chars}))).collect();
         let chars: usize = calls.iter().map(|c| prompt_chars(c)).sum();
-        let chain = longest_chain(&calls, latency);
+        let (chain, model_time) = critical_path(&calls);
         let wall = until.saturating_sub(from);
-        let overhead = wall.as_secs_f64() - chain as f64 * latency.as_secs_f64();
+        let overhead = wall.as_secs_f64() - model_time.as_secs_f64();
         rows.push(json!({"step": step, "wall_s": wall.as_secs_f64(), "calls": calls.len(), "by_purpose": purposes,
-                         "chain": chain, "prompt_chars": chars, "overhead_s": overhead}));
+                         "chain": chain, "model_s": model_time.as_secs_f64(), "prompt_chars": chars,
+                         "overhead_s": overhead}));
         from = *until;
     }
     println!("latency {} ms, {} steps ({})", a.latency_ms, a.steps, a.scenario);
-    println!("{:>4} {:>8} {:>6} {:>6} {:>12} {:>10}", "step", "wall s", "calls", "chain", "prompt chars", "overhead s");
+    println!(
+        "{:>4} {:>8} {:>6} {:>6} {:>9} {:>12} {:>11}",
+        "step", "wall s", "calls", "chain", "model s", "prompt chars", "overhead ms"
+    );
     for r in &rows {
         println!(
-            "{:>4} {:>8.3} {:>6} {:>6} {:>12} {:>10.3}",
+            "{:>4} {:>8.3} {:>6} {:>6} {:>9.4} {:>12} {:>11.2}",
             r["step"],
             r["wall_s"].as_f64().unwrap(),
             r["calls"],
             r["chain"],
+            r["model_s"].as_f64().unwrap(),
             r["prompt_chars"],
-            r["overhead_s"].as_f64().unwrap()
+            r["overhead_s"].as_f64().unwrap() * 1e3
         );
     }
     let col = |k: &str| rows.iter().map(|r| r[k].as_f64().unwrap()).collect::<Vec<_>>();
     let medians = json!({"wall_s": median(col("wall_s")), "calls": median(col("calls")), "chain": median(col("chain")),
-                         "prompt_chars": median(col("prompt_chars")), "overhead_s": median(col("overhead_s"))});
+                         "model_s": median(col("model_s")), "prompt_chars": median(col("prompt_chars")), "overhead_s": median(col("overhead_s"))});
     println!("median: {medians}");
     // The reference implementation at 200 ms a call (figures from the issue that asked for this bench:
     // 14-15 s a step, about 108 calls of which 72 in sequence, 310k prompt characters).

@@ -1,0 +1,107 @@
+//! BENCHMARK HARNESS: what one model call costs the caller beyond the model, against the instant scripted
+//! TEST DOUBLE: `LlmClient::json_checked` calls one after another (a check prompt of about 3,000
+//! characters), with and without the completion cache, and the double's own time per call.
+//!
+//! Run by hand (no timing is asserted anywhere):
+//!   cargo run -p d2a-tests --example call_overhead -- [calls, default 300]
+
+use llm::client::ClientOptions;
+use llm::{ChatMessage, CompletionCache, LlmClient, OpenAiBackend, Purpose, Schema};
+use serde_json::json;
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+use test_support::scripted_llm::ScriptedLlm;
+
+/// Mean time of `calls` calls made one after another, and the double's mean time for them.
+async fn measure(llm: &ScriptedLlm, client: &LlmClient, calls: usize, salt: &str) -> (Duration, Duration) {
+    let schema = Schema::new(
+        "check",
+        json!({"type": "object", "properties": {"answer": {"type": "string", "enum": ["a", "b"]}}, "required": ["answer"]}),
+    );
+    let system = "You are simulating Alice, a guest at an outdoor party. ".repeat(20);
+    let before = llm.seen().len();
+    let started = Instant::now();
+    for i in 0..calls {
+        let user = format!(
+            "{salt} call {i}. A rating set Alice's hunger from 3 to 4.\n{}",
+            "The event: Alice gets a fresh orange juice at the juice bars. ".repeat(25)
+        );
+        let messages = vec![ChatMessage::system(system.clone()), ChatMessage::user(user)];
+        let _: serde_json::Value = client
+            .json_checked(Purpose::Check, messages, &schema, 16, |_: &serde_json::Value| Ok(()))
+            .await
+            .expect("an answer");
+    }
+    let wall = started.elapsed() / calls as u32;
+    let seen = llm.seen();
+    let inside: Duration = seen[before..].iter().map(|s| s.answered.saturating_sub(s.arrived)).sum();
+    (wall, inside / calls as u32)
+}
+
+/// Mean time of `rounds` rounds of `width` calls sent together (as a step's fan-outs send them).
+async fn measure_together(client: &LlmClient, width: usize, rounds: usize, salt: &str) -> Duration {
+    let schema = Schema::new(
+        "check",
+        json!({"type": "object", "properties": {"answer": {"type": "string", "enum": ["a", "b"]}}, "required": ["answer"]}),
+    );
+    let system = "You are simulating Alice, a guest at an outdoor party. ".repeat(20);
+    let started = Instant::now();
+    for round in 0..rounds {
+        let calls = (0..width).map(|i| {
+            let user = format!(
+                "{salt} round {round} call {i}. A rating set Alice's hunger from 3 to 4.\n{}",
+                "The event: Alice gets a fresh orange juice at the juice bars. ".repeat(25)
+            );
+            let messages = vec![ChatMessage::system(system.clone()), ChatMessage::user(user)];
+            let schema = &schema;
+            async move {
+                let _: serde_json::Value = client
+                    .json_checked(Purpose::Check, messages, schema, 16, |_: &serde_json::Value| Ok(()))
+                    .await
+                    .expect("an answer");
+            }
+        });
+        futures::future::join_all(calls).await;
+    }
+    started.elapsed() / rounds as u32
+}
+
+#[tokio::main(flavor = "multi_thread")]
+async fn main() {
+    let calls: usize = std::env::args().nth(1).map_or(300, |n| n.parse().expect("a number of calls"));
+    let llm = ScriptedLlm::start();
+    let dir = tempfile::tempdir().expect("a temporary directory");
+    let backend =
+        Arc::new(OpenAiBackend::new(llm.url(), "scripted", None, Duration::from_secs(10)).expect("a backend"));
+    let plain = LlmClient::new(backend.clone(), ClientOptions::default());
+    let cached = LlmClient::new(
+        backend,
+        ClientOptions { cache: Some(CompletionCache::new(dir.path().join("cache"))), ..ClientOptions::default() },
+    );
+    measure(&llm, &plain, 20, "warm-up").await;
+    for round in 1..=2 {
+        let (wall, inside) = measure(&llm, &plain, calls, &format!("plain {round}")).await;
+        println!(
+            "no cache:   {:>7.1} us a call, of which {:>6.1} us in the double",
+            wall.as_secs_f64() * 1e6,
+            inside.as_secs_f64() * 1e6
+        );
+        let (wall, inside) = measure(&llm, &cached, calls, &format!("cached {round}")).await;
+        println!(
+            "with cache: {:>7.1} us a call, of which {:>6.1} us in the double",
+            wall.as_secs_f64() * 1e6,
+            inside.as_secs_f64() * 1e6
+        );
+    }
+    for width in [1, 3, 6, 10] {
+        let plain_t = measure_together(&plain, width, 50, &format!("together plain {width}")).await;
+        let cached_t = measure_together(&cached, width, 50, &format!("together cached {width}")).await;
+        let again_t = measure_together(&plain, width, 50, &format!("together plain again {width}")).await;
+        println!(
+            "{width:>2} together: {:>7.1} us a round without the cache, {:>7.1} us with it, {:>7.1} us without again",
+            plain_t.as_secs_f64() * 1e6,
+            cached_t.as_secs_f64() * 1e6,
+            again_t.as_secs_f64() * 1e6
+        );
+    }
+}
