@@ -1,5 +1,11 @@
 //! A persistent completion cache keyed by content, so reruns are free and restarted processes re-derive
 //! the same decisions. One file per entry, written atomically, so several processes can share a directory.
+//!
+//! Entries are written before the answer is used, but not synced to the disk: a killed process loses none
+//! (the kernel has the file), and only a crash of the host can lose the last few seconds of entries, which
+//! then count as misses (the call is made again). The cache is not the run's record: what a participant
+//! said and did is in its journal, synced before it is sent. Syncing each entry cost two disk syncs per
+//! call, on the step's critical path (half the orchestration time of an instant step, measured).
 
 use crate::backend::RawCompletion;
 use crate::request::ChatRequest;
@@ -62,8 +68,8 @@ fn write_atomically(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
     let tmp = dir.join(format!(".{}.{}.tmp", std::process::id(), rand::random::<u64>()));
     let mut file = std::fs::File::create(&tmp)?;
     std::io::Write::write_all(&mut file, bytes)?;
-    file.sync_all()?;
-    std::fs::rename(&tmp, path)?;
-    // The rename is durable only once the directory is synced.
-    std::fs::File::open(dir)?.sync_all()
+    drop(file);
+    // Readers see the whole entry or none; after a host crash an entry may be empty or cut, and reads as
+    // a miss (see the module's note on why entries are not synced).
+    std::fs::rename(&tmp, path)
 }

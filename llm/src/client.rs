@@ -91,8 +91,8 @@ impl LlmClient {
         max_tokens: u32,
     ) -> Result<String, LlmError> {
         let request = self.request(purpose, messages, None, max_tokens);
-        let answer = self.complete(&request).await?;
-        self.remember(&request, &answer);
+        let (answer, fresh) = self.complete(&request).await?;
+        self.remember(fresh.as_deref(), &answer);
         Ok(answer.text.trim().to_owned())
     }
 
@@ -124,20 +124,20 @@ impl LlmClient {
         // Cached only once the call succeeds: a call that ended in failure would otherwise replay the same
         // bad answers into the same failure after every restart. (A re-asked call caches both answers, so
         // a rerun and `--replay` take the same path.)
-        let mut answered: Vec<(ChatRequest, RawCompletion)> = Vec::new();
+        let mut answered: Vec<(Option<String>, RawCompletion)> = Vec::new();
         for attempt in 0..2 {
-            let answer = self.complete(&request).await?;
+            let (answer, fresh) = self.complete(&request).await?;
             match parse_answer(&answer.text, &check) {
                 Ok(value) => {
-                    for (asked, earlier) in &answered {
-                        self.remember(asked, earlier);
+                    for (key, earlier) in &answered {
+                        self.remember(key.as_deref(), earlier);
                     }
-                    self.remember(&request, &answer);
+                    self.remember(fresh.as_deref(), &answer);
                     return Ok(value);
                 }
                 Err(reason) => {
                     tracing::warn!(purpose = purpose.as_str(), attempt, %reason, "answer not in the requested format");
-                    answered.push((request.clone(), answer.clone()));
+                    answered.push((fresh, answer.clone()));
                     if attempt == 0 {
                         request.messages.push(ChatMessage::assistant(answer.text.clone()));
                         request.messages.push(ChatMessage::user(format!(
@@ -170,13 +170,11 @@ impl LlmClient {
         }
     }
 
-    /// Keeps an answer that passed its checks in the cache (a no-op without one, or for a cached answer).
-    fn remember(&self, request: &ChatRequest, answer: &RawCompletion) {
-        if let Some(cache) = &self.options.cache {
-            let key = CompletionCache::key(&self.backend.id(), request);
-            if cache.get(&key).is_none() {
-                cache.put(&key, answer);
-            }
+    /// Keeps an answer that passed its checks in the cache under `key`, the key [`Self::complete`] gave a
+    /// fresh answer (None: no cache, or the answer came from it).
+    fn remember(&self, key: Option<&str>, answer: &RawCompletion) {
+        if let (Some(cache), Some(key)) = (&self.options.cache, key) {
+            cache.put(key, answer);
         }
     }
 
@@ -185,14 +183,15 @@ impl LlmClient {
         self.retries_left.fetch_update(Ordering::Relaxed, Ordering::Relaxed, |n| n.checked_sub(1)).is_ok()
     }
 
-    /// One completion: from the cache if there, else from the backend with retries. Not cached here: the
+    /// One completion: from the cache if there, else from the backend with retries, with the cache key to
+    /// keep a fresh answer under (None for a cached answer, or without a cache). Not cached here: the
     /// caller caches it once it passed its checks ([`Self::remember`]).
-    async fn complete(&self, request: &ChatRequest) -> Result<RawCompletion, LlmError> {
+    async fn complete(&self, request: &ChatRequest) -> Result<(RawCompletion, Option<String>), LlmError> {
         let purpose = request.purpose.as_str();
         let key = self.options.cache.as_ref().map(|_| CompletionCache::key(&self.backend.id(), request));
         if let (Some(cache), Some(key)) = (&self.options.cache, &key) {
             if let Some(hit) = cache.get(key) {
-                return Ok(hit);
+                return Ok((hit, None));
             }
             if self.options.replay {
                 return Err(LlmError::ReplayMiss { purpose, key: key.clone() });
@@ -206,11 +205,14 @@ impl LlmClient {
             attempts.fetch_add(1, Ordering::Relaxed);
             let _permit = self.limit.acquire().await.expect("the semaphore is never closed");
             let started = Instant::now();
+            tracing::debug!(purpose, "calling the model");
             let result = match tokio::time::timeout(self.options.timeout, self.backend.chat(request)).await {
                 Ok(result) => result,
                 Err(_) => Err(BackendError::Transient(format!("no answer within {:?}", self.options.timeout))),
             };
-            let millis = started.elapsed().as_millis() as u64;
+            let elapsed = started.elapsed();
+            tracing::debug!(purpose, micros = elapsed.as_micros() as u64, ok = result.is_ok(), "the model call ended");
+            let millis = elapsed.as_millis() as u64;
             let prompt_chars: usize = request.messages.iter().map(|m| m.content.len()).sum();
             match &result {
                 Ok(c) => self.accounting.record(
@@ -258,7 +260,7 @@ impl LlmClient {
                     }
                 }
             })?;
-        Ok(completion)
+        Ok((completion, key))
     }
 }
 
