@@ -193,11 +193,17 @@ impl TraceWriter {
         &self.path
     }
 
-    /// Writes the records of one step and syncs them to disk.
+    /// Writes the records of one step, without waiting for the disk: they are already in the synced
+    /// journal, and every start of the GM rebuilds the trace from it ([`TraceWriter::open`]), so a sync
+    /// here would only lengthen each step. [`TraceWriter::finish`] syncs the finished trace.
     pub fn append(&mut self, records: &[TraceRecord]) -> Result<(), GmError> {
         let io = |source| GmError::Io { path: self.path.clone(), source };
-        self.file.write_all(&lines(records)).map_err(io)?;
-        self.file.sync_data().map_err(io)
+        self.file.write_all(&lines(records)).map_err(io)
+    }
+
+    /// Syncs the trace to disk, at the end of the run (nothing rebuilds it once the GM has finished).
+    pub fn finish(&mut self) -> Result<(), GmError> {
+        self.file.sync_data().map_err(|source| GmError::Io { path: self.path.clone(), source })
     }
 }
 

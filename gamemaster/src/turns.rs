@@ -248,22 +248,28 @@ impl Gm {
                     }
                     let turns = lock(&self.shared).state.turns(step);
                     let (actions, absent) = self.collect(step, &turns).await?;
+                    tracing::debug!(step, "every action collected");
                     let new_records = {
                         let mut s = lock(&self.shared);
                         s.commit(GmRecord::Collected { step, actions, absent })?;
                         s.state.take_new_trace()
                     };
+                    tracing::debug!(step, "collection journaled");
                     self.trace.append(&new_records)?;
+                    tracing::debug!(step, "trace written");
                 }
                 Phase::Resolve(step) => {
                     let (outcomes, notes) = self.resolve_step(step).await?;
+                    tracing::debug!(step, "step's actions resolved");
                     lock(&self.shared).commit(GmRecord::Resolved { step, outcomes, notes })?;
+                    tracing::debug!(step, "resolution journaled");
                     self.publish_events(step, false).await?;
                     tracing::info!(step, "step resolved");
                 }
                 Phase::Done => break,
             }
         }
+        self.trace.finish()?;
         self.publish_events(total, true).await?;
         tracing::info!(trace = %self.trace.path().display(), "run finished");
         self.linger().await;
@@ -446,7 +452,11 @@ impl Gm {
         let mut absent: BTreeSet<ParticipantName> = BTreeSet::new();
         lock(&self.shared).acted.clear();
         let mut started = Instant::now();
-        let mut resend = tokio::time::interval(self.config.resend_every);
+        // The turns go out at once, then again every `resend_every` to whoever has not answered. (Not the
+        // interval's own first tick: a due timer still waits for the timer's next millisecond.)
+        let mut send_now = true;
+        let mut resend =
+            tokio::time::interval_at(tokio::time::Instant::now() + self.config.resend_every, self.config.resend_every);
         loop {
             // Comings and goings queued while the GM was busy (a long resolution, a burst of samples) are
             // read before anyone is judged absent: a member that is back must not be marked away.
@@ -499,8 +509,14 @@ impl Gm {
                     None => std::future::pending().await,
                 }
             };
+            let sending = async {
+                if !send_now {
+                    resend.tick().await;
+                }
+            };
             tokio::select! {
-                _ = resend.tick() => {
+                () = sending => {
+                    send_now = false;
                     // Not to a member that said it is working on this turn (a model may take minutes): a
                     // restarted member says "idle" first, and its new liveliness token gets the turn at once.
                     let lost: Vec<&ParticipantName> = {
@@ -510,6 +526,7 @@ impl Gm {
                     for name in lost {
                         publish(&self.session, &self.keys.turn(name), &turns[name]).await?;
                     }
+                    tracing::debug!(step, "turns sent");
                 }
                 _ = grace_timer => {}
                 sample = self.actions.recv_async() => {
