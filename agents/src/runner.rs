@@ -133,11 +133,13 @@ pub async fn run(config: AgentConfig, llm: LlmClient, shutdown: impl Future<Outp
                 }
                 // A turn counts only when the live GM says its run is at that step: a turn from the future
                 // (a stale or buggy process) would otherwise be answered and make the real ones look stale.
+                tracing::debug!(step = turn.step, "turn received");
                 if !gm_is_at(&session, &keys, &turn).await {
                     tracing::warn!(step = turn.step, closing = turn.closing,
                                    "ignoring a turn the live GM has not issued (it re-sends the real one)");
                     continue;
                 }
+                tracing::debug!(step = turn.step, "turn confirmed by the live GM");
                 let known = answered.as_ref().map_or(0, |a| a.id.step);
                 if turn.step > known + 1 {
                     catch_up(&session, &keys, &name, &mut mind, known, turn.step).await;
@@ -178,10 +180,12 @@ pub async fn run(config: AgentConfig, llm: LlmClient, shutdown: impl Future<Outp
                     reasoning: decision.reasoning,
                 };
                 tracing::info!(step = turn.step, action = %action.text, "acting");
+                tracing::debug!(step = turn.step, "answer decided");
                 if let Some(file) = &mut snapshots {
                     // Saved before sending: an answer the GM may have seen is never forgotten.
                     file.save(&Snapshot { answered: Some(action.clone()), mind: mind.state() })?;
                 }
+                tracing::debug!(step = turn.step, "answer saved");
                 publish(&session, &keys.act(&name), &action).await?;
                 publish(&session, &keys.state(&name), &state(turn.step, AgentState::IDLE, &mind)).await?;
                 answered = Some(action);

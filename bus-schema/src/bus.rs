@@ -279,14 +279,6 @@ pub async fn query_gm<T: FromGm>(
     key: &str,
     payload: Option<Vec<u8>>,
 ) -> Option<T> {
-    let live = match live_gm_instances(session, keys).await {
-        Ok(live) if !live.is_empty() => live,
-        Ok(_) => return None,
-        Err(e) => {
-            tracing::warn!(error = %e, "cannot see the GM's liveliness");
-            return None;
-        }
-    };
     // Every queryable gets the query and every reply comes back: with zenoh's defaults (one best-matching
     // queryable, replies consolidated per key) a stray queryable could take the query or hide the GM's reply.
     let mut get = session
@@ -297,7 +289,18 @@ pub async fn query_gm<T: FromGm>(
     if let Some(p) = payload {
         get = get.payload(p);
     }
-    let replies = match get.await {
+    // Who the live GM is and what the GM's queryables say are asked at the same time: each is a round trip
+    // through the router, and every turn an agent takes waits on both.
+    let (live, replies) = tokio::join!(live_gm_instances(session, keys), async { get.await });
+    let live = match live {
+        Ok(live) if !live.is_empty() => live,
+        Ok(_) => return None,
+        Err(e) => {
+            tracing::warn!(error = %e, "cannot see the GM's liveliness");
+            return None;
+        }
+    };
+    let replies = match replies {
         Ok(r) => r,
         Err(e) => {
             tracing::warn!(%key, error = %e, "cannot query the GM");
