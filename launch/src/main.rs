@@ -359,7 +359,8 @@ struct LlmOpts {
     /// Retries a process may spend in all (on 429, 5xx, time-outs); once spent, a failing call fails at once.
     #[arg(long)]
     llm_retry_budget: Option<usize>,
-    /// Model calls in flight at once from each process (embedded: always 1).
+    /// Model calls in flight at once from each process (default 16; the embedded model decodes at most 16
+    /// together, and 1 serves its calls one after another).
     #[arg(long)]
     llm_concurrency: Option<usize>,
     /// Completion cache directory (default: OUT/cache for runs, runs/cache for join; shared by runs).
