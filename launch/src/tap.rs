@@ -42,8 +42,8 @@ async fn gm_confirms_the_end(session: &zenoh::Session, event_key: &str) -> bool 
 
 /// Prints samples to stdout until `shutdown` (or the end of the run with `until_finished`).
 ///
-/// With a run it first makes sure the run's GM answers (a wrong run id or a finished run is said at once,
-/// not waited on forever); a run directory whose run finished needs no bus at all.
+/// With a run it also makes sure the run's GM answers (a wrong run id or a finished run is said, not waited
+/// on forever); a run directory whose run finished needs no bus at all.
 pub async fn tap(options: TapOptions, shutdown: impl Future<Output = ()>) -> anyhow::Result<()> {
     let TapOptions { target, wait, .. } = &options;
     if let Some(meta) = target.meta.as_ref().filter(|m| m.finished()) {
@@ -55,37 +55,41 @@ pub async fn tap(options: TapOptions, shutdown: impl Future<Output = ()>) -> any
     let subscriber =
         session.declare_subscriber(&key).await.map_err(|e| anyhow::anyhow!("subscribing to {key}: {e}"))?;
     eprintln!("tap: subscribed to {key} at {}", target.endpoint);
-    if let Some(run) = &target.run {
-        let status = crate::locate::gm_status(&session, run, &target.endpoint, *wait, "tap").await?;
-        if status.finished && options.until_finished {
-            eprintln!("tap: run {run} is finished (its GM says so)");
-            let _ = session.close().await;
-            return Ok(());
-        }
-        eprintln!("tap: run {run} is at step {} of {}", status.step, status.total_steps);
-    }
     let stdout = std::io::stdout();
     tokio::pin!(shutdown);
+    // With a run, its GM is asked where the run stands (a wrong run id is said after `wait`, not waited on
+    // forever) while samples are printed already: a short run can come and go before its GM first answers.
+    let status = async {
+        match &target.run {
+            Some(run) => Some((run, crate::locate::gm_status(&session, run, &target.endpoint, *wait, "tap").await)),
+            None => None,
+        }
+    };
+    tokio::pin!(status);
+    let mut asked = false;
     loop {
         let sample = tokio::select! {
             _ = &mut shutdown => break,
+            answer = &mut status, if !asked => {
+                asked = true;
+                let Some((run, status)) = answer else { continue };
+                let status = status?;
+                if status.finished && options.until_finished {
+                    // What the subscription holds already is printed, up to the end of the run.
+                    while let Ok(Some(sample)) = subscriber.try_recv() {
+                        if print_sample(&sample, &stdout)? {
+                            break;
+                        }
+                    }
+                    eprintln!("tap: run {run} is finished (its GM says so)");
+                    break;
+                }
+                eprintln!("tap: run {run} is at step {} of {}", status.step, status.total_steps);
+                continue;
+            }
             s = subscriber.recv_async() => match s { Ok(s) => s, Err(_) => break },
         };
-        let encoding = sample.encoding().to_string();
-        let bytes = sample.payload().to_bytes();
-        let line = match decode_to_json(&encoding, &bytes) {
-            Ok(message) => {
-                json!({"key": sample.key_expr().as_str(), "encoding": encoding, "message": message})
-            }
-            Err(e) => {
-                json!({"key": sample.key_expr().as_str(), "encoding": encoding, "error": e.to_string(), "bytes": bytes.len()})
-            }
-        };
-        let mut out = stdout.lock();
-        writeln!(out, "{line}")?;
-        out.flush()?;
-        let finished = encoding == StepEvents::encoding()
-            && bus_schema::decode::<StepEvents>(&bytes).map(|e| e.finished).unwrap_or(false);
+        let finished = print_sample(&sample, &stdout)?;
         if options.until_finished && finished {
             if gm_confirms_the_end(&session, sample.key_expr().as_str()).await {
                 break;
@@ -95,4 +99,20 @@ pub async fn tap(options: TapOptions, shutdown: impl Future<Output = ()>) -> any
     }
     let _ = session.close().await;
     Ok(())
+}
+
+/// Prints one sample as a JSON line; whether it announces the end of a run.
+fn print_sample(sample: &zenoh::sample::Sample, stdout: &std::io::Stdout) -> std::io::Result<bool> {
+    let encoding = sample.encoding().to_string();
+    let bytes = sample.payload().to_bytes();
+    let line = match decode_to_json(&encoding, &bytes) {
+        Ok(message) => json!({"key": sample.key_expr().as_str(), "encoding": encoding, "message": message}),
+        Err(e) => {
+            json!({"key": sample.key_expr().as_str(), "encoding": encoding, "error": e.to_string(), "bytes": bytes.len()})
+        }
+    };
+    let mut out = stdout.lock();
+    writeln!(out, "{line}")?;
+    out.flush()?;
+    Ok(encoding == StepEvents::encoding() && bus_schema::decode::<StepEvents>(&bytes).is_ok_and(|e| e.finished))
 }
