@@ -1,12 +1,14 @@
 //! BENCHMARK HARNESS (by hand, no timing asserted anywhere): how long from SIGKILL of a participant to
-//! its acting again, for an agent (Alice: her next action on `act/Alice`) and for the GM (its next turn
-//! on `turn/*`), each killed five times in one party against the instant stand-in (the scripted TEST
-//! DOUBLE with no latency). The supervisor's restart delay is part of it; it is set to 0 here
-//! (`--restart-backoff-ms 0`) so the figure is the processes' own, and the default (500 ms, doubling)
-//! adds to it exactly.
+//! its acting again, for an agent (Alice: her new liveliness token, and her next action on `act/Alice`)
+//! and for the GM (its next turn on `turn/*`), each killed five times in one party against the scripted
+//! TEST DOUBLE answering after 50 ms (so a kill lands mid-step, as it would with a model). Alice's next
+//! action includes thinking out the rest of her turn at 50 ms a call (the calls made before the kill come
+//! from the cache); her token's return is the restart itself. The supervisor's restart delay is set to 0
+//! (`--restart-backoff-ms 0`) so the figure is the processes' own; the default (500 ms, doubling) adds to
+//! it exactly.
 //!   cargo build && cargo run -p d2a-tests --example restart_latency
 
-use bus_schema::{decode_sample, Action, RunId, RunKeys, Turn};
+use bus_schema::{decode_sample, Action, Role, RunId, RunKeys, Turn};
 use std::time::{Duration, Instant};
 use test_support::procs::{d2a, free_endpoint, KillOnDrop};
 use test_support::scripted_llm::ScriptedLlm;
@@ -52,6 +54,7 @@ async fn main() {
     let alice = "Alice".parse().unwrap();
     let acts = session.declare_subscriber(keys.act(&alice)).await.expect("subscribe");
     let turns = session.declare_subscriber(keys.turn_all()).await.expect("subscribe");
+    let tokens = session.liveliness().declare_subscriber(keys.alive_role(Role::Agent)).await.expect("subscribe");
     let meta = out.path().join(run).join("meta.json");
     // The party is up once Alice has acted.
     let _: Action = decode_sample(&acts.recv_async().await.unwrap()).unwrap();
@@ -59,13 +62,27 @@ async fn main() {
     let mut rows = serde_json::Map::new();
     for who in ["Alice", "gm"] {
         let mut latencies = Vec::new();
+        let mut back = Vec::new();
         for _ in 0..KILLS {
             let pid = pid_of(&meta, who);
             // Drain what is queued, so the next sample is one sent after the kill.
             while acts.try_recv().ok().flatten().is_some() {}
             while turns.try_recv().ok().flatten().is_some() {}
+            while tokens.try_recv().ok().flatten().is_some() {}
             let killed = Instant::now();
             unsafe { libc::kill(pid as i32, libc::SIGKILL) };
+            if who == "Alice" {
+                // Her old token goes, then the restarted process's comes.
+                loop {
+                    let sample = tokens.recv_async().await.unwrap();
+                    let alice = RunKeys::parse_alive(sample.key_expr().as_str())
+                        .is_some_and(|(_, _, n, _)| n.as_str() == "Alice");
+                    if alice && sample.kind() == zenoh::sample::SampleKind::Put {
+                        break;
+                    }
+                }
+                back.push(killed.elapsed().as_secs_f64() * 1000.0);
+            }
             loop {
                 let fresh = if who == "gm" {
                     let t: Turn = decode_sample(&turns.recv_async().await.unwrap()).unwrap();
@@ -81,8 +98,14 @@ async fn main() {
             }
             latencies.push(killed.elapsed().as_secs_f64() * 1000.0);
         }
+        if !back.is_empty() {
+            println!("{who}: SIGKILL to her new token, ms: {back:.1?}, median {:.1}", median(back.clone()));
+        }
         println!("{who}: SIGKILL to acting again, ms: {latencies:.1?}, median {:.1}", median(latencies.clone()));
-        rows.insert(who.to_owned(), serde_json::json!({"ms": latencies, "median_ms": median(latencies)}));
+        rows.insert(
+            who.to_owned(),
+            serde_json::json!({"ms": latencies, "median_ms": median(latencies), "token_ms": back}),
+        );
     }
     std::fs::write("restart_latency.json", serde_json::to_vec_pretty(&rows).unwrap()).expect("write the JSON");
 }
