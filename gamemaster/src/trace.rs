@@ -1,5 +1,6 @@
-//! The run's trace: one JSON object per participant per step (`trace.jsonl`), appended and synced at
-//! every step boundary so a crash loses at most the step in progress.
+//! The run's trace: one JSON object per participant per step (`trace.jsonl`), appended at every step
+//! boundary. It is derived from the GM's journal, which is synced: every start of the GM rewrites it from
+//! the journal, so its lines need no sync of their own until the run ends.
 
 use crate::error::GmError;
 use bus_schema::{DesireReport, PurposeUsage, Reasoning, ValueUpdateRecord};
@@ -201,7 +202,8 @@ impl TraceWriter {
         self.file.write_all(&lines(records)).map_err(io)
     }
 
-    /// Syncs the trace to disk, at the end of the run (nothing rebuilds it once the GM has finished).
+    /// Syncs the trace to disk at the end of the run: from then on it is what readers (reports, judges,
+    /// comparisons) use, and no GM may start again on the run to rewrite it.
     pub fn finish(&mut self) -> Result<(), GmError> {
         self.file.sync_data().map_err(|source| GmError::Io { path: self.path.clone(), source })
     }

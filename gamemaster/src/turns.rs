@@ -269,8 +269,10 @@ impl Gm {
                 Phase::Done => break,
             }
         }
-        self.trace.finish()?;
+        // The end goes out first: the GM's status says "finished" from the journal's last record on, and a
+        // tap that asks then waits for this event.
         self.publish_events(total, true).await?;
+        self.trace.finish()?;
         tracing::info!(trace = %self.trace.path().display(), "run finished");
         self.linger().await;
         Ok(RunSummary { trace: self.trace.path().to_owned(), steps: total })
@@ -523,10 +525,12 @@ impl Gm {
                         let s = lock(&self.shared);
                         pending.iter().filter(|n| !s.last_state.get(*n).is_some_and(|st| st.is_working_on(step))).collect()
                     };
-                    for name in lost {
-                        publish(&self.session, &self.keys.turn(name), &turns[name]).await?;
+                    for name in &lost {
+                        publish(&self.session, &self.keys.turn(name), &turns[*name]).await?;
                     }
-                    tracing::debug!(step, "turns sent");
+                    if !lost.is_empty() {
+                        tracing::debug!(step, to = lost.len(), "turns sent");
+                    }
                 }
                 _ = grace_timer => {}
                 sample = self.actions.recv_async() => {

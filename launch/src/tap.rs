@@ -20,6 +20,9 @@ pub struct TapOptions {
     pub until_finished: bool,
 }
 
+/// How long a tap that saw a run live waits for its end to arrive once the GM says the run is finished.
+const END_WAIT: Duration = Duration::from_secs(2);
+
 /// The key expression a tap subscribes to.
 pub fn tap_key(run: Option<&RunId>, keyexpr: Option<&str>) -> String {
     match keyexpr {
@@ -75,10 +78,29 @@ pub async fn tap(options: TapOptions, shutdown: impl Future<Output = ()>) -> any
                 let Some((run, status)) = answer else { continue };
                 let status = status?;
                 if status.finished && options.until_finished {
-                    // What the subscription holds already is printed, up to the end of the run.
+                    // What the subscription holds already is printed, up to the end of the run. A tap that
+                    // saw the run live also waits a little for the end itself: the GM's status says
+                    // finished from its journal's last record on, just before the end goes out.
+                    let (mut saw_any, mut ended) = (false, false);
                     while let Ok(Some(sample)) = subscriber.try_recv() {
+                        saw_any = true;
                         if print_sample(&sample, &stdout)? {
+                            ended = true;
                             break;
+                        }
+                    }
+                    if saw_any && !ended {
+                        let limit = tokio::time::sleep(END_WAIT);
+                        tokio::pin!(limit);
+                        loop {
+                            tokio::select! {
+                                _ = &mut limit => break,
+                                s = subscriber.recv_async() => match s {
+                                    Ok(sample) if print_sample(&sample, &stdout)? => break,
+                                    Ok(_) => {}
+                                    Err(_) => break,
+                                },
+                            }
                         }
                     }
                     eprintln!("tap: run {run} is finished (its GM says so)");

@@ -2,10 +2,12 @@
 //! the same decisions. One file per entry, written atomically, so several processes can share a directory.
 //!
 //! Entries are written before the answer is used, but not synced to the disk: a killed process loses none
-//! (the kernel has the file), and only a crash of the host can lose the last few seconds of entries, which
-//! then count as misses (the call is made again). The cache is not the run's record: what a participant
-//! said and did is in its journal, synced before it is sent. Syncing each entry cost two disk syncs per
-//! call, on the step's critical path (half the orchestration time of an instant step, measured).
+//! (the kernel has the file). A crash of the whole host can lose the entries of up to about the last half
+//! minute (the kernel's write-back delay); they read as misses, so the calls are made again (at a
+//! temperature above 0 they may answer otherwise, and `--replay` of that run fails on them). The cache is
+//! not the run's record: what a participant said and did is in its journal, synced before it is sent.
+//! Syncing each entry cost two disk syncs per call, on the step's critical path (half the orchestration
+//! time of an instant step, measured).
 
 use crate::backend::RawCompletion;
 use crate::request::ChatRequest;

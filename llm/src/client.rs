@@ -170,8 +170,8 @@ impl LlmClient {
         }
     }
 
-    /// Keeps an answer that passed its checks in the cache under `key`, the key [`Self::complete`] gave a
-    /// fresh answer (None: no cache, or the answer came from it).
+    /// Keeps an answer in the cache under `key`, the key [`Self::complete`] gave a fresh answer (None: no
+    /// cache, or the answer came from it). Callers keep only the answers of a call that succeeded.
     fn remember(&self, key: Option<&str>, answer: &RawCompletion) {
         if let (Some(cache), Some(key)) = (&self.options.cache, key) {
             cache.put(key, answer);

@@ -1,6 +1,6 @@
 //! BENCHMARK HARNESS: the outdoor party (`d2a run`, real processes, real zenoh) against a fixed-latency
 //! stand-in for an OpenAI-compatible server (the scripted TEST DOUBLE answering every call after a fixed
-//! delay), reporting per step: wall time, model calls per purpose, the longest chain of dependent calls,
+//! delay), reporting per step: wall time, model calls per purpose, the calls on the critical chain,
 //! prompt characters, and orchestration overhead: wall time minus the model time on the critical path, the
 //! chain of calls (each sent after the one before was answered) with the most time inside the stand-in.
 //!
@@ -70,16 +70,19 @@ fn args() -> Args {
 
 /// The step's critical path through its calls: the chain of calls, each starting after the one before it
 /// was answered, with the most model time (the double's time from a call's arrival to its answer). Returns
-/// that chain's length in calls and its model time; the rest of the step's wall time is ours.
+/// that chain's length in calls and its model time; the rest of the step's wall time is ours. Calls are
+/// linked by their times alone (even across processes), so this is at most the model time of the real
+/// chain of dependent calls, and the overhead at least what it says.
 fn critical_path(calls: &[&Seen]) -> (usize, Duration) {
     let mut sorted: Vec<&&Seen> = calls.iter().collect();
     sorted.sort_by_key(|s| s.arrived);
     // For each call, the best chain ending with it: (model time, calls).
     let mut best: Vec<(Duration, usize)> = Vec::with_capacity(sorted.len());
     for (j, call) in sorted.iter().enumerate() {
-        let own = call.answered.saturating_sub(call.arrived);
+        // A call never answered (its caller gave up) has no model time and nothing waited on it.
+        let own = call.answered.map_or(Duration::ZERO, |a| a.saturating_sub(call.arrived));
         let before = (0..j)
-            .filter(|&i| sorted[i].answered <= call.arrived)
+            .filter(|&i| sorted[i].answered.is_some_and(|a| a <= call.arrived))
             .map(|i| best[i])
             .max()
             .unwrap_or((Duration::ZERO, 0));
@@ -111,6 +114,19 @@ fn median(mut v: Vec<f64>) -> f64 {
         0.0
     } else {
         v[v.len() / 2]
+    }
+}
+
+/// Where the run goes: `--out DIR` if given (it must be empty: a run already there would be resumed, and
+/// its cache would answer the calls), else the temporary directory.
+fn out_dir<'a>(a: &'a Args, temporary: &'a tempfile::TempDir) -> &'a std::path::Path {
+    match a.out.as_deref() {
+        Some(dir) => {
+            let empty = std::fs::read_dir(dir).map_or(true, |mut entries| entries.next().is_none());
+            assert!(empty, "--out {}: the directory is not empty (a run there would be resumed)", dir.display());
+            dir
+        }
+        None => temporary.path(),
     }
 }
 
@@ -161,7 +177,7 @@ async fn run_party(
 /// nothing is answered from an earlier run.
 async fn embedded(a: &Args) {
     let temporary = tempfile::tempdir().expect("a temporary directory");
-    let out = a.out.as_deref().unwrap_or(temporary.path());
+    let out = out_dir(a, &temporary);
     let models = concat!(env!("CARGO_MANIFEST_DIR"), "/../models");
     let started = std::time::Instant::now();
     let resolved = run_party(
@@ -234,7 +250,7 @@ async fn main() {
     let latency = Duration::from_millis(a.latency_ms);
     let llm = ScriptedLlm::start_with_latency(latency);
     let temporary = tempfile::tempdir().expect("a temporary directory");
-    let out = a.out.as_deref().unwrap_or(temporary.path());
+    let out = out_dir(&a, &temporary);
     // When each step's events arrived, on the double's clock.
     let resolved = run_party(
         &a,

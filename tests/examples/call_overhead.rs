@@ -34,7 +34,7 @@ async fn measure(llm: &ScriptedLlm, client: &LlmClient, calls: usize, salt: &str
     }
     let wall = started.elapsed() / calls as u32;
     let seen = llm.seen();
-    let inside: Duration = seen[before..].iter().map(|s| s.answered.saturating_sub(s.arrived)).sum();
+    let inside: Duration = seen[before..].iter().filter_map(|s| s.answered.map(|a| a.saturating_sub(s.arrived))).sum();
     (wall, inside / calls as u32)
 }
 
@@ -73,10 +73,12 @@ async fn main() {
     let dir = tempfile::tempdir().expect("a temporary directory");
     let backend =
         Arc::new(OpenAiBackend::new(llm.url(), "scripted", None, Duration::from_secs(10)).expect("a backend"));
-    let plain = LlmClient::new(backend.clone(), ClientOptions::default());
+    // As many in flight as `d2a run` allows by default, so that ten sent together are ten in flight.
+    let options = ClientOptions { concurrency: 16, ..ClientOptions::default() };
+    let plain = LlmClient::new(backend.clone(), options.clone());
     let cached = LlmClient::new(
         backend,
-        ClientOptions { cache: Some(CompletionCache::new(dir.path().join("cache"))), ..ClientOptions::default() },
+        ClientOptions { cache: Some(CompletionCache::new(dir.path().join("cache"))), ..options },
     );
     measure(&llm, &plain, 20, "warm-up").await;
     for round in 1..=2 {

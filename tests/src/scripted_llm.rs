@@ -37,9 +37,10 @@ pub struct Seen {
     pub body: Value,
     /// When it arrived, counted from the double's start (its answer leaves one latency later).
     pub arrived: Duration,
-    /// When its answer was ready to leave, on the same clock: `arrived` plus the latency (or the injected
-    /// hang) plus the double's own work, which is the model's time as a caller sees it.
-    pub answered: Duration,
+    /// When its answer was ready to leave, on the same clock (None until then, or if the caller gave up
+    /// first): `arrived` plus the double's own work, plus the latency for a scripted answer or the hang
+    /// injected; an injected failure answers without the latency.
+    pub answered: Option<Duration>,
 }
 
 struct State {
@@ -51,10 +52,10 @@ struct State {
     seen: Mutex<Vec<Seen>>,
     /// While true, requests wait before they are answered (see [`ScriptedLlm::hold`]).
     held: tokio::sync::watch::Sender<bool>,
-    /// Requests received so far (its condition variable is `answered`, for [`ScriptedLlm::wait_served`]).
+    /// Requests received so far (its condition variable is `arrivals`, for [`ScriptedLlm::wait_served`]).
     served: Mutex<usize>,
     /// Notified as each request comes in.
-    answered: std::sync::Condvar,
+    arrivals: std::sync::Condvar,
 }
 
 /// Which API a request came through: the answer is wrapped the way that API wraps it.
@@ -82,15 +83,16 @@ async fn respond(state: Arc<State>, api: Api, request: Bytes) -> Response {
     };
     let schema = body["response_format"]["json_schema"]["name"].as_str().unwrap_or("").to_owned();
     let arrived = state.started.elapsed();
-    let index = {
+    // The request is recorded and its fault taken under one lock, so the k-th request seen is the one that
+    // got the k-th fault even when requests come in together.
+    let (index, fault) = {
         let mut seen = state.seen.lock().unwrap();
-        seen.push(Seen { schema: schema.clone(), body: body.clone(), arrived, answered: arrived });
-        seen.len() - 1
+        seen.push(Seen { schema: schema.clone(), body: body.clone(), arrived, answered: None });
+        let for_schema = state.schema_faults.lock().unwrap().get_mut(&schema).and_then(|q| q.pop_front());
+        (seen.len() - 1, for_schema.or_else(|| state.faults.lock().unwrap().pop_front()))
     };
     *state.served.lock().unwrap() += 1;
-    state.answered.notify_all();
-    let for_schema = state.schema_faults.lock().unwrap().get_mut(&schema).and_then(|q| q.pop_front());
-    let fault = for_schema.or_else(|| state.faults.lock().unwrap().pop_front());
+    state.arrivals.notify_all();
     let wrap = |content: &str| match api {
         Api::OpenAi => completion(content),
         Api::Ollama => {
@@ -119,7 +121,7 @@ async fn respond(state: Arc<State>, api: Api, request: Bytes) -> Response {
     if !delay.is_zero() {
         tokio::time::sleep(delay).await;
     }
-    state.seen.lock().unwrap()[index].answered = state.started.elapsed();
+    state.seen.lock().unwrap()[index].answered = Some(state.started.elapsed());
     json_response(status, &bytes)
 }
 
@@ -159,7 +161,7 @@ impl ScriptedLlm {
             seen: Mutex::default(),
             held: tokio::sync::watch::Sender::new(false),
             served: Mutex::new(0),
-            answered: std::sync::Condvar::new(),
+            arrivals: std::sync::Condvar::new(),
         });
         let (stop, stopped) = tokio::sync::oneshot::channel::<()>();
         let router = axum::Router::new()
@@ -171,6 +173,8 @@ impl ScriptedLlm {
                 "/api/chat",
                 axum::routing::post(|Shared(state): Shared<Arc<State>>, body: Bytes| respond(state, Api::Ollama, body)),
             )
+            // Any size, as wiremock took (axum refuses bodies over 2 MiB by default): tests send long prompts.
+            .layer(axum::extract::DefaultBodyLimit::disable())
             .with_state(state.clone());
         let thread = std::thread::spawn(move || {
             let runtime =
@@ -223,7 +227,7 @@ impl ScriptedLlm {
     /// Waits until `n` requests in all have been served, or `limit` has passed; whether they were.
     pub fn wait_served(&self, n: usize, limit: Duration) -> bool {
         let count = self.state.served.lock().unwrap();
-        let (count, _) = self.state.answered.wait_timeout_while(count, limit, |c| *c < n).unwrap();
+        let (count, _) = self.state.arrivals.wait_timeout_while(count, limit, |c| *c < n).unwrap();
         *count >= n
     }
 
