@@ -131,9 +131,9 @@ pub async fn run(config: AgentConfig, llm: LlmClient, shutdown: impl Future<Outp
                         continue;
                     }
                 }
+                tracing::debug!(step = turn.step, "turn received");
                 // A turn counts only when the live GM says its run is at that step: a turn from the future
                 // (a stale or buggy process) would otherwise be answered and make the real ones look stale.
-                tracing::debug!(step = turn.step, "turn received");
                 if !gm_is_at(&session, &keys, &turn).await {
                     tracing::warn!(step = turn.step, closing = turn.closing,
                                    "ignoring a turn the live GM has not issued (it re-sends the real one)");

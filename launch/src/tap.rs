@@ -78,31 +78,7 @@ pub async fn tap(options: TapOptions, shutdown: impl Future<Output = ()>) -> any
                 let Some((run, status)) = answer else { continue };
                 let status = status?;
                 if status.finished && options.until_finished {
-                    // What the subscription holds already is printed, up to the end of the run. A tap that
-                    // saw the run live also waits a little for the end itself: the GM's status says
-                    // finished from its journal's last record on, just before the end goes out.
-                    let (mut saw_any, mut ended) = (false, false);
-                    while let Ok(Some(sample)) = subscriber.try_recv() {
-                        saw_any = true;
-                        if print_sample(&sample, &stdout)? {
-                            ended = true;
-                            break;
-                        }
-                    }
-                    if saw_any && !ended {
-                        let limit = tokio::time::sleep(END_WAIT);
-                        tokio::pin!(limit);
-                        loop {
-                            tokio::select! {
-                                _ = &mut limit => break,
-                                s = subscriber.recv_async() => match s {
-                                    Ok(sample) if print_sample(&sample, &stdout)? => break,
-                                    Ok(_) => {}
-                                    Err(_) => break,
-                                },
-                            }
-                        }
-                    }
+                    print_held_until_the_end(&subscriber, &stdout).await?;
                     eprintln!("tap: run {run} is finished (its GM says so)");
                     break;
                 }
@@ -121,6 +97,37 @@ pub async fn tap(options: TapOptions, shutdown: impl Future<Output = ()>) -> any
     }
     let _ = session.close().await;
     Ok(())
+}
+
+/// For a run found finished: prints what the subscription holds already, up to the end of the run. A tap
+/// that saw the run live also waits a little for the end itself, since the GM's status says finished from
+/// its journal's last record on, just before the end goes out.
+async fn print_held_until_the_end(
+    subscriber: &zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>,
+    stdout: &std::io::Stdout,
+) -> std::io::Result<()> {
+    let mut saw_any = false;
+    while let Ok(Some(sample)) = subscriber.try_recv() {
+        saw_any = true;
+        if print_sample(&sample, stdout)? {
+            return Ok(());
+        }
+    }
+    if !saw_any {
+        return Ok(());
+    }
+    let limit = tokio::time::sleep(END_WAIT);
+    tokio::pin!(limit);
+    loop {
+        tokio::select! {
+            _ = &mut limit => return Ok(()),
+            s = subscriber.recv_async() => match s {
+                Ok(sample) if print_sample(&sample, stdout)? => return Ok(()),
+                Ok(_) => {}
+                Err(_) => return Ok(()),
+            },
+        }
+    }
 }
 
 /// Prints one sample as a JSON line; whether it announces the end of a run.

@@ -12,25 +12,30 @@ use std::sync::Arc;
 use std::time::{Duration, Instant};
 use test_support::scripted_llm::ScriptedLlm;
 
-/// Mean time of `calls` calls made one after another, and the double's mean time for them.
-async fn measure(llm: &ScriptedLlm, client: &LlmClient, calls: usize, salt: &str) -> (Duration, Duration) {
+/// One check call of about 3,000 prompt characters, made unique by `tag` (so the cache never answers it).
+async fn check_call(client: &LlmClient, tag: &str) {
     let schema = Schema::new(
         "check",
         json!({"type": "object", "properties": {"answer": {"type": "string", "enum": ["a", "b"]}}, "required": ["answer"]}),
     );
     let system = "You are simulating Alice, a guest at an outdoor party. ".repeat(20);
+    let user = format!(
+        "{tag}. A rating set Alice's hunger from 3 to 4.\n{}",
+        "The event: Alice gets a fresh orange juice at the juice bars. ".repeat(25)
+    );
+    let messages = vec![ChatMessage::system(system), ChatMessage::user(user)];
+    let _: serde_json::Value = client
+        .json_checked(Purpose::Check, messages, &schema, 16, |_: &serde_json::Value| Ok(()))
+        .await
+        .expect("an answer");
+}
+
+/// Mean time of `calls` calls made one after another, and the double's mean time for them.
+async fn measure(llm: &ScriptedLlm, client: &LlmClient, calls: usize, salt: &str) -> (Duration, Duration) {
     let before = llm.seen().len();
     let started = Instant::now();
     for i in 0..calls {
-        let user = format!(
-            "{salt} call {i}. A rating set Alice's hunger from 3 to 4.\n{}",
-            "The event: Alice gets a fresh orange juice at the juice bars. ".repeat(25)
-        );
-        let messages = vec![ChatMessage::system(system.clone()), ChatMessage::user(user)];
-        let _: serde_json::Value = client
-            .json_checked(Purpose::Check, messages, &schema, 16, |_: &serde_json::Value| Ok(()))
-            .await
-            .expect("an answer");
+        check_call(client, &format!("{salt} call {i}")).await;
     }
     let wall = started.elapsed() / calls as u32;
     let seen = llm.seen();
@@ -40,28 +45,10 @@ async fn measure(llm: &ScriptedLlm, client: &LlmClient, calls: usize, salt: &str
 
 /// Mean time of `rounds` rounds of `width` calls sent together (as a step's fan-outs send them).
 async fn measure_together(client: &LlmClient, width: usize, rounds: usize, salt: &str) -> Duration {
-    let schema = Schema::new(
-        "check",
-        json!({"type": "object", "properties": {"answer": {"type": "string", "enum": ["a", "b"]}}, "required": ["answer"]}),
-    );
-    let system = "You are simulating Alice, a guest at an outdoor party. ".repeat(20);
     let started = Instant::now();
     for round in 0..rounds {
-        let calls = (0..width).map(|i| {
-            let user = format!(
-                "{salt} round {round} call {i}. A rating set Alice's hunger from 3 to 4.\n{}",
-                "The event: Alice gets a fresh orange juice at the juice bars. ".repeat(25)
-            );
-            let messages = vec![ChatMessage::system(system.clone()), ChatMessage::user(user)];
-            let schema = &schema;
-            async move {
-                let _: serde_json::Value = client
-                    .json_checked(Purpose::Check, messages, schema, 16, |_: &serde_json::Value| Ok(()))
-                    .await
-                    .expect("an answer");
-            }
-        });
-        futures::future::join_all(calls).await;
+        let tags: Vec<String> = (0..width).map(|i| format!("{salt} round {round} call {i}")).collect();
+        futures::future::join_all(tags.iter().map(|tag| check_call(client, tag))).await;
     }
     started.elapsed() / rounds as u32
 }
