@@ -98,6 +98,60 @@ fn our_tokenizer_cuts_prompts_as_llama_cpp_does() {
     }
 }
 
+/// The prepared model is the shipped one with only its Q4_1 tensors widened to F16 (llama.cpp's quantizer
+/// does it; a model widened again here must come out the same, tensor type for tensor type).
+#[test]
+fn the_prepared_model_widens_the_shipped_q4_1_tensors_and_keeps_the_rest() {
+    use llm::embedded::gguf::GgufMetadata;
+    use llm::embedded::setup;
+    let prepared = setup::ensure_model(&model_dir()).expect("model setup");
+    let shipped = prepared.with_file_name(setup::SHIPPED);
+    let again = tempfile::tempdir().unwrap();
+    let widened = again.path().join(setup::PREPARED);
+    setup::widen(&shipped, &widened).expect("the shipped model widens");
+    assert!(!again.path().join(format!("{}.partial", setup::PREPARED)).exists(), "no partial file is left");
+
+    let shipped_types = GgufMetadata::open(&shipped).unwrap().tensor_types();
+    let counts = |types: &[(String, String)], kind: &str| types.iter().filter(|(_, t)| t == kind).count();
+    assert!(counts(&shipped_types, "q4_1") > 100, "the shipped model is Q4_1: {shipped_types:?}");
+    let expected: Vec<(String, String)> = shipped_types
+        .iter()
+        .map(|(name, kind)| (name.clone(), if kind == "q4_1" { "f16".to_owned() } else { kind.clone() }))
+        .collect();
+    for file in [&prepared, &widened] {
+        let mut types = GgufMetadata::open(file).unwrap().tensor_types();
+        types.sort();
+        let mut expected = expected.clone();
+        expected.sort();
+        assert_eq!(types, expected, "{}", file.display());
+    }
+    let meta = GgufMetadata::open(&widened).unwrap();
+    assert_eq!(meta.strings("tokenizer.ggml.tokens").unwrap().len(), 49152, "the vocabulary is kept");
+}
+
+/// What the tokenizer reads from a GGUF file, asked of a file that is not one or for what it does not hold,
+/// is an error naming the file and the key, never llama.cpp's abort.
+#[test]
+fn gguf_metadata_refuses_a_non_gguf_file_and_keys_of_another_type() {
+    use llm::embedded::gguf::GgufMetadata;
+    let dir = tempfile::tempdir().unwrap();
+    let bogus = dir.path().join("not-a-model.gguf");
+    std::fs::write(&bogus, b"GGUF but not really").unwrap();
+    let err = GgufMetadata::open(&bogus).err().expect("not a GGUF file").to_string();
+    assert!(err.contains("not-a-model.gguf") && err.contains("not a readable GGUF"), "{err}");
+
+    let prepared = llm::embedded::setup::ensure_model(&model_dir()).expect("model setup");
+    let meta = GgufMetadata::open(&prepared).unwrap();
+    let err = meta.strings("general.architecture").unwrap_err().to_string(); // a string, not an array
+    assert!(err.contains("general.architecture") && err.contains("not an array"), "{err}");
+    let err = meta.strings("tokenizer.ggml.no-such-key").unwrap_err().to_string();
+    assert!(err.contains("no-such-key") && err.contains("missing"), "{err}");
+    assert_eq!(meta.i32s("tokenizer.ggml.no-such-key").unwrap(), None);
+    let err = meta.i32s("tokenizer.ggml.tokens").unwrap_err().to_string(); // strings, not integers
+    assert!(err.contains("tokenizer.ggml.tokens"), "{err}");
+    assert_eq!(meta.i32s("tokenizer.ggml.token_type").unwrap().map(|t| t.len()), Some(49152));
+}
+
 /// Ten ratings of one event, as a step sends them: all at once.
 fn ratings() -> Vec<ChatRequest> {
     let event = "Alice's action: Alice walks to the grill and eats a burger with Bob.\n\

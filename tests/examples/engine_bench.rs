@@ -11,8 +11,7 @@ async fn main() {
     if path == "--f16" {
         let from = args.next().expect("from");
         let to = args.next().expect("to");
-        llm::embedded::setup::requantize(from.as_ref(), to.as_ref(), candle_core::quantized::GgmlDType::F16)
-            .expect("convert");
+        llm::embedded::setup::widen(from.as_ref(), to.as_ref()).expect("convert");
         return;
     }
     let words: usize = args.next().map(|w| w.parse().expect("a number")).unwrap_or(400);

@@ -6,6 +6,7 @@
 
 mod decoding;
 mod engine;
+pub mod gguf;
 mod serve;
 pub mod setup;
 mod tokenizer;
@@ -16,7 +17,6 @@ use crate::backend::{Backend, BackendError, RawCompletion};
 use crate::error::LlmError;
 use crate::request::ChatRequest;
 use async_trait::async_trait;
-use candle_core::quantized::gguf_file;
 use engine::Engine;
 use llama_cpp_2::llama_backend::LlamaBackend;
 use llama_cpp_2::model::params::LlamaModelParams;
@@ -95,10 +95,7 @@ impl EmbeddedBackend {
     /// [`load_file`](Self::load_file) with options.
     pub fn load_file_with(path: &Path, options: EmbeddedOptions) -> Result<Self, LlmError> {
         let err = |e: &dyn std::fmt::Display| LlmError::Setup(format!("loading {}: {e}", path.display()));
-        let mut file = std::fs::File::open(path).map_err(|e| err(&e))?;
-        let content = gguf_file::Content::read(&mut file).map_err(|e| err(&e))?;
-        let tokenizer = tokenizer::from_gguf(&content)?;
-        drop(content);
+        let tokenizer = tokenizer::from_gguf(&gguf::GgufMetadata::open(path)?)?;
         let llama = llama()?;
         let model =
             Arc::new(LlamaModel::load_from_file(llama, path, &LlamaModelParams::default()).map_err(|e| err(&e))?);

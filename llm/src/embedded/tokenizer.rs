@@ -2,30 +2,22 @@
 //! from `tokenizer.ggml.tokens` and `.merges`, with control and user-defined tokens (types 3 and 4) as
 //! special tokens so `<|im_start|>` is a single id.
 
+use super::gguf::GgufMetadata;
 use crate::error::LlmError;
-use candle_core::quantized::gguf_file::{Content, Value};
 use tokenizers::decoders::byte_level::ByteLevel as ByteLevelDecoder;
 use tokenizers::models::bpe::BPE;
 use tokenizers::pre_tokenizers::byte_level::ByteLevel;
 use tokenizers::{AddedToken, Tokenizer};
 
-fn strings(content: &Content, key: &str) -> Result<Vec<String>, LlmError> {
-    let value = content.metadata.get(key).ok_or_else(|| LlmError::Setup(format!("the model has no {key}")))?;
-    let list = value.to_vec().map_err(|e| LlmError::Setup(format!("{key}: {e}")))?;
-    list.iter().map(|v| v.to_string().cloned().map_err(|e| LlmError::Setup(format!("{key}: {e}")))).collect()
-}
-
 /// Builds the tokenizer described by the GGUF metadata.
-pub fn from_gguf(content: &Content) -> Result<Tokenizer, LlmError> {
-    let tokens = strings(content, "tokenizer.ggml.tokens")?;
-    let merges: Vec<(String, String)> = strings(content, "tokenizer.ggml.merges")?
+pub fn from_gguf(meta: &GgufMetadata) -> Result<Tokenizer, LlmError> {
+    let tokens = meta.strings("tokenizer.ggml.tokens")?;
+    let merges: Vec<(String, String)> = meta
+        .strings("tokenizer.ggml.merges")?
         .into_iter()
         .filter_map(|m| m.split_once(' ').map(|(a, b)| (a.to_owned(), b.to_owned())))
         .collect();
-    let types: Vec<i32> = match content.metadata.get("tokenizer.ggml.token_type") {
-        Some(Value::Array(vs)) => vs.iter().map(|v| v.to_i32().unwrap_or(1)).collect(),
-        _ => vec![1; tokens.len()],
-    };
+    let types: Vec<i32> = meta.i32s("tokenizer.ggml.token_type")?.unwrap_or_else(|| vec![1; tokens.len()]);
     let vocab: tokenizers::models::bpe::Vocab = tokens.iter().enumerate().map(|(i, t)| (t.clone(), i as u32)).collect();
     let bpe = BPE::builder()
         .vocab_and_merges(vocab, merges)
