@@ -169,6 +169,20 @@ fn react_without_a_usable_action_stays_put_and_the_run_goes_on() {
     assert_went_on_without_restart(&out.path().join("react"), "no usable action from the model");
 }
 
+/// BabyAGI with no usable first task list after the re-ask has no task for the step and stays put, not
+/// exits; the next step asks for a list again and does its top task, with no restart.
+#[test]
+fn babyagi_without_a_usable_task_list_stays_put_and_the_run_goes_on() {
+    let llm = ScriptedLlm::start();
+    // Step 1's first list and its re-ask (its first call; every BabyAGI call asks for a task list).
+    llm.inject_for("tasks", (0..2).map(|_| test_support::scripted_llm::Fault::BadContent));
+    let out = tempfile::tempdir().unwrap();
+    let trace = run(&llm, out.path(), "babyagi", 2);
+    assert_eq!(alice(&trace, 1)["action"], "Alice stays put", "no list, no task to do");
+    assert_eq!(alice(&trace, 2)["action"], BABYAGI_FIRST[1], "step 2 made and ordered a list as usual");
+    assert_went_on_without_restart(&out.path().join("babyagi"), "no usable task list from the model");
+}
+
 #[test]
 fn llmob_replans_when_an_outcome_contradicts_its_plan() {
     let llm = ScriptedLlm::start();

@@ -161,6 +161,56 @@ fn without_a_usable_proposal_d2a_stays_put_and_the_run_goes_on() {
     assert_eq!(meta["restarts"].as_array().map(Vec::len), Some(0), "no restart: {meta}");
 }
 
+/// Imaginations the model leaves unusable even after the re-ask (here every one of step 1's three, both
+/// times) leave their candidates weighed without them, not the process exiting: the selection prompt says
+/// they were not imagined, the trace shows nothing imagined, and step 2 imagines as usual.
+#[test]
+fn without_usable_imaginations_d2a_weighs_the_candidates_without_them_and_the_run_goes_on() {
+    let llm = ScriptedLlm::start();
+    llm.inject_for("imagine", (0..6).map(|_| test_support::scripted_llm::Fault::BadContent));
+    let out = tempfile::tempdir().unwrap();
+    let trace = run(&llm, out.path(), 2);
+    let alice: Vec<&Value> = trace.iter().filter(|r| r["agent"] == "Alice").collect();
+    assert_eq!(alice.len(), 2);
+    let candidates = alice[0]["candidates"].as_array().expect("step 1's candidates");
+    assert_eq!(candidates.len(), 3);
+    for c in candidates {
+        assert_eq!(c["imagined"], serde_json::json!({}), "nothing imagined: {c}");
+    }
+    assert!(candidates.iter().any(|c| c["activity"] == alice[0]["action"]), "step 1 acts on a candidate");
+    let selections: Vec<String> =
+        llm.seen().iter().filter(|s| s.schema == "select").map(|s| s.body.to_string()).collect();
+    assert_eq!(selections.len(), 2, "one selection per step");
+    assert_eq!(selections[0].matches("(not imagined)").count(), 3, "{}", selections[0]);
+    assert!(!selections[1].contains("(not imagined)"), "step 2 imagined: {}", selections[1]);
+    assert_eq!(alice[1]["action"], "Get a fresh orange juice at the juice bars", "step 2 selected as usual");
+    let log = std::fs::read_to_string(out.path().join("d2a-proc/logs/Alice.log")).unwrap();
+    assert_eq!(log.matches("no usable imagination of a candidate").count(), 3, "{log}");
+    let meta: Value = serde_json::from_slice(&std::fs::read(out.path().join("d2a-proc/meta.json")).unwrap()).unwrap();
+    assert_eq!(meta["restarts"].as_array().map(Vec::len), Some(0), "no restart: {meta}");
+}
+
+/// A selection the model leaves unusable even after the re-ask makes D2A act on a candidate drawn from the
+/// seed, recorded as no choice, not exit: the run goes on and step 2 selects as usual.
+#[test]
+fn without_a_usable_choice_d2a_acts_on_a_drawn_candidate_and_the_run_goes_on() {
+    let llm = ScriptedLlm::start();
+    llm.inject_for("select", (0..2).map(|_| test_support::scripted_llm::Fault::BadContent));
+    let out = tempfile::tempdir().unwrap();
+    let trace = run(&llm, out.path(), 2);
+    let alice: Vec<&Value> = trace.iter().filter(|r| r["agent"] == "Alice").collect();
+    assert_eq!(alice.len(), 2);
+    let candidates = alice[0]["candidates"].as_array().expect("step 1's candidates");
+    assert_eq!(candidates.len(), 3);
+    assert!(candidates.iter().all(|c| c["chosen"] == false), "no choice recorded: {candidates:?}");
+    assert!(candidates.iter().any(|c| c["activity"] == alice[0]["action"]), "step 1 acts on a candidate");
+    assert_eq!(alice[1]["action"], "Get a fresh orange juice at the juice bars", "step 2 selected as usual");
+    let log = std::fs::read_to_string(out.path().join("d2a-proc/logs/Alice.log")).unwrap();
+    assert!(log.contains("no usable choice from the model"), "{log}");
+    let meta: Value = serde_json::from_slice(&std::fs::read(out.path().join("d2a-proc/meta.json")).unwrap()).unwrap();
+    assert_eq!(meta["restarts"].as_array().map(Vec::len), Some(0), "no restart: {meta}");
+}
+
 /// Each new rating's description is asked for together with the rating's check (of the value as the
 /// step's decay leaves it), so describing adds no call to the step's chain: after step 1 no description
 /// waits for the checks to end, and none is asked for after them.

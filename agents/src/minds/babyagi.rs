@@ -106,7 +106,7 @@ impl Tasks {
         min: usize,
         max: usize,
     ) -> Result<Vec<String>, AgentError> {
-        let list: TaskList = core
+        let answer = core
             .llm
             .json_checked(
                 purpose,
@@ -118,8 +118,17 @@ impl Tasks {
                     None => Ok(()),
                 },
             )
-            .await?;
-        Ok(list.tasks.into_iter().map(|t| t.trim().to_owned()).collect())
+            .await;
+        match answer {
+            Ok(list) => Ok(list.tasks.into_iter().map(|t| t.trim().to_owned()).collect()),
+            // No usable list even after the re-ask: no new tasks this time (an empty list leaves the step
+            // staying put, and the next step asks again). Exiting would only restart into the same answer.
+            Err(LlmError::Malformed { reason, .. }) => {
+                tracing::warn!(%reason, "no usable task list from the model; no new tasks this step");
+                Ok(Vec::new())
+            }
+            Err(e) => Err(e.into()),
+        }
     }
 
     /// Puts the list into a saved state (the task under way goes where a plan would).

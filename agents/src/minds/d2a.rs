@@ -219,16 +219,26 @@ impl D2aMind {
         let keys = format!("{{{}}}", dims.iter().map(|d| format!("\"{d}\": \"...\"")).collect::<Vec<_>>().join(", "));
         let imagining = phase.counter("imagining", candidates.len());
         let imagining = &imagining;
-        let imagined: Vec<HashMap<String, String>> = try_join_all(candidates.iter().map(|activity| {
+        // None for a candidate whose imagination is unusable even after the re-ask: it is weighed without
+        // one (exiting would only restart the process into the same answer).
+        let imagined: Vec<Option<HashMap<String, String>>> = try_join_all(candidates.iter().map(|activity| {
             let prompt =
                 render("imagine", context! { ..base.clone(), ..context! { activity => activity, keys => keys } });
             let schema = &imagine_schema;
             let dims = &dims;
             async move {
                 let messages = self.tracker.ask(prompt?)?;
-                let states = self.llm.json(Purpose::Imagine, messages, schema, 28 * dims.len() as u32 + 30).await?;
+                let answer = self.llm.json(Purpose::Imagine, messages, schema, 28 * dims.len() as u32 + 30).await;
                 imagining.tick();
-                Ok::<_, AgentError>(states)
+                match answer {
+                    Ok(states) => Ok(Some(states)),
+                    Err(LlmError::Malformed { reason, .. }) => {
+                        tracing::warn!(step = turn.step, %activity, %reason,
+                                       "no usable imagination of a candidate from the model; weighing it without one");
+                        Ok(None)
+                    }
+                    Err(e) => Err(AgentError::from(e)),
+                }
             }
         }))
         .await?;
@@ -238,7 +248,12 @@ impl D2aMind {
             .zip(&imagined)
             .map(|(activity, states)| CandidateRecord {
                 activity: activity.clone(),
-                imagined: dims.iter().map(|d| (d.to_string(), states.get(*d).cloned().unwrap_or_default())).collect(),
+                imagined: states
+                    .iter()
+                    .flat_map(|states| {
+                        dims.iter().map(|d| (d.to_string(), states.get(*d).cloned().unwrap_or_default()))
+                    })
+                    .collect(),
             })
             .collect();
         let candidates_ctx: Vec<_> = records
@@ -251,7 +266,7 @@ impl D2aMind {
         phase.set("selecting");
         let select_schema = schemas::select(candidates.len());
         let prompt = render("select", context! { ..base, ..context! { candidates => candidates_ctx } })?;
-        let selection: Selection = self
+        let selection = self
             .llm
             .json_checked(Purpose::Select, self.tracker.ask(prompt)?, &select_schema, 16, |s: &Selection| {
                 (1..=candidates.len())
@@ -259,8 +274,21 @@ impl D2aMind {
                     .then_some(())
                     .ok_or_else(|| format!("choice must be 1 to {}", candidates.len()))
             })
-            .await?;
-        let chosen = candidates[selection.choice - 1].clone();
-        Ok((chosen, PlanRecord { candidates: records, choice: Some(selection.choice as u32) }))
+            .await;
+        match selection {
+            Ok(selection) => {
+                let chosen = candidates[selection.choice - 1].clone();
+                Ok((chosen, PlanRecord { candidates: records, choice: Some(selection.choice as u32) }))
+            }
+            // No usable choice even after the re-ask: one candidate drawn from the seed (the first proposed
+            // would favour the model's first idea), recorded as no choice.
+            Err(LlmError::Malformed { reason, .. }) => {
+                let mut rng = crate::random::rng_for(self.seed, &self.name, turn.step, "fallback choice");
+                let chosen = candidates[rng.random_range(0..candidates.len())].clone();
+                tracing::warn!(step = turn.step, %reason, %chosen, "no usable choice from the model; acting on a drawn candidate");
+                Ok((chosen, PlanRecord { candidates: records, choice: None }))
+            }
+            Err(e) => Err(e.into()),
+        }
     }
 }

@@ -17,7 +17,8 @@ pub struct Reasoning {
 pub struct PlanRecord {
     /// The usable candidates, in the order proposed.
     pub candidates: Vec<CandidateRecord>,
-    /// 1-based index of the chosen candidate among `candidates`; None when there was only one.
+    /// 1-based index of the chosen candidate among `candidates`; None when there was only one, or when the
+    /// model gave no usable choice (the action is then a candidate drawn from the seed, and the log says so).
     pub choice: Option<u32>,
 }
 
@@ -26,7 +27,8 @@ pub struct PlanRecord {
 pub struct CandidateRecord {
     /// The activity as proposed (the action text it would become).
     pub activity: String,
-    /// (dimension, imagined feeling) per desire dimension; empty when nothing was imagined (width 1).
+    /// (dimension, imagined feeling) per desire dimension; empty when nothing was imagined (width 1, or no
+    /// usable imagination from the model).
     pub imagined: Vec<(String, String)>,
 }
 
