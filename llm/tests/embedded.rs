@@ -143,12 +143,12 @@ fn gguf_metadata_refuses_a_non_gguf_file_and_keys_of_another_type() {
     let prepared = llm::embedded::setup::ensure_model(&model_dir()).expect("model setup");
     let meta = GgufMetadata::open(&prepared).unwrap();
     let err = meta.strings("general.architecture").unwrap_err().to_string(); // a string, not an array
-    assert!(err.contains("general.architecture") && err.contains("not an array"), "{err}");
+    assert!(err.contains("general.architecture is a str, not an array of str"), "{err}");
     let err = meta.strings("tokenizer.ggml.no-such-key").unwrap_err().to_string();
     assert!(err.contains("no-such-key") && err.contains("missing"), "{err}");
     assert_eq!(meta.i32s("tokenizer.ggml.no-such-key").unwrap(), None);
     let err = meta.i32s("tokenizer.ggml.tokens").unwrap_err().to_string(); // strings, not integers
-    assert!(err.contains("tokenizer.ggml.tokens"), "{err}");
+    assert!(err.contains("tokenizer.ggml.tokens is an array of str, not of i32"), "{err}");
     assert_eq!(meta.i32s("tokenizer.ggml.token_type").unwrap().map(|t| t.len()), Some(49152));
 }
 

@@ -55,7 +55,8 @@ impl Tasks {
             self.prioritize(core, turn).await?;
         }
         if self.pending.is_empty() {
-            // Only a model that ignores the schema gets here (it asks for at least one task).
+            // A first list unusable even after its re-ask, or a model that ignores the schema (it asks for
+            // at least one task), leaves nothing to do; the next step asks for a list again.
             tracing::warn!("no task to do; staying put this step");
             self.current = None;
             return Ok(format!("{} stays put", core.name));

@@ -18,6 +18,7 @@ pub struct GgufMetadata {
 impl GgufMetadata {
     /// Reads the metadata of the GGUF file at `path`.
     pub fn open(path: &Path) -> Result<Self, LlmError> {
+        super::llama()?; // llama.cpp's reason for refusing a file then goes to the log, not to raw stderr
         let shown = path.display().to_string();
         let c_path = CString::new(path.as_os_str().as_encoded_bytes())
             .map_err(|_| LlmError::Setup(format!("{shown}: the path holds a NUL byte")))?;
@@ -25,8 +26,9 @@ impl GgufMetadata {
         // SAFETY: `c_path` is a valid C string for the call; with `no_alloc` and no ggml context requested,
         // llama.cpp only parses the header and returns an owned context, or null on any failure.
         let ctx = unsafe { sys::gguf_init_from_file(c_path.as_ptr(), params) };
-        let ctx = std::ptr::NonNull::new(ctx)
-            .ok_or_else(|| LlmError::Setup(format!("{shown} is not a readable GGUF file")))?;
+        let ctx = std::ptr::NonNull::new(ctx).ok_or_else(|| {
+            LlmError::Setup(format!("{shown} is not a readable GGUF file (llama.cpp's log says why)"))
+        })?;
         Ok(Self { ctx, path: shown })
     }
 
@@ -49,7 +51,8 @@ impl GgufMetadata {
         };
         match inner {
             Some(t) if t == element => Ok(Some(id)),
-            _ => Err(self.err(key, &format!("has type {kind} (element {inner:?}), not an array of type {element}"))),
+            Some(t) => Err(self.err(key, &format!("is an array of {}, not of {}", type_name(t), type_name(element)))),
+            None => Err(self.err(key, &format!("is a {}, not an array of {}", type_name(kind), type_name(element)))),
         }
     }
 
@@ -77,13 +80,18 @@ impl GgufMetadata {
         let Some(id) = self.array(key, sys::GGUF_TYPE_INT32)? else { return Ok(None) };
         // SAFETY: `id` is an array of int32 (checked above): its data is `gguf_get_arr_n` contiguous i32s
         // owned by the context, copied out before the context can be freed.
+        // Read as bytes: the API promises no alignment for the data.
         unsafe {
             let n = sys::gguf_get_arr_n(self.ctx.as_ptr(), id);
-            let data = sys::gguf_get_arr_data(self.ctx.as_ptr(), id).cast::<i32>();
+            if n == 0 {
+                return Ok(Some(Vec::new())); // an empty array has no data pointer
+            }
+            let data = sys::gguf_get_arr_data(self.ctx.as_ptr(), id).cast::<u8>();
             if data.is_null() {
                 return Err(self.err(key, "has no data"));
             }
-            Ok(Some(std::slice::from_raw_parts(data, n).to_vec()))
+            let bytes = std::slice::from_raw_parts(data, n * std::mem::size_of::<i32>());
+            Ok(Some(bytes.chunks_exact(4).map(|b| i32::from_ne_bytes([b[0], b[1], b[2], b[3]])).collect()))
         }
     }
 
@@ -115,5 +123,16 @@ impl Drop for GgufMetadata {
     fn drop(&mut self) {
         // SAFETY: the context was returned by `gguf_init_from_file` and is freed exactly once, here.
         unsafe { sys::gguf_free(self.ctx.as_ptr()) }
+    }
+}
+
+/// A GGUF value type's name as llama.cpp gives it (`str`, `arr`, `i32`, ...), for errors.
+fn type_name(kind: sys::gguf_type) -> String {
+    // SAFETY: gguf_type_name returns a static string for every type, or null for an unknown one.
+    let name = unsafe { sys::gguf_type_name(kind) };
+    if name.is_null() {
+        format!("type {kind}")
+    } else {
+        unsafe { CStr::from_ptr(name) }.to_string_lossy().into_owned()
     }
 }

@@ -111,8 +111,9 @@ fn download(dir: &Path, shipped: &Path) -> Result<(), LlmError> {
     Ok(())
 }
 
-/// Rewrites the Q4_1 tensors of `from` as F16 into `to`, keeping every other tensor as it is (atomically:
-/// a partial file is never left as `to`). Public so that a benchmark can prepare a model by hand.
+/// Rewrites `from` into `to` with its weight matrices as F16, token embeddings as Q8_0 and norms as F32
+/// (atomically: a partial file is never left as `to`). For the shipped file that widens exactly its Q4_1
+/// tensors and keeps the rest as shipped. Public so that a benchmark can prepare a model by hand.
 pub fn widen(from: &Path, to: &Path) -> Result<(), LlmError> {
     super::llama()?;
     let partial = to.with_extension("gguf.partial");
@@ -132,7 +133,10 @@ pub fn widen(from: &Path, to: &Path) -> Result<(), LlmError> {
     let failed = unsafe { sys::llama_model_quantize(c_from.as_ptr(), c_partial.as_ptr(), &params) };
     if failed != 0 {
         let _ = std::fs::remove_file(&partial);
-        return Err(setup_err(format!("widening {} to F16 failed (llama.cpp code {failed})", from.display())));
+        return Err(setup_err(format!(
+            "widening {} to F16 failed (llama.cpp code {failed}; its log says why)",
+            from.display()
+        )));
     }
     let io = |e: std::io::Error| setup_err(format!("writing {}: {e}", partial.display()));
     File::open(&partial).map_err(io)?.sync_all().map_err(io)?;

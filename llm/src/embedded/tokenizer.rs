@@ -19,6 +19,14 @@ pub fn from_gguf(meta: &GgufMetadata) -> Result<Tokenizer, LlmError> {
         .collect();
     let types: Vec<i32> = meta.i32s("tokenizer.ggml.token_type")?.unwrap_or_else(|| vec![1; tokens.len()]);
     let vocab: tokenizers::models::bpe::Vocab = tokens.iter().enumerate().map(|(i, t)| (t.clone(), i as u32)).collect();
+    if vocab.len() != tokens.len() {
+        // Two ids with one text (a token that is not UTF-8, or holds a NUL, read lossily): ids would shift.
+        return Err(LlmError::Setup(format!(
+            "tokenizer.ggml.tokens: {} tokens but {} distinct texts",
+            tokens.len(),
+            vocab.len()
+        )));
+    }
     let bpe = BPE::builder()
         .vocab_and_merges(vocab, merges)
         .build()
