@@ -66,9 +66,17 @@ impl CompletionCache {
 
 fn write_atomically(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
     let dir = path.parent().expect("cache paths have a parent");
-    std::fs::create_dir_all(dir)?;
-    let tmp = dir.join(format!(".{}.{}.tmp", std::process::id(), rand::random::<u64>()));
-    let mut file = std::fs::File::create(&tmp)?;
+    // Named by process and a random number, so writers sharing the directory never share a file. The
+    // directory is made only when missing: checking it before every write cost two system calls a call.
+    static PROCESS: std::sync::OnceLock<u32> = std::sync::OnceLock::new();
+    let tmp = dir.join(format!(".{}.{}.tmp", PROCESS.get_or_init(std::process::id), rand::random::<u64>()));
+    let mut file = match std::fs::File::create(&tmp) {
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => {
+            std::fs::create_dir_all(dir)?;
+            std::fs::File::create(&tmp)?
+        }
+        other => other?,
+    };
     std::io::Write::write_all(&mut file, bytes)?;
     drop(file);
     // Readers see the whole entry or none; after a host crash an entry may be empty or cut, and reads as

@@ -1,6 +1,7 @@
 //! BENCHMARK HARNESS: what one model call costs the caller beyond the model, against the instant scripted
 //! TEST DOUBLE: `LlmClient::json_checked` calls one after another (a check prompt of about 3,000
-//! characters), with and without the completion cache, and the double's own time per call.
+//! characters), with and without the completion cache, and the double's own time per call; and, as the
+//! floor under them, the same request body posted with a bare HTTP client (no client logic of ours).
 //!
 //! Run by hand (no timing is asserted anywhere):
 //!   cargo run -p d2a-tests --example call_overhead -- [calls, default 300]
@@ -28,6 +29,33 @@ async fn check_call(client: &LlmClient, tag: &str) {
         .json_checked(Purpose::Check, messages, &schema, 16, |_: &serde_json::Value| Ok(()))
         .await
         .expect("an answer");
+}
+
+/// Mean time of `calls` bare HTTP posts of a check call's body, one after another: the transport's own cost
+/// (the HTTP client, the loopback, the double), which no work of ours can go below.
+async fn measure_bare(llm: &ScriptedLlm, calls: usize, salt: &str) -> Duration {
+    let http = reqwest::Client::new();
+    let url = format!("{}/chat/completions", llm.url().trim_end_matches('/'));
+    let system = "You are simulating Alice, a guest at an outdoor party. ".repeat(20);
+    let started = Instant::now();
+    for i in 0..calls {
+        let user = format!(
+            "{salt} call {i}. A rating set Alice's hunger from 3 to 4.\n{}",
+            "The event: Alice gets a fresh orange juice at the juice bars. ".repeat(25)
+        );
+        let body = json!({
+            "model": "scripted",
+            "messages": [{"role": "system", "content": system}, {"role": "user", "content": user}],
+            "max_tokens": 16,
+            "temperature": 0.0,
+            "response_format": {"type": "json_schema", "json_schema": {"name": "check", "strict": true,
+                "schema": {"type": "object", "properties": {"answer": {"type": "string", "enum": ["a", "b"]}}}}},
+        });
+        let response = http.post(&url).json(&body).send().await.expect("the double answers");
+        assert!(response.status().is_success(), "the double answered {}", response.status());
+        response.bytes().await.expect("an answer body");
+    }
+    started.elapsed() / calls as u32
 }
 
 /// Mean time of `calls` calls made one after another, and the double's mean time for them.
@@ -69,6 +97,8 @@ async fn main() {
     );
     measure(&llm, &plain, 20, "warm-up").await;
     for round in 1..=2 {
+        let bare = measure_bare(&llm, calls, &format!("bare {round}")).await;
+        println!("bare HTTP:  {:>7.1} us a call (the same body, no client of ours)", bare.as_secs_f64() * 1e6);
         let (wall, inside) = measure(&llm, &plain, calls, &format!("plain {round}")).await;
         println!(
             "no cache:   {:>7.1} us a call, of which {:>6.1} us in the double",
