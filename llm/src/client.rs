@@ -121,9 +121,10 @@ impl LlmClient {
     ) -> Result<T, LlmError> {
         let mut request = self.request(purpose, messages, Some(schema.clone()), max_tokens);
         let mut last = (String::new(), String::new());
-        // Cached only once the call succeeds: a call that ended in failure would otherwise replay the same
-        // bad answers into the same failure after every restart. (A re-asked call caches both answers, so
-        // a rerun and `--replay` take the same path.)
+        // Cached once the call is over, whatever its end: a re-asked call caches both answers, and one still
+        // unusable after the re-ask caches its two bad answers too, so a rerun and `--replay` take the same
+        // path to the same fallback (every participant's caller answers `Malformed` with one, so a cached
+        // failure no longer restarts a process into itself). Not cached: a call the backend failed.
         let mut answered: Vec<(Option<String>, RawCompletion)> = Vec::new();
         for attempt in 0..2 {
             let (answer, fresh) = self.complete(&request).await?;
@@ -149,6 +150,9 @@ impl LlmClient {
                     last = (reason, answer.text);
                 }
             }
+        }
+        for (key, earlier) in &answered {
+            self.remember(key.as_deref(), earlier);
         }
         Err(LlmError::Malformed { purpose: purpose.as_str(), reason: last.0, answer: last.1 })
     }

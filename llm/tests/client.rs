@@ -160,18 +160,23 @@ async fn ollama_native_chat_sends_the_schema_as_format_and_its_options() {
 }
 
 #[tokio::test(flavor = "multi_thread")]
-async fn a_call_that_fails_its_checks_leaves_nothing_in_the_cache() {
+async fn a_call_that_fails_its_checks_is_cached_so_a_rerun_and_replay_fail_it_the_same_way() {
     let llm = ScriptedLlm::start();
     let dir = tempfile::tempdir().unwrap();
     let cached = || ClientOptions { cache: Some(CompletionCache::new(dir.path())), seed: Some(3), ..fast() };
     llm.inject([Fault::BadContent, Fault::BadContent]);
     let err = ask(&client(&llm, cached())).await.unwrap_err();
-    assert!(matches!(err, LlmError::Malformed { .. }), "two bad answers fail the call: {err}");
-    // A restarted process must ask the model again, not replay the bad answers into the same failure.
-    let replay = ask(&client(&llm, ClientOptions { replay: true, ..cached() })).await.unwrap_err();
-    assert!(matches!(replay, LlmError::ReplayMiss { .. }), "the bad answer was not cached: {replay}");
-    assert_eq!(ask(&client(&llm, cached())).await.unwrap().choice, 1, "the next attempt asks the model");
-    assert_eq!(ask(&client(&llm, ClientOptions { replay: true, ..cached() })).await.unwrap().choice, 1);
+    let LlmError::Malformed { reason, answer, .. } = err else { panic!("two bad answers fail the call: {err}") };
+    let served = llm.served();
+    // Its caller falls back (every participant's does), so replaying the run must reach the same failure,
+    // not a miss; a rerun too, without asking the model.
+    for options in [ClientOptions { replay: true, ..cached() }, cached()] {
+        match ask(&client(&llm, options)).await.unwrap_err() {
+            LlmError::Malformed { reason: r, answer: a, .. } => assert_eq!((r, a), (reason.clone(), answer.clone())),
+            other => panic!("the bad answers were not replayed: {other}"),
+        }
+    }
+    assert_eq!(llm.served(), served, "both answered from the cache");
 }
 
 #[tokio::test(flavor = "multi_thread")]

@@ -7,6 +7,7 @@ use serde_json::Value;
 use std::path::Path;
 use test_support::procs::{d2a, free_endpoint};
 use test_support::scripted_llm::{ScriptedLlm, CHARLIE_ACTIVITY, REFLECTION, SUMMARY};
+use test_support::trace::essentials;
 
 fn run(llm: &ScriptedLlm, out: &Path, steps: u32) -> Vec<Value> {
     run_with(llm, out, steps, &[])
@@ -163,7 +164,8 @@ fn without_a_usable_proposal_d2a_stays_put_and_the_run_goes_on() {
 
 /// Imaginations the model leaves unusable even after the re-ask (here every one of step 1's three, both
 /// times) leave their candidates weighed without them, not the process exiting: the selection prompt says
-/// they were not imagined, the trace shows nothing imagined, and step 2 imagines as usual.
+/// they were not imagined, the trace shows nothing imagined, and step 2 imagines as usual. And the run
+/// replays (`--replay`) to the same trace without asking the model anything.
 #[test]
 fn without_usable_imaginations_d2a_weighs_the_candidates_without_them_and_the_run_goes_on() {
     let llm = ScriptedLlm::start();
@@ -188,6 +190,27 @@ fn without_usable_imaginations_d2a_weighs_the_candidates_without_them_and_the_ru
     assert_eq!(log.matches("no usable imagination of a candidate").count(), 3, "{log}");
     let meta: Value = serde_json::from_slice(&std::fs::read(out.path().join("d2a-proc/meta.json")).unwrap()).unwrap();
     assert_eq!(meta["restarts"].as_array().map(Vec::len), Some(0), "no restart: {meta}");
+
+    // The run replays from its completion cache alone, fallbacks included: the unusable answers are cached
+    // too, so the replay takes the same fallbacks to the same trace (it used to miss them and fail).
+    let served = llm.served();
+    let output = d2a()
+        .arg("run")
+        .arg(Path::new(env!("CARGO_MANIFEST_DIR")).join("../scenarios/outdoor-party.toml"))
+        .args(["--steps", "2", "--seed", "3", "--run-id", "d2a-replay", "--replay", "--out"])
+        .arg(out.path())
+        .args(["--llm", "openai", "--base-url", llm.url(), "--listen", &free_endpoint()])
+        .output()
+        .unwrap();
+    assert!(output.status.success(), "the replay completed: {}", String::from_utf8_lossy(&output.stderr));
+    assert_eq!(llm.served(), served, "the replay asked the model nothing");
+    let replay_log = std::fs::read_to_string(out.path().join("d2a-replay/logs/Alice.log")).unwrap();
+    assert_eq!(replay_log.matches("no usable imagination of a candidate").count(), 3, "{replay_log}");
+    assert_eq!(
+        essentials(&out.path().join("d2a-replay/trace.jsonl")),
+        essentials(&out.path().join("d2a-proc/trace.jsonl")),
+        "the replay's trace is the run's"
+    );
 }
 
 /// A selection the model leaves unusable even after the re-ask makes D2A act on a candidate drawn from the
