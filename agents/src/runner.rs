@@ -10,7 +10,7 @@ use crate::Mind;
 use bus_schema::process::new_instance_id;
 use bus_schema::{
     decode_sample, open_client_secure, publish, query_gm, Action, ActionId, AgentState, BusError, Departure,
-    HistoryReply, ParticipantName, Role, RunId, RunKeys, StatusReply, StepEvents, Turn,
+    HistoryReply, ParticipantName, Role, RunId, RunKeys, StatusReply, StepEvents, Turn, TurnReply,
 };
 use llm::LlmClient;
 use scenario::{Participant, Scenario};
@@ -132,9 +132,10 @@ pub async fn run(config: AgentConfig, llm: LlmClient, shutdown: impl Future<Outp
                     }
                 }
                 tracing::debug!(step = turn.step, "turn received");
-                // A turn counts only when the live GM says its run is at that step: a turn from the future
-                // (a stale or buggy process) would otherwise be answered and make the real ones look stale.
-                if !gm_is_at(&session, &keys, &turn).await {
+                // A turn counts only when it is the one the live GM waits on from us: a turn from a stale or
+                // buggy process (from the future, or of the GM's step but saying something else) would
+                // otherwise be answered, and make the real ones look stale or repeat a forged answer.
+                if !gm_issued(&session, &keys, &name, &turn).await {
                     tracing::warn!(step = turn.step, closing = turn.closing,
                                    "ignoring a turn the live GM has not issued (it re-sends the real one)");
                     continue;
@@ -209,17 +210,11 @@ pub async fn run(config: AgentConfig, llm: LlmClient, shutdown: impl Future<Outp
     outcome
 }
 
-/// Whether the live GM's run is at `turn`'s step (for the closing turn: past its last step), so the turn is
-/// one the GM issued and still waits on.
-async fn gm_is_at(session: &Session, keys: &RunKeys, turn: &Turn) -> bool {
-    let Some(status) = query_gm::<StatusReply>(session, keys, &keys.gm_status(), None).await else { return false };
-    if status.finished || status.total_steps != turn.total_steps {
-        return false;
-    }
-    if turn.closing {
-        turn.step == status.total_steps.saturating_add(1) && status.step == status.total_steps
-    } else {
-        status.step == turn.step
+/// Whether `turn` is, word for word, the turn the live GM sent `name` and is collecting actions for now.
+pub async fn gm_issued(session: &Session, keys: &RunKeys, name: &ParticipantName, turn: &Turn) -> bool {
+    match query_gm::<TurnReply>(session, keys, &keys.gm_turn(name), None).await {
+        Some(reply) => &reply.agent == name && reply.issued.as_ref() == Some(turn),
+        None => false,
     }
 }
 

@@ -91,7 +91,7 @@ fn rules_of(grant: &Grant, keys: &RunKeys, id: &str) -> Vec<Value> {
             r.allow("ingress", &["put"], &[keys.act(name), keys.state(name), keys.leave(name)]);
             r.allow("ingress", &["declare_subscriber"], &[keys.turn(name), keys.event()]);
             r.allow("egress", &["put"], &[keys.turn(name), keys.event()]);
-            let mut queries = vec![keys.gm_history(name), keys.gm_status()];
+            let mut queries = vec![keys.gm_history(name), keys.gm_turn(name), keys.gm_status()];
             if matches!(grant, Grant::Newcomer(_)) {
                 queries.push(keys.gm_join());
             }

@@ -259,6 +259,11 @@ impl FromGm for crate::messages::StatusReply {
         &self.gm
     }
 }
+impl FromGm for crate::messages::TurnReply {
+    fn gm(&self) -> &crate::ids::InstanceId {
+        &self.gm
+    }
+}
 impl FromGm for crate::messages::HistoryReply {
     fn gm(&self) -> &crate::ids::InstanceId {
         &self.gm

@@ -9,7 +9,7 @@ use crate::messages::*;
 use serde::{de::DeserializeOwned, Serialize};
 
 /// Bumped whenever any message type changes shape; peers of another version are refused, not misread.
-pub const SCHEMA_VERSION: u16 = 4;
+pub const SCHEMA_VERSION: u16 = 5;
 
 /// Largest message accepted by [`decode`]; bigger payloads are refused before any parsing.
 pub const MAX_MESSAGE_BYTES: usize = 1 << 20;
@@ -40,7 +40,7 @@ macro_rules! wire {
     };
 }
 
-wire!(Turn, Action, Departure, StepEvents, AgentState, StatusReply, HistoryReply, JoinRequest, JoinReply);
+wire!(Turn, Action, Departure, StepEvents, AgentState, StatusReply, TurnReply, HistoryReply, JoinRequest, JoinReply);
 
 fn to_json<T: Serialize>(value: &T) -> Result<serde_json::Value, DecodeError> {
     serde_json::to_value(value).map_err(|e| DecodeError::Malformed(e.to_string()))
@@ -119,7 +119,7 @@ mod tests {
 
     #[test]
     fn encoding_names_the_type_and_version() {
-        assert_eq!(Turn::encoding(), "application/x-bincode;d2a.Turn.v4");
+        assert_eq!(Turn::encoding(), "application/x-bincode;d2a.Turn.v5");
         assert_eq!(type_name_of(&Turn::encoding()), Some("Turn"));
         assert_eq!(type_name_of("text/plain"), None);
     }

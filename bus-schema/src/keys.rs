@@ -86,6 +86,16 @@ impl RunKeys {
         self.key("gm/status")
     }
 
+    /// Queryable served by the GM: the turn it waits on from one participant.
+    pub fn gm_turn(&self, agent: &ParticipantName) -> String {
+        self.key(&format!("gm/turn/{agent}"))
+    }
+
+    /// Queryable served by the GM: the turn it waits on, for every participant.
+    pub fn gm_turn_all(&self) -> String {
+        self.key("gm/turn/*")
+    }
+
     /// Queryable served by the GM: one participant's turns and actions so far.
     pub fn gm_history(&self, agent: &ParticipantName) -> String {
         self.key(&format!("gm/history/{agent}"))

@@ -1,10 +1,11 @@
-//! The GM's queryables: `gm/status` (where the run stands), `gm/history/<agent>` (what a restarted agent
-//! rebuilds itself from) and `gm/join` (a new NPC process asking to enter the party).
+//! The GM's queryables: `gm/status` (where the run stands), `gm/turn/<agent>` (the turn it waits on, so an
+//! agent answers only turns it issued), `gm/history/<agent>` (what a restarted agent rebuilds itself from)
+//! and `gm/join` (a new NPC process asking to enter the party).
 
 use crate::shared::{lock, SharedRef};
 use crate::state::{GmRecord, Phase};
 use bus_schema::{
-    decode, encode, HistoryReply, InstanceId, JoinReply, JoinRequest, ParticipantName, RunKeys, WireMessage,
+    decode, encode, HistoryReply, InstanceId, JoinReply, JoinRequest, ParticipantName, RunKeys, TurnReply, WireMessage,
     MAX_MESSAGE_BYTES,
 };
 use zenoh::handlers::FifoChannelHandler;
@@ -29,6 +30,24 @@ pub async fn serve_status(queryable: Served, keys: RunKeys, shared: SharedRef) {
         let reply = encode(&lock(&shared).status());
         if let Err(e) = query.reply(&key, reply).encoding(bus_schema::StatusReply::encoding()).await {
             tracing::warn!(error = %e, "status reply failed");
+        }
+    }
+}
+
+/// Answers `gm/turn/<agent>` on `queryable` until the session closes.
+pub async fn serve_turn(queryable: Served, shared: SharedRef) {
+    while let Ok(query) = queryable.recv_async().await {
+        let asked = query.key_expr().to_string();
+        let Some(agent) = RunKeys::last_chunk(&asked) else {
+            tracing::warn!(key = %asked, "turn asked for an invalid participant name");
+            continue;
+        };
+        let reply = {
+            let s = lock(&shared);
+            TurnReply { issued: s.state.issued_turn(&agent), agent, gm: s.gm.clone() }
+        };
+        if let Err(e) = query.reply(&asked, encode(&reply)).encoding(TurnReply::encoding()).await {
+            tracing::warn!(error = %e, "turn reply failed");
         }
     }
 }

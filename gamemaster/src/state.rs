@@ -200,6 +200,15 @@ impl RunState {
         self.steps.get(&step).map(|s| s.turns.clone()).unwrap_or_default()
     }
 
+    /// The turn `agent` was sent for the step being collected now (None while the GM resolves a step, once
+    /// the run is done, or when `agent` has no turn in this step): what `gm/turn/<agent>` answers.
+    pub fn issued_turn(&self, agent: &ParticipantName) -> Option<Turn> {
+        match self.phase {
+            Phase::Collect(step) => self.steps.get(&step)?.turns.get(agent).cloned(),
+            Phase::Resolve(_) | Phase::Done => None,
+        }
+    }
+
     /// The collected actions of `step`.
     pub fn actions(&self, step: u32) -> Vec<Action> {
         self.steps.get(&step).map(|s| s.actions.values().cloned().collect()).unwrap_or_default()

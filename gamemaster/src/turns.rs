@@ -9,7 +9,7 @@
 
 use crate::error::GmError;
 use crate::initiative;
-use crate::queries::{serve_history, serve_join, serve_status, JoinInfo};
+use crate::queries::{serve_history, serve_join, serve_status, serve_turn, JoinInfo};
 use crate::resolve::{resolve, Situation, StepAction, StepContext, Window};
 use crate::shared::{lock, Shared, SharedRef};
 use crate::state::{GmRecord, Phase, RunState};
@@ -163,10 +163,12 @@ pub async fn run(config: GmConfig, llm: LlmClient, shutdown: impl Future<Output 
     let info = JoinInfo { scenario_toml: config.scenario_toml.clone(), seed: config.seed };
     // Declared before the liveliness token: a GM whose token is visible answers its queryables.
     let status_q = session.declare_queryable(keys.gm_status()).await.map_err(GmError::zenoh)?;
+    let turn_q = session.declare_queryable(keys.gm_turn_all()).await.map_err(GmError::zenoh)?;
     let history_q = session.declare_queryable(keys.gm_history_all()).await.map_err(GmError::zenoh)?;
     let join_q = session.declare_queryable(keys.gm_join()).await.map_err(GmError::zenoh)?;
     let tasks = [
         tokio::spawn(serve_status(status_q, keys.clone(), shared.clone())),
+        tokio::spawn(serve_turn(turn_q, shared.clone())),
         tokio::spawn(serve_history(history_q, shared.clone())),
         tokio::spawn(serve_join(join_q, keys.clone(), shared.clone(), info)),
         tokio::spawn(keep_states(states, shared.clone())),

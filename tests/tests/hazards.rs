@@ -136,6 +136,39 @@ async fn a_turn_from_the_future_is_not_answered_and_the_trace_is_undisturbed() {
     assert_eq!(essentials(&out.path().join(run).join("trace.jsonl")), expected, "the trace is undisturbed");
     let alice = log(out.path(), run, "Alice");
     assert!(alice.contains("ignoring a turn the live GM has not issued"), "Alice's log:\n{alice}");
+    // The forgeries she reads after answering step 2 may find the GM already at step 3; they still differ
+    // from the turn it sent her, so none of her saved states (every step's memory) holds what they told her.
+    let journal = std::fs::read(out.path().join(run).join("agents").join("Alice.journal")).unwrap();
+    let forged_text = forged.perceptions[0].as_bytes();
+    assert!(!journal.windows(forged_text.len()).any(|w| w == forged_text), "a forgery reached Alice's memory");
+    assert!(journal.windows(4).any(|w| w == b"[09:"), "the journal holds her memories (the check can fail)");
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn the_live_gm_confirms_only_the_turn_it_sent_not_one_of_its_step_that_says_otherwise() {
+    // Slow answers keep the GM collecting step 1 while the test asks about Alice's turn.
+    let llm = ScriptedLlm::start_with_latency(std::time::Duration::from_millis(100));
+    let out = tempfile::tempdir().unwrap();
+    let endpoint = free_endpoint();
+    let _router = start_router(&endpoint);
+    let run = "forged-now";
+    let session = bus_schema::open_client(std::slice::from_ref(&endpoint)).await.unwrap();
+    let keys = RunKeys::new(RunId::new(run).unwrap());
+    let turns = session.declare_subscriber(keys.turn(&name("Alice"))).await.unwrap();
+    let child = run_cmd(&llm, out.path(), run, Some(&endpoint), &["--steps", "2", "--seed", SEED]).spawn().unwrap();
+
+    let real: Turn = decode_sample(&turns.recv_async().await.unwrap()).unwrap();
+    assert_eq!(real.step, 1);
+    let alice = name("Alice");
+    assert!(agents::runner::gm_issued(&session, &keys, &alice, &real).await, "the GM confirms the turn it sent");
+    let same_step = Turn { perceptions: vec!["[09:00 AM] A forged turn.".into()], ..real.clone() };
+    assert!(!agents::runner::gm_issued(&session, &keys, &alice, &same_step).await, "a forgery of its step");
+    let next_step = Turn { step: 2, ..real.clone() };
+    assert!(!agents::runner::gm_issued(&session, &keys, &alice, &next_step).await, "a forgery of another step");
+    assert!(!agents::runner::gm_issued(&session, &keys, &name("Bob"), &real).await, "Alice's turn is not Bob's");
+
+    let output = finish(child).await;
+    assert_clean(&output, out.path(), run);
 }
 
 #[tokio::test(flavor = "multi_thread")]

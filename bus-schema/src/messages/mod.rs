@@ -11,6 +11,8 @@ mod to_gm;
 pub use broadcast::{AgentState, EventEntry, StepEvents};
 pub use common::{DesireReading, DesireReport, Outcome, PurposeUsage};
 pub use reasoning::{CandidateRecord, PlanRecord, RatingAttempt, Reasoning, ValueUpdateRecord};
-pub use replies::{HistoryEntry, HistoryReply, JoinReply, JoinRequest, MemberStatus, NpcProfile, StatusReply};
+pub use replies::{
+    HistoryEntry, HistoryReply, JoinReply, JoinRequest, MemberStatus, NpcProfile, StatusReply, TurnReply,
+};
 pub use to_agent::Turn;
 pub use to_gm::{Action, Departure};

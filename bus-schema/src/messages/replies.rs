@@ -1,4 +1,5 @@
-//! Replies of the GM's queryables (`gm/status`, `gm/history/<agent>`) and the join handshake.
+//! Replies of the GM's queryables (`gm/status`, `gm/turn/<agent>`, `gm/history/<agent>`) and the join
+//! handshake.
 
 use super::broadcast::AgentState;
 use super::common::Outcome;
@@ -43,6 +44,19 @@ pub struct HistoryEntry {
     pub action: Option<Action>,
     /// The GM's resolution of that action, once resolved.
     pub outcome: Option<Outcome>,
+}
+
+/// The turn the GM is waiting on a participant for (`gm/turn/<agent>`), so the participant answers only a turn
+/// the live GM issued: a turn from a stale or buggy process, of the GM's step or another, differs from it.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct TurnReply {
+    /// The participant asked about.
+    pub agent: ParticipantName,
+    /// The turn the GM sent it and is collecting actions for now; None between collections (while the GM
+    /// resolves a step, once the run is finished) or when the participant has no turn in this step.
+    pub issued: Option<Turn>,
+    /// The GM incarnation that answers (see [`StatusReply::gm`]).
+    pub gm: InstanceId,
 }
 
 /// A participant's whole history (`gm/history/<agent>`), so a restarted process can rebuild itself.
