@@ -177,7 +177,11 @@ mod tests {
         assert_eq!(allowed(&acl, "agent.Bob", "ingress", "declare_subscriber"), ["d2a/r1/turn/Bob", "d2a/r1/event"]);
         assert!(allowed(&acl, "agent.Bob", "ingress", "declare_queryable").is_empty());
         assert!(allowed(&acl, "agent.Bob", "ingress", "reply").is_empty());
-        assert!(!allowed(&acl, "agent.Bob", "ingress", "query").contains(&"d2a/r1/gm/join".to_owned()));
+        assert_eq!(
+            allowed(&acl, "agent.Bob", "ingress", "query"),
+            ["d2a/r1/gm/history/Bob", "d2a/r1/gm/turn/Bob", "d2a/r1/gm/status"],
+            "its own history and turn only, and no join"
+        );
         assert_eq!(allowed(&acl, "gm", "ingress", "declare_queryable"), ["d2a/r1/gm/**"]);
         assert_eq!(allowed(&acl, "gm", "ingress", "liveliness_token"), ["d2a/r1/alive/gm/**"]);
         assert!(allowed(&acl, "tap", "ingress", "put").is_empty(), "a tap only reads");

@@ -91,7 +91,7 @@ impl RunKeys {
         self.key(&format!("gm/turn/{agent}"))
     }
 
-    /// Queryable served by the GM: the turn it waits on, for every participant.
+    /// Every participant's turn key, as the GM serves them (one queryable for all).
     pub fn gm_turn_all(&self) -> String {
         self.key("gm/turn/*")
     }

@@ -152,6 +152,10 @@ proptest! {
             members: ms.into_iter().map(|(name, alive, acted)| MemberStatus { name, alive, acted }).collect() })
     }
     #[test]
+    fn turn_reply_round_trips(agent in name(), issued in prop::option::of(turn())) {
+        round_trip(TurnReply { agent, issued, gm: InstanceId::new("gm1").unwrap() })
+    }
+    #[test]
     fn history_round_trips(agent in name(), es in prop::collection::vec((turn(), prop::option::of(action()), prop::option::of(outcome())), 0..3),
                            last_state in prop::option::of(state())) {
         round_trip(HistoryReply { agent, last_state, gm: InstanceId::new("gm1").unwrap(),

@@ -46,7 +46,12 @@ pub async fn serve_turn(queryable: Served, shared: SharedRef) {
             let s = lock(&shared);
             TurnReply { issued: s.state.issued_turn(&agent), agent, gm: s.gm.clone() }
         };
-        if let Err(e) = query.reply(&asked, encode(&reply)).encoding(TurnReply::encoding()).await {
+        let bytes = encode(&reply);
+        if bytes.len() > MAX_MESSAGE_BYTES {
+            tracing::error!(agent = %reply.agent, size = bytes.len(), "turn too large for one reply; not sent");
+            continue;
+        }
+        if let Err(e) = query.reply(&asked, bytes).encoding(TurnReply::encoding()).await {
             tracing::warn!(error = %e, "turn reply failed");
         }
     }

@@ -1,5 +1,5 @@
-//! What the GM's driver and its queryables (`gm/status`, `gm/history/*`, `gm/join`) share: the run state,
-//! its journal, and what liveliness says about each member.
+//! What the GM's driver and its queryables (`gm/status`, `gm/turn/*`, `gm/history/*`, `gm/join`) share: the
+//! run state, its journal, and what liveliness says about each member.
 
 use crate::error::GmError;
 use crate::state::{GmRecord, Phase, RunState};

@@ -200,8 +200,9 @@ impl RunState {
         self.steps.get(&step).map(|s| s.turns.clone()).unwrap_or_default()
     }
 
-    /// The turn `agent` was sent for the step being collected now (None while the GM resolves a step, once
-    /// the run is done, or when `agent` has no turn in this step): what `gm/turn/<agent>` answers.
+    /// The turn `agent` was issued for the step being collected now (None while the GM resolves a step, once
+    /// the run is done, or when `agent` has no turn in this step): what `gm/turn/<agent>` answers. A member
+    /// the GM has since counted absent for the step still gets it (its late action is then not awaited).
     pub fn issued_turn(&self, agent: &ParticipantName) -> Option<Turn> {
         match self.phase {
             Phase::Collect(step) => self.steps.get(&step)?.turns.get(agent).cloned(),

@@ -32,6 +32,11 @@ pub struct ClientOptions {
     pub seed: Option<u64>,
     /// Where completions are cached, if anywhere.
     pub cache: Option<CompletionCache>,
+    /// Whether the answers of a call still unusable after its re-ask are cached too: right for callers that
+    /// fall back on [`LlmError::Malformed`] (every participant and the GM: a rerun or `--replay` then takes
+    /// the same fallback), wrong for one that stops on it (the evaluator: a rerun must ask again, or it
+    /// fails the same way for ever).
+    pub cache_unusable: bool,
     /// Use only the cache; a miss is an error.
     pub replay: bool,
     /// Smallest backoff between retries (tests shorten it).
@@ -48,6 +53,7 @@ impl Default for ClientOptions {
             temperature: 0.0,
             seed: None,
             cache: None,
+            cache_unusable: true,
             replay: false,
             min_backoff: Duration::from_millis(250),
         }
@@ -121,10 +127,9 @@ impl LlmClient {
     ) -> Result<T, LlmError> {
         let mut request = self.request(purpose, messages, Some(schema.clone()), max_tokens);
         let mut last = (String::new(), String::new());
-        // Cached once the call is over, whatever its end: a re-asked call caches both answers, and one still
-        // unusable after the re-ask caches its two bad answers too, so a rerun and `--replay` take the same
-        // path to the same fallback (every participant's caller answers `Malformed` with one, so a cached
-        // failure no longer restarts a process into itself). Not cached: a call the backend failed.
+        // Cached once the call is over: a re-asked call caches both answers, and one still unusable after the
+        // re-ask caches its two bad answers too (unless `cache_unusable` is off), so a rerun and `--replay`
+        // take the same path to the same fallback. Not cached: a call the backend failed.
         let mut answered: Vec<(Option<String>, RawCompletion)> = Vec::new();
         for attempt in 0..2 {
             let (answer, fresh) = self.complete(&request).await?;
@@ -151,8 +156,10 @@ impl LlmClient {
                 }
             }
         }
-        for (key, earlier) in &answered {
-            self.remember(key.as_deref(), earlier);
+        if self.options.cache_unusable {
+            for (key, earlier) in &answered {
+                self.remember(key.as_deref(), earlier);
+            }
         }
         Err(LlmError::Malformed { purpose: purpose.as_str(), reason: last.0, answer: last.1 })
     }
@@ -175,7 +182,8 @@ impl LlmClient {
     }
 
     /// Keeps an answer in the cache under `key`, the key [`Self::complete`] gave a fresh answer (None: no
-    /// cache, or the answer came from it). Callers keep only the answers of a call that succeeded.
+    /// cache, or the answer came from it). Callers keep the answers of a call once it is over (see
+    /// [`ClientOptions::cache_unusable`]), never of one the backend failed.
     fn remember(&self, key: Option<&str>, answer: &RawCompletion) {
         if let (Some(cache), Some(key)) = (&self.options.cache, key) {
             cache.put(key, answer);
@@ -189,7 +197,7 @@ impl LlmClient {
 
     /// One completion: from the cache if there, else from the backend with retries, with the cache key to
     /// keep a fresh answer under (None for a cached answer, or without a cache). Not cached here: the
-    /// caller caches it once it passed its checks ([`Self::remember`]).
+    /// caller caches it once its checks are done ([`Self::remember`]).
     async fn complete(&self, request: &ChatRequest) -> Result<(RawCompletion, Option<String>), LlmError> {
         let purpose = request.purpose.as_str();
         let key = self.options.cache.as_ref().map(|_| CompletionCache::key(&self.backend.id(), request));

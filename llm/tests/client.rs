@@ -177,6 +177,20 @@ async fn a_call_that_fails_its_checks_is_cached_so_a_rerun_and_replay_fail_it_th
         }
     }
     assert_eq!(llm.served(), served, "both answered from the cache");
+
+    // A caller that stops on the failure (the evaluator) caches nothing of it: a rerun asks the model again.
+    let dir = tempfile::tempdir().unwrap();
+    let stopping = || ClientOptions {
+        cache: Some(CompletionCache::new(dir.path())),
+        cache_unusable: false,
+        seed: Some(3),
+        ..fast()
+    };
+    llm.inject([Fault::BadContent, Fault::BadContent]);
+    assert!(matches!(ask(&client(&llm, stopping())).await.unwrap_err(), LlmError::Malformed { .. }));
+    let replay = ask(&client(&llm, ClientOptions { replay: true, ..stopping() })).await.unwrap_err();
+    assert!(matches!(replay, LlmError::ReplayMiss { .. }), "the bad answers were not cached: {replay}");
+    assert_eq!(ask(&client(&llm, stopping())).await.unwrap().choice, 1, "the rerun asks the model again");
 }
 
 #[tokio::test(flavor = "multi_thread")]

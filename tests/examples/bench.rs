@@ -161,12 +161,19 @@ async fn run_party(
         .await
         .expect("subscribe to the events");
     let mut resolved: BTreeMap<u32, Duration> = BTreeMap::new();
-    while let Ok(sample) = events.recv_async().await {
-        let Ok(ev) = decode_sample::<StepEvents>(&sample) else { continue };
-        if ev.finished {
-            break;
+    loop {
+        tokio::select! {
+            sample = events.recv_async() => {
+                let Ok(sample) = sample else { break };
+                let Ok(ev) = decode_sample::<StepEvents>(&sample) else { continue };
+                if ev.finished {
+                    break;
+                }
+                resolved.entry(ev.step).or_insert_with(&clock);
+            }
+            // A run that fails never announces its end: say so instead of waiting for ever.
+            status = child.wait() => panic!("d2a run ended before the run finished ({status:?}); --out DIR keeps its logs"),
         }
-        resolved.entry(ev.step).or_insert_with(&clock);
     }
     assert!(child.wait().await.expect("d2a run ends").success(), "d2a run failed");
     resolved

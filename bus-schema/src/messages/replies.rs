@@ -52,7 +52,7 @@ pub struct HistoryEntry {
 pub struct TurnReply {
     /// The participant asked about.
     pub agent: ParticipantName,
-    /// The turn the GM sent it and is collecting actions for now; None between collections (while the GM
+    /// The turn the GM issued it for the step it is collecting now; None between collections (while the GM
     /// resolves a step, once the run is finished) or when the participant has no turn in this step.
     pub issued: Option<Turn>,
     /// The GM incarnation that answers (see [`StatusReply::gm`]).
