@@ -24,6 +24,29 @@ pub struct Participant {
     pub log: PathBuf,
 }
 
+/// Makes the child `command` starts receive `signal` when this launcher dies, however it dies (SIGKILL
+/// included), so no participant outlives the process that started it (one whose router went with it
+/// would wait for turns for ever). The kernel sends the signal when the thread that forked the child
+/// exits, which for us is a runtime thread living as long as the process.
+pub fn die_with_launcher(command: &mut Command, signal: libc::c_int) {
+    // SAFETY: getpid(2) is async-signal-safe.
+    let launcher = unsafe { libc::getpid() };
+    // SAFETY: the closure runs in the forked child before exec and calls only async-signal-safe functions
+    // (prctl(2), getppid(2)); it allocates nothing and touches no lock.
+    unsafe {
+        command.pre_exec(move || {
+            if libc::prctl(libc::PR_SET_PDEATHSIG, signal as libc::c_ulong, 0, 0, 0) != 0 {
+                return Err(std::io::Error::last_os_error());
+            }
+            // The launcher died between fork and prctl: the signal will never come, so do not run at all.
+            if libc::getppid() != launcher {
+                return Err(std::io::Error::other("the launcher is gone"));
+            }
+            Ok(())
+        });
+    }
+}
+
 /// Starts `binary` with `args`, stdout and stderr appended to `log`.
 pub fn spawn(label: &str, binary: &str, args: &[String], log: &Path) -> anyhow::Result<Participant> {
     let path = bin_dir()?.join(binary);
@@ -35,28 +58,11 @@ pub fn spawn(label: &str, binary: &str, args: &[String], log: &Path) -> anyhow::
         .append(true)
         .open(log)
         .with_context(|| format!("opening {}", log.display()))?;
-    // Dies with the launcher, however the launcher dies (SIGKILL included): the kernel sends the signal when
-    // the thread that forked it exits, which for us is a runtime thread living as long as the process. The
-    // GM gets SIGTERM (it stops cleanly, its journal holds every completed phase); agents get SIGKILL, so
-    // none of them announces a departure and the run resumes as it was (their journals survive SIGKILL).
+    // The GM gets SIGTERM (it stops cleanly, its journal holds every completed phase); agents get SIGKILL,
+    // so none of them announces a departure and the run resumes as it was (their journals survive SIGKILL).
     let death_signal = if binary == "d2a-gm" { libc::SIGTERM } else { libc::SIGKILL };
-    // SAFETY: getpid(2) is async-signal-safe.
-    let launcher = unsafe { libc::getpid() };
     let mut command = Command::new(&path);
-    // SAFETY: the closure runs in the forked child before exec and calls only async-signal-safe functions
-    // (prctl(2), getppid(2)); it allocates nothing and touches no lock.
-    unsafe {
-        command.pre_exec(move || {
-            if libc::prctl(libc::PR_SET_PDEATHSIG, death_signal as libc::c_ulong, 0, 0, 0) != 0 {
-                return Err(std::io::Error::last_os_error());
-            }
-            // The launcher died between fork and prctl: the signal will never come, so do not run at all.
-            if libc::getppid() != launcher {
-                return Err(std::io::Error::other("the launcher is gone"));
-            }
-            Ok(())
-        });
-    }
+    die_with_launcher(&mut command, death_signal);
     let child = command
         .args(args)
         .stdin(Stdio::null())

@@ -1,7 +1,7 @@
 //! `d2a join`: one new NPC process entering a running party, in the foreground. Ctrl-C is passed on to it,
 //! so it announces its departure before it exits.
 
-use crate::children::{bin_dir, terminate};
+use crate::children::{bin_dir, die_with_launcher, terminate};
 use crate::locate::Target;
 use anyhow::{bail, Context};
 use std::future::Future;
@@ -54,11 +54,12 @@ pub fn security_args(security: &bus_schema::ClientSecurity) -> Vec<String> {
 pub async fn foreground(args: Vec<String>, what: &str, shutdown: impl Future<Output = ()>) -> anyhow::Result<()> {
     let path = bin_dir()?.join("d2a-agent");
     anyhow::ensure!(path.exists(), "{} not found; build the workspace first (cargo build)", path.display());
-    let mut child = Command::new(&path)
-        .args(&args)
-        .kill_on_drop(true)
-        .spawn()
-        .with_context(|| format!("starting {}", path.display()))?;
+    let mut command = Command::new(&path);
+    // SIGKILL, as `d2a run` gives its agents: no departure is announced, so the NPC keeps its place and a
+    // `d2a join` run again resumes it (before 2026-12-15 a killed `d2a join` left its NPC running for ever).
+    die_with_launcher(&mut command, libc::SIGKILL);
+    let mut child =
+        command.args(&args).kill_on_drop(true).spawn().with_context(|| format!("starting {}", path.display()))?;
     let status = tokio::select! {
         s = child.wait() => s?,
         _ = shutdown => {

@@ -1,5 +1,6 @@
 //! Children die with their launcher, however it dies: `d2a run` SIGKILLed in the middle of a long run
-//! leaves no GM or participant process behind (they used to live on, and finish the run on their own).
+//! leaves no GM or participant process behind (they used to live on, and finish the run on their own), and
+//! a SIGKILLed `d2a join` leaves no NPC behind (it used to wait for turns for ever).
 
 use bus_schema::{decode_sample, Action, RunId, RunKeys};
 use serde_json::Value;
@@ -64,4 +65,51 @@ async fn sigkill_of_the_launcher_leaves_no_participant_behind() {
         let gone = tokio::task::spawn_blocking(move || ended(fd)).await.unwrap();
         assert!(gone, "{label} outlived the SIGKILLed launcher");
     }
+}
+
+/// The pids of `pid`'s children (every thread's list in /proc).
+fn children_of(pid: u32) -> Vec<i32> {
+    let mut out = Vec::new();
+    for task in std::fs::read_dir(format!("/proc/{pid}/task")).unwrap() {
+        let list = std::fs::read_to_string(task.unwrap().path().join("children")).unwrap_or_default();
+        out.extend(list.split_whitespace().map(|p| p.parse::<i32>().unwrap()));
+    }
+    out
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn sigkill_of_d2a_join_leaves_no_npc_behind() {
+    // A party long enough to outlast the test; Dave joins it, acts once, and his `d2a join` is SIGKILLed.
+    let llm = ScriptedLlm::start_with_latency(Duration::from_millis(20));
+    let out = tempfile::tempdir().unwrap();
+    let endpoint = free_endpoint();
+    let _router = start_router(&endpoint);
+    let run = "orphan-npc";
+    let session = bus_schema::open_client(std::slice::from_ref(&endpoint)).await.unwrap();
+    let dave_acts =
+        session.declare_subscriber(RunKeys::new(RunId::new(run).unwrap()).act(&"Dave".parse().unwrap())).await.unwrap();
+    let model = ["--llm", "openai", "--base-url", llm.url(), "--model", "scripted"];
+    let mut party = d2a();
+    party.arg("run").arg(concat!(env!("CARGO_MANIFEST_DIR"), "/../scenarios/outdoor-party.toml"));
+    party.args(["--steps", "10080", "--seed", "1", "--run-id", run, "--connect", &endpoint, "--out"]).arg(out.path());
+    party.args(model).stdout(std::process::Stdio::null()).stderr(std::process::Stdio::null());
+    let _party = KillOnDrop(party.spawn().unwrap());
+
+    let mut join = d2a();
+    join.arg("join").arg(concat!(env!("CARGO_MANIFEST_DIR"), "/../scenarios/npcs/dave.toml"));
+    join.args(["--run", run, "--connect", &endpoint]).args(model).arg("--cache-dir").arg(out.path().join("cache"));
+    join.stdout(std::process::Stdio::null()).stderr(std::process::Stdio::null());
+    let mut join = KillOnDrop(join.spawn().unwrap());
+    decode_sample::<Action>(&dave_acts.recv_async().await.unwrap()).unwrap();
+
+    let npcs = children_of(join.0.id());
+    assert_eq!(npcs.len(), 1, "d2a join runs one d2a-agent: {npcs:?}");
+    // SAFETY: pidfd_open(2) with a pid and no flags; the result is checked.
+    let fd = unsafe { libc::syscall(libc::SYS_pidfd_open, npcs[0] as libc::pid_t, 0) } as i32;
+    assert!(fd >= 0, "Dave's process (pid {}) is running", npcs[0]);
+    // SAFETY: kill(2) on the `d2a join` this test spawned, with a valid signal number.
+    assert_eq!(unsafe { libc::kill(join.0.id() as i32, libc::SIGKILL) }, 0);
+    join.0.wait().unwrap();
+    let gone = tokio::task::spawn_blocking(move || ended(fd)).await.unwrap();
+    assert!(gone, "Dave's d2a-agent outlived its SIGKILLed d2a join");
 }
