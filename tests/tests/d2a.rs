@@ -28,6 +28,15 @@ fn run_with(llm: &ScriptedLlm, out: &Path, steps: u32, extra: &[&str]) -> Vec<Va
     std::fs::read_to_string(trace).unwrap().lines().map(|l| serde_json::from_str(l).unwrap()).collect()
 }
 
+/// The run `d2a-proc` in `out` went on with no process restarted, and Alice's log says `why`; returns the log.
+fn assert_went_on_without_restart(out: &Path, why: &str) -> String {
+    let log = std::fs::read_to_string(out.join("d2a-proc/logs/Alice.log")).unwrap();
+    assert!(log.contains(why), "{log}");
+    let meta: Value = serde_json::from_slice(&std::fs::read(out.join("d2a-proc/meta.json")).unwrap()).unwrap();
+    assert_eq!(meta["restarts"].as_array().map(Vec::len), Some(0), "no restart: {meta}");
+    log
+}
+
 #[test]
 fn selection_picks_the_candidate_whose_imagined_states_are_best_and_unreasonable_updates_are_retried() {
     let llm = ScriptedLlm::start();
@@ -156,10 +165,7 @@ fn without_a_usable_proposal_d2a_stays_put_and_the_run_goes_on() {
     assert_eq!(alice.len(), 2);
     assert_eq!(alice[0]["action"], "Alice stays put");
     assert_eq!(alice[1]["action"], "Get a fresh orange juice at the juice bars", "step 2 proposed and selected");
-    let log = std::fs::read_to_string(out.path().join("d2a-proc/logs/Alice.log")).unwrap();
-    assert!(log.contains("no usable proposal from the model"), "{log}");
-    let meta: Value = serde_json::from_slice(&std::fs::read(out.path().join("d2a-proc/meta.json")).unwrap()).unwrap();
-    assert_eq!(meta["restarts"].as_array().map(Vec::len), Some(0), "no restart: {meta}");
+    assert_went_on_without_restart(out.path(), "no usable proposal from the model");
 }
 
 /// Imaginations the model leaves unusable even after the re-ask (here every one of step 1's three, both
@@ -186,10 +192,8 @@ fn without_usable_imaginations_d2a_weighs_the_candidates_without_them_and_the_ru
     assert_eq!(selections[0].matches("(not imagined)").count(), 3, "{}", selections[0]);
     assert!(!selections[1].contains("(not imagined)"), "step 2 imagined: {}", selections[1]);
     assert_eq!(alice[1]["action"], "Get a fresh orange juice at the juice bars", "step 2 selected as usual");
-    let log = std::fs::read_to_string(out.path().join("d2a-proc/logs/Alice.log")).unwrap();
-    assert_eq!(log.matches("no usable imagination of a candidate").count(), 3, "{log}");
-    let meta: Value = serde_json::from_slice(&std::fs::read(out.path().join("d2a-proc/meta.json")).unwrap()).unwrap();
-    assert_eq!(meta["restarts"].as_array().map(Vec::len), Some(0), "no restart: {meta}");
+    let log = assert_went_on_without_restart(out.path(), "no usable imagination of a candidate");
+    assert_eq!(log.matches("no usable imagination of a candidate").count(), 3, "one per candidate: {log}");
 
     // The run replays from its completion cache alone, fallbacks included: the unusable answers are cached
     // too, so the replay takes the same fallbacks to the same trace (it used to miss them and fail).
@@ -228,10 +232,7 @@ fn without_a_usable_choice_d2a_acts_on_a_drawn_candidate_and_the_run_goes_on() {
     assert!(candidates.iter().all(|c| c["chosen"] == false), "no choice recorded: {candidates:?}");
     assert!(candidates.iter().any(|c| c["activity"] == alice[0]["action"]), "step 1 acts on a candidate");
     assert_eq!(alice[1]["action"], "Get a fresh orange juice at the juice bars", "step 2 selected as usual");
-    let log = std::fs::read_to_string(out.path().join("d2a-proc/logs/Alice.log")).unwrap();
-    assert!(log.contains("no usable choice from the model"), "{log}");
-    let meta: Value = serde_json::from_slice(&std::fs::read(out.path().join("d2a-proc/meta.json")).unwrap()).unwrap();
-    assert_eq!(meta["restarts"].as_array().map(Vec::len), Some(0), "no restart: {meta}");
+    assert_went_on_without_restart(out.path(), "no usable choice from the model");
 }
 
 /// Each new rating's description is asked for together with the rating's check (of the value as the
