@@ -28,6 +28,17 @@ fn run_with(llm: &ScriptedLlm, out: &Path, steps: u32, extra: &[&str]) -> Vec<Va
     std::fs::read_to_string(trace).unwrap().lines().map(|l| serde_json::from_str(l).unwrap()).collect()
 }
 
+/// Runs two steps with the first `faults` answers asking for `schema` unusable (the scripted double's);
+/// returns the double, the output directory and Alice's two trace records.
+fn run_with_bad_answers(schema: &str, faults: usize) -> (ScriptedLlm, tempfile::TempDir, Vec<Value>) {
+    let llm = ScriptedLlm::start();
+    llm.inject_for(schema, (0..faults).map(|_| test_support::scripted_llm::Fault::BadContent));
+    let out = tempfile::tempdir().unwrap();
+    let alice: Vec<Value> = run(&llm, out.path(), 2).into_iter().filter(|r| r["agent"] == "Alice").collect();
+    assert_eq!(alice.len(), 2);
+    (llm, out, alice)
+}
+
 /// The run `d2a-proc` in `out` went on with no process restarted, and Alice's log says `why`; returns the log.
 fn assert_went_on_without_restart(out: &Path, why: &str) -> String {
     let log = std::fs::read_to_string(out.join("d2a-proc/logs/Alice.log")).unwrap();
@@ -157,12 +168,7 @@ fn a_whole_day_keeps_memory_within_its_budget_with_the_morning_in_the_summary() 
 /// planned as usual.
 #[test]
 fn without_a_usable_proposal_d2a_stays_put_and_the_run_goes_on() {
-    let llm = ScriptedLlm::start();
-    llm.inject_for("proposal", (0..2).map(|_| test_support::scripted_llm::Fault::BadContent));
-    let out = tempfile::tempdir().unwrap();
-    let trace = run(&llm, out.path(), 2);
-    let alice: Vec<&Value> = trace.iter().filter(|r| r["agent"] == "Alice").collect();
-    assert_eq!(alice.len(), 2);
+    let (_llm, out, alice) = run_with_bad_answers("proposal", 2);
     assert_eq!(alice[0]["action"], "Alice stays put");
     assert_eq!(alice[1]["action"], "Get a fresh orange juice at the juice bars", "step 2 proposed and selected");
     assert_went_on_without_restart(out.path(), "no usable proposal from the model");
@@ -174,12 +180,7 @@ fn without_a_usable_proposal_d2a_stays_put_and_the_run_goes_on() {
 /// replays (`--replay`) to the same trace without asking the model anything.
 #[test]
 fn without_usable_imaginations_d2a_weighs_the_candidates_without_them_and_the_run_goes_on() {
-    let llm = ScriptedLlm::start();
-    llm.inject_for("imagine", (0..6).map(|_| test_support::scripted_llm::Fault::BadContent));
-    let out = tempfile::tempdir().unwrap();
-    let trace = run(&llm, out.path(), 2);
-    let alice: Vec<&Value> = trace.iter().filter(|r| r["agent"] == "Alice").collect();
-    assert_eq!(alice.len(), 2);
+    let (llm, out, alice) = run_with_bad_answers("imagine", 6);
     let candidates = alice[0]["candidates"].as_array().expect("step 1's candidates");
     assert_eq!(candidates.len(), 3);
     for c in candidates {
@@ -221,12 +222,7 @@ fn without_usable_imaginations_d2a_weighs_the_candidates_without_them_and_the_ru
 /// seed, recorded as no choice, not exit: the run goes on and step 2 selects as usual.
 #[test]
 fn without_a_usable_choice_d2a_acts_on_a_drawn_candidate_and_the_run_goes_on() {
-    let llm = ScriptedLlm::start();
-    llm.inject_for("select", (0..2).map(|_| test_support::scripted_llm::Fault::BadContent));
-    let out = tempfile::tempdir().unwrap();
-    let trace = run(&llm, out.path(), 2);
-    let alice: Vec<&Value> = trace.iter().filter(|r| r["agent"] == "Alice").collect();
-    assert_eq!(alice.len(), 2);
+    let (_llm, out, alice) = run_with_bad_answers("select", 2);
     let candidates = alice[0]["candidates"].as_array().expect("step 1's candidates");
     assert_eq!(candidates.len(), 3);
     assert!(candidates.iter().all(|c| c["chosen"] == false), "no choice recorded: {candidates:?}");
