@@ -36,51 +36,47 @@ pub async fn serve_status(queryable: Served, keys: RunKeys, shared: SharedRef) {
 
 /// Answers `gm/turn/<agent>` on `queryable` until the session closes.
 pub async fn serve_turn(queryable: Served, shared: SharedRef) {
-    while let Ok(query) = queryable.recv_async().await {
-        let asked = query.key_expr().to_string();
-        let Some(agent) = RunKeys::last_chunk(&asked) else {
-            tracing::warn!(key = %asked, "turn asked for an invalid participant name");
-            continue;
-        };
-        let reply = {
-            let s = lock(&shared);
-            TurnReply { issued: s.state.issued_turn(&agent), agent, gm: s.gm.clone() }
-        };
-        let bytes = encode(&reply);
-        if bytes.len() > MAX_MESSAGE_BYTES {
-            tracing::error!(agent = %reply.agent, size = bytes.len(), "turn too large for one reply; not sent");
-            continue;
-        }
-        if let Err(e) = query.reply(&asked, bytes).encoding(TurnReply::encoding()).await {
-            tracing::warn!(error = %e, "turn reply failed");
-        }
-    }
+    serve_per_agent(queryable, shared, "turn", |s, agent| TurnReply {
+        issued: s.state.issued_turn(&agent),
+        agent,
+        gm: s.gm.clone(),
+    })
+    .await
 }
 
 /// Answers `gm/history/<agent>` on `queryable` until the session closes.
 pub async fn serve_history(queryable: Served, shared: SharedRef) {
+    serve_per_agent(queryable, shared, "history", |s, agent| HistoryReply {
+        entries: s.state.history(&agent),
+        last_state: s.last_state.get(&agent).cloned(),
+        agent,
+        gm: s.gm.clone(),
+    })
+    .await
+}
+
+/// Answers a queryable whose key ends in a participant's name with `reply` (made under the shared state's
+/// lock), refusing an invalid name and a reply over the message limit, each with a log line naming `what`.
+async fn serve_per_agent<R: WireMessage>(
+    queryable: Served,
+    shared: SharedRef,
+    what: &str,
+    reply: impl Fn(&crate::shared::Shared, ParticipantName) -> R,
+) {
     while let Ok(query) = queryable.recv_async().await {
         let asked = query.key_expr().to_string();
         let Some(agent) = RunKeys::last_chunk(&asked) else {
-            tracing::warn!(key = %asked, "history asked for an invalid participant name");
+            tracing::warn!(key = %asked, what, "asked for an invalid participant name");
             continue;
         };
-        let reply = {
-            let s = lock(&shared);
-            HistoryReply {
-                entries: s.state.history(&agent),
-                last_state: s.last_state.get(&agent).cloned(),
-                agent: agent.clone(),
-                gm: s.gm.clone(),
-            }
-        };
-        let bytes = encode(&reply);
+        let answer = reply(&lock(&shared), agent.clone()); // the lock is let go before encoding
+        let bytes = encode(&answer);
         if bytes.len() > MAX_MESSAGE_BYTES {
-            tracing::error!(%agent, size = bytes.len(), "history too large for one message; not sent");
+            tracing::error!(%agent, what, size = bytes.len(), "reply too large for one message; not sent");
             continue;
         }
-        if let Err(e) = query.reply(&asked, bytes).encoding(HistoryReply::encoding()).await {
-            tracing::warn!(error = %e, "history reply failed");
+        if let Err(e) = query.reply(&asked, bytes).encoding(R::encoding()).await {
+            tracing::warn!(what, error = %e, "reply failed");
         }
     }
 }
