@@ -168,23 +168,49 @@ pub struct PairResult {
     pub a_scores: [f64; 3],
     /// Mean scores of `b`'s sequences.
     pub b_scores: [f64; 3],
+    /// Comparisons asked for but not counted: the judge's answer was out of format even after its re-ask.
+    #[serde(default)]
+    pub unusable: usize,
 }
 
-/// Counts per pair (in order of first appearance), un-swapping scores as well as choices.
-pub fn aggregate(comparisons: &[Comparison]) -> Vec<PairResult> {
+/// A comparison the judge could not make: its answer was out of format even after the re-ask. Kept so the
+/// results say which of the K are missing and why; it is not cached, so a rerun asks again.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Unusable {
+    /// The setting.
+    pub setting: String,
+    /// The pair's first kind.
+    pub a: String,
+    /// The pair's second kind.
+    pub b: String,
+    /// Which of the K comparisons (0-based).
+    pub k: usize,
+    /// What was wrong with the last answer.
+    pub reason: String,
+}
+
+/// Counts per pair (in order of first appearance), un-swapping scores as well as choices; rates are over
+/// the comparisons made, and each pair says how many it lacks.
+pub fn aggregate(comparisons: &[Comparison], unusable: &[Unusable]) -> Vec<PairResult> {
     let mut order: Vec<(String, String, String)> = Vec::new();
     let mut by: BTreeMap<(String, String, String), Vec<&Comparison>> = BTreeMap::new();
-    for c in comparisons {
-        let key = (c.setting.clone(), c.a.clone(), c.b.clone());
-        if !by.contains_key(&key) {
-            order.push(key.clone());
+    let keys =
+        comparisons.iter().map(|c| (&c.setting, &c.a, &c.b)).chain(unusable.iter().map(|u| (&u.setting, &u.a, &u.b)));
+    for (setting, a, b) in keys {
+        let key = (setting.clone(), a.clone(), b.clone());
+        if let std::collections::btree_map::Entry::Vacant(slot) = by.entry(key.clone()) {
+            slot.insert(Vec::new());
+            order.push(key);
         }
-        by.entry(key).or_default().push(c);
+    }
+    for c in comparisons {
+        by.get_mut(&(c.setting.clone(), c.a.clone(), c.b.clone())).expect("every pair has an entry").push(c);
     }
     order
         .into_iter()
         .map(|key| {
             let cs = &by[&key];
+            let missing = unusable.iter().filter(|u| (&u.setting, &u.a, &u.b) == (&key.0, &key.1, &key.2)).count();
             let n = cs.len();
             let count = |o: Outcome| cs.iter().filter(|c| c.outcome == o).count();
             let (a_wins, ties, b_wins) = (count(Outcome::A), count(Outcome::Tie), count(Outcome::B));
@@ -213,6 +239,7 @@ pub fn aggregate(comparisons: &[Comparison]) -> Vec<PairResult> {
                 b_win_rate: rate(b_wins),
                 a_scores: mean_scores(true),
                 b_scores: mean_scores(false),
+                unusable: missing,
             }
         })
         .collect()
@@ -252,6 +279,9 @@ pub struct JudgeResults {
     pub pairs: Vec<PairResult>,
     /// Every comparison.
     pub comparisons: Vec<Comparison>,
+    /// The comparisons the judge could not make (answers out of format after the re-ask).
+    #[serde(default)]
+    pub unusable: Vec<Unusable>,
     /// The evaluator's model use, per purpose.
     pub usage: Vec<PurposeUsage>,
 }
@@ -349,6 +379,12 @@ fn add_usage(total: &mut BTreeMap<String, PurposeUsage>, usage: Vec<PurposeUsage
     }
 }
 
+/// What became of one comparison.
+enum Judged {
+    Made(Comparison),
+    Unusable(Unusable),
+}
+
 /// Runs the judge over every pair of kinds within each setting.
 pub async fn judge(
     mut players: Players,
@@ -406,31 +442,47 @@ pub async fn judge(
         }
     }
     let players_ref = &players;
-    let results: Vec<Result<(Comparison, Vec<PurposeUsage>), EvalError>> = futures::stream::iter(jobs)
+    let results: Vec<Result<(Judged, Vec<PurposeUsage>), EvalError>> = futures::stream::iter(jobs)
         .map(|(setting, a, b, i, seq_a, seq_b, swapped)| async move {
             let sa = players_ref[&setting][&a][seq_a].shown();
             let sb = players_ref[&setting][&b][seq_b].shown();
             let (one, two) = if swapped { (sb, sa) } else { (sa, sb) };
             let client = evaluator.client(seed_of(&["judge", &seed.to_string(), &setting, &a, &b, &i.to_string()]));
-            let verdict: Verdict = client.json(Purpose::Judge, judge_messages(one, two), &schema(), 300).await?;
-            let outcome = unswap(verdict.more_human_like, swapped);
-            Ok((Comparison { setting, a, b, k: i, seq_a, seq_b, swapped, verdict, outcome }, client.usage()))
+            let judged = match client.json::<Verdict>(Purpose::Judge, judge_messages(one, two), &schema(), 300).await {
+                Ok(verdict) => {
+                    let outcome = unswap(verdict.more_human_like, swapped);
+                    Judged::Made(Comparison { setting, a, b, k: i, seq_a, seq_b, swapped, verdict, outcome })
+                }
+                // One answer out of format does not throw away the others: the comparison is left out and
+                // said so. Any other failure (the server gone) still stops the judge.
+                Err(llm::LlmError::Malformed { reason, .. }) => {
+                    tracing::warn!(%setting, %a, %b, k = i, %reason, "the judge's answer is unusable; comparison left out");
+                    Judged::Unusable(Unusable { setting, a, b, k: i, reason })
+                }
+                Err(e) => return Err(e.into()),
+            };
+            Ok((judged, client.usage()))
         })
         .buffered(evaluator.concurrency())
         .collect()
         .await;
     let mut comparisons = Vec::new();
+    let mut unusable = Vec::new();
     for r in results {
-        let (c, u) = r?;
-        comparisons.push(c);
+        let (judged, u) = r?;
+        match judged {
+            Judged::Made(c) => comparisons.push(c),
+            Judged::Unusable(x) => unusable.push(x),
+        }
         add_usage(&mut usage, u);
     }
     Ok(JudgeResults {
         k,
         rewrite: do_rewrite,
         seed,
-        pairs: aggregate(&comparisons),
+        pairs: aggregate(&comparisons, &unusable),
         comparisons,
+        unusable,
         usage: usage.into_values().collect(),
         players,
     })
@@ -468,7 +520,7 @@ mod tests {
         assert_eq!(unswap(Choice::Tie, true), Outcome::Tie);
         // A judge that always picks the first shown: with half the positions swapped, a and b win equally.
         let cs: Vec<_> = (0..4).map(|k| comparison(k, k % 2 == 1, Choice::One, 4, 2)).collect();
-        let p = &aggregate(&cs)[0];
+        let p = &aggregate(&cs, &[])[0];
         assert_eq!((p.a_wins, p.ties, p.b_wins), (2, 0, 2));
         // Scores follow the sequence, not the position: a scored 4 when first, 2 when second.
         assert_eq!(p.a_scores, [3.0; 3]);
@@ -483,7 +535,7 @@ mod tests {
             comparison(3, true, Choice::One, 5, 1),
             comparison(4, false, Choice::Two, 1, 4),
         ];
-        let pairs = aggregate(&cs);
+        let pairs = aggregate(&cs, &[]);
         assert_eq!(pairs.len(), 1);
         let p = &pairs[0];
         assert_eq!((p.comparisons, p.a_wins, p.ties, p.b_wins), (5, 2, 1, 2));
@@ -492,6 +544,25 @@ mod tests {
         let (names, m) = win_matrix(&[p]);
         assert_eq!(names, vec!["d2a", "react"]);
         assert_eq!((m[0][1], m[1][0], m[0][0]), (Some(0.4), Some(0.4), None));
+    }
+
+    #[test]
+    fn unusable_comparisons_are_counted_per_pair_and_left_out_of_the_rates() {
+        let gap = |a: &str, b: &str, k| Unusable {
+            setting: "random-8".into(),
+            a: a.into(),
+            b: b.into(),
+            k,
+            reason: "not JSON".into(),
+        };
+        let cs = vec![comparison(0, false, Choice::One, 5, 3), comparison(2, false, Choice::Tie, 3, 3)];
+        let pairs = aggregate(&cs, &[gap("d2a", "react", 1), gap("d2a", "react", 3), gap("d2a", "llmob", 0)]);
+        assert_eq!(pairs.len(), 2, "a pair with no comparison made still shows");
+        let p = &pairs[0];
+        assert_eq!((p.comparisons, p.unusable, p.a_wins, p.ties), (2, 2, 1, 1));
+        assert_eq!((p.a_win_rate, p.tie_rate), (0.5, 0.5), "rates over the comparisons made");
+        let q = &pairs[1];
+        assert_eq!((q.b.as_str(), q.comparisons, q.unusable, q.a_win_rate), ("llmob", 0, 1, 0.0));
     }
 
     #[test]

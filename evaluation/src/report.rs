@@ -92,29 +92,50 @@ fn fmt_point(p: Option<&Point>) -> String {
     })
 }
 
-/// Assigns categories to every distinct action of the groups; returns action -> categories and the usage.
-async fn assign_categories(
-    evaluator: &Evaluator,
-    actions: Vec<String>,
-) -> Result<(BTreeMap<String, Vec<String>>, Vec<PurposeUsage>), EvalError> {
+/// The categories the evaluator gave, per action, and the actions it could not categorise.
+struct Assigned {
+    /// Action -> its categories.
+    categories: BTreeMap<String, Vec<String>>,
+    /// Actions whose answer was out of format even after the re-ask (left out of the shares; not cached, so
+    /// a rerun asks again).
+    unusable: Vec<String>,
+    /// The evaluator's model use.
+    usage: Vec<PurposeUsage>,
+}
+
+/// Assigns categories to every distinct action of the groups. One answer out of format leaves that action
+/// out rather than throwing away every other; any other failure (the server gone) stops the report.
+async fn assign_categories(evaluator: &Evaluator, actions: Vec<String>) -> Result<Assigned, EvalError> {
     let results: Vec<_> = futures::stream::iter(actions)
-        .map(|a| async move { categories::categorise(evaluator, &a).await.map(|(c, u)| (a, c, u)) })
+        .map(|a| async move {
+            let result = categories::categorise(evaluator, &a).await;
+            (a, result)
+        })
         .buffered(evaluator.concurrency())
         .collect()
         .await;
-    let mut out = BTreeMap::new();
+    let mut out = Assigned { categories: BTreeMap::new(), unusable: Vec::new(), usage: Vec::new() };
     let mut total: BTreeMap<String, PurposeUsage> = BTreeMap::new();
-    for r in results {
-        let (a, c, u) = r?;
-        out.insert(a, c);
-        for u in u {
-            total
-                .entry(u.purpose.clone())
-                .or_insert_with(|| PurposeUsage { purpose: u.purpose.clone(), ..Default::default() })
-                .add(&u);
+    for (action, result) in results {
+        match result {
+            Ok((cats, usage)) => {
+                out.categories.insert(action, cats);
+                for u in usage {
+                    total
+                        .entry(u.purpose.clone())
+                        .or_insert_with(|| PurposeUsage { purpose: u.purpose.clone(), ..Default::default() })
+                        .add(&u);
+                }
+            }
+            Err(EvalError::Llm(llm::LlmError::Malformed { reason, .. })) => {
+                tracing::warn!(%action, %reason, "the evaluator's categories are unusable; action left out");
+                out.unusable.push(action);
+            }
+            Err(e) => return Err(e),
         }
     }
-    Ok((out, total.into_values().collect()))
+    out.usage = total.into_values().collect();
+    Ok(out)
 }
 
 /// Writes `DIR/report.html` and `DIR/report.md`. With an evaluator, every action gets its categories from
@@ -256,12 +277,21 @@ pub async fn report(dir: &Path, evaluator: Option<&Evaluator>) -> Result<ReportF
                 .collect();
             actions.sort();
             actions.dedup();
-            let (assigned, u) = assign_categories(ev, actions).await?;
-            eval_usage = u;
+            let Assigned { categories: assigned, unusable, usage } = assign_categories(ev, actions).await?;
+            eval_usage = usage;
             page.para(
                 "Each action was put in one or more of the paper's six categories by the evaluator's model, choosing \
                  only among the six (a constrained answer); bars give the share of a kind's actions in each.",
             );
+            if !unusable.is_empty() {
+                page.para(&format!(
+                    "{} of {} distinct actions are left out: the evaluator's answer was out of format even after its \
+                     re-ask (a rerun of d2a report asks again): {}.",
+                    unusable.len(),
+                    unusable.len() + assigned.len(),
+                    unusable.iter().map(|a| format!("\"{a}\"")).collect::<Vec<_>>().join("; ")
+                ));
+            }
             for setting in &settings {
                 let mut series = Vec::new();
                 let mut rows = Vec::new();
@@ -363,11 +393,21 @@ pub async fn report(dir: &Path, evaluator: Option<&Evaluator>) -> Result<ReportF
             let name = if setting.is_empty() { String::new() } else { format!(" ({setting})") };
             let svg = figures::heatmap(&format!("Win rate{name}"), &names, &m)?;
             page.figure(&format!("heatmap{name}"), "Win rate of the row kind against the column kind.", &svg);
-            let header: Vec<String> =
-                ["a", "b", "comparisons", "a wins", "ties", "b wins", "a win rate", "tie rate", "b win rate"]
-                    .iter()
-                    .map(|s| s.to_string())
-                    .collect();
+            let header: Vec<String> = [
+                "a",
+                "b",
+                "comparisons",
+                "a wins",
+                "ties",
+                "b wins",
+                "a win rate",
+                "tie rate",
+                "b win rate",
+                "unusable",
+            ]
+            .iter()
+            .map(|s| s.to_string())
+            .collect();
             let rows: Vec<Vec<String>> = pairs
                 .iter()
                 .map(|p| {
@@ -381,6 +421,7 @@ pub async fn report(dir: &Path, evaluator: Option<&Evaluator>) -> Result<ReportF
                         format!("{:.2}", p.a_win_rate),
                         format!("{:.2}", p.tie_rate),
                         format!("{:.2}", p.b_win_rate),
+                        p.unusable.to_string(),
                     ]
                 })
                 .collect();

@@ -61,6 +61,16 @@ pub async fn judge(command: JudgeCommand, model: &EvaluatorArgs) -> anyhow::Resu
             p.tie_rate * 100.0,
             p.b_win_rate * 100.0
         );
+        if p.unusable > 0 {
+            eprintln!(
+                "judge: {setting}{} vs {}: {} of {} comparisons left out, the judge's answer out of format after its \
+                 re-ask (not cached: a rerun asks them again)",
+                p.a,
+                p.b,
+                p.unusable,
+                p.comparisons + p.unusable
+            );
+        }
     }
     if out.parent() == Some(first.as_path()) {
         eprintln!("judge: `d2a report {}` draws the heatmap", first.display());

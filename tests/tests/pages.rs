@@ -1,6 +1,7 @@
 //! The pages people look at, opened in headless Chromium: `report.html` of a scripted comparison (every
 //! figure laid out with a non-zero size, the activity sequences there, the judge's heatmap), and the live
-//! page of `d2a watch` during a scripted run (its feed grows while the page is open) and after it.
+//! page of `d2a watch` during a scripted run (its feed grows while the page is open) and after it; and how
+//! `d2a judge` and `d2a report` carry on past an answer of the evaluator's that is out of format.
 //! Screenshots are kept under `target/test-artefacts/`. Chromium is required: without it these tests fail
 //! (CI installs Debian's `chromium`).
 
@@ -111,11 +112,10 @@ fn d2a_ok(args: &[&str]) -> String {
     String::from_utf8_lossy(&output.stdout).into_owned()
 }
 
-#[test]
-fn the_report_of_a_comparison_shows_every_figure_the_sequences_and_the_heatmap() {
-    let llm = ScriptedLlm::start();
-    let out = tempfile::tempdir().unwrap();
-    let spec = out.path().join("cmp.toml");
+/// Runs a scripted comparison experiment (D2A and LLMob, fixed-12, 2 trials of 2 steps) below `out`; returns
+/// its directory.
+fn comparison_experiment(llm: &ScriptedLlm, out: &Path) -> PathBuf {
+    let spec = out.join("cmp.toml");
     std::fs::write(
         &spec,
         format!(
@@ -124,7 +124,7 @@ fn the_report_of_a_comparison_shows_every_figure_the_sequences_and_the_heatmap()
         ),
     )
     .unwrap();
-    let out_dir = out.path().display().to_string();
+    let out_dir = out.display().to_string();
     let endpoint = free_endpoint();
     d2a_ok(&[
         "experiment",
@@ -140,7 +140,14 @@ fn the_report_of_a_comparison_shows_every_figure_the_sequences_and_the_heatmap()
         "--listen",
         &endpoint,
     ]);
-    let dir = out.path().join("cmp");
+    out.join("cmp")
+}
+
+#[test]
+fn the_report_of_a_comparison_shows_every_figure_the_sequences_and_the_heatmap() {
+    let llm = ScriptedLlm::start();
+    let out = tempfile::tempdir().unwrap();
+    let dir = comparison_experiment(&llm, out.path());
     let dir_s = dir.display().to_string();
     let judge_llm = ["--judge-llm", "openai", "--judge-base-url", llm.url()];
 
@@ -166,7 +173,7 @@ fn the_report_of_a_comparison_shows_every_figure_the_sequences_and_the_heatmap()
     let row = md.lines().find(|l| l.starts_with("| d2a | ") && l.split('|').count() == 10).expect("d2a's category row");
     let socializing: u32 = row.split('|').nth(4).unwrap().trim().parse().unwrap();
     assert!(socializing >= 1, "{row}");
-    assert!(md.contains("| d2a | llmob | 4 | 4 | 0 | 0 | 1.00 | 0.00 | 0.00 |"), "the judge's numbers:\n{md}");
+    assert!(md.contains("| d2a | llmob | 4 | 4 | 0 | 0 | 1.00 | 0.00 | 0.00 | 0 |"), "the judge's numbers:\n{md}");
 
     let url = format!("file://{}", html_path.display());
     let page = dom_and_screenshot(&url, "report.png", "1000,7000");
@@ -191,6 +198,47 @@ fn the_report_of_a_comparison_shows_every_figure_the_sequences_and_the_heatmap()
     let kept = artefacts().join("comparison");
     let _ = std::fs::remove_dir_all(&kept);
     copy_results(&dir, &kept);
+}
+
+#[test]
+fn an_unusable_verdict_or_categorisation_is_left_out_said_so_and_asked_again_by_a_rerun() {
+    use test_support::scripted_llm::Fault;
+    let llm = ScriptedLlm::start();
+    let out = tempfile::tempdir().unwrap();
+    let dir = comparison_experiment(&llm, out.path());
+    let dir_s = dir.display().to_string();
+    // One call at a time, so the double's bad answers meet a first ask and its re-ask: comparisons 0 and 1.
+    let judge_llm = ["--judge-llm", "openai", "--judge-base-url", llm.url(), "--judge-concurrency", "1"];
+    llm.inject_for("judge", (0..4).map(|_| Fault::BadContent));
+    let output = d2a().args([&["judge", &dir_s, "-k", "4"][..], &judge_llm].concat()).output().unwrap();
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert!(output.status.success(), "the judge finishes past unusable verdicts:\n{stderr}");
+    assert!(stderr.contains("2 of 4 comparisons left out"), "{stderr}");
+    let results: Value = serde_json::from_slice(&std::fs::read(dir.join("judge.json")).unwrap()).unwrap();
+    let p = &results["pairs"][0];
+    assert_eq!((p["comparisons"].as_u64(), p["unusable"].as_u64()), (Some(2), Some(2)), "{p}");
+    assert_eq!(p["a_win_rate"].as_f64(), Some(1.0), "rates over the comparisons made: {p}");
+    let gaps: Vec<u64> = results["unusable"].as_array().unwrap().iter().map(|u| u["k"].as_u64().unwrap()).collect();
+    assert_eq!(gaps, vec![0, 1]);
+    assert_eq!(results["comparisons"].as_array().unwrap().len(), 2);
+
+    // A rerun asks the two again (their bad answers were not cached) and the others come from the cache.
+    let judged_before = llm.seen().iter().filter(|s| s.schema == "judge").count();
+    d2a_ok(&[&["judge", &dir_s, "-k", "4"][..], &judge_llm].concat());
+    assert_eq!(llm.seen().iter().filter(|s| s.schema == "judge").count(), judged_before + 2);
+    let results: Value = serde_json::from_slice(&std::fs::read(dir.join("judge.json")).unwrap()).unwrap();
+    assert_eq!(
+        (results["pairs"][0]["comparisons"].as_u64(), results["pairs"][0]["unusable"].as_u64()),
+        (Some(4), Some(0))
+    );
+
+    // The first action's categories are unusable twice: the report is written, with that action left out.
+    llm.inject_for("action_categories", (0..2).map(|_| Fault::BadContent));
+    d2a_ok(&[&["report", &dir_s][..], &judge_llm].concat());
+    let md = std::fs::read_to_string(dir.join("report.md")).unwrap();
+    let said = md.lines().find(|l| l.contains("distinct actions are left out")).unwrap_or_else(|| panic!("{md}"));
+    assert!(said.starts_with("1 of "), "{said}");
+    assert!(md.contains("| d2a | llmob | 4 | 4 | 0 | 0 | 1.00 | 0.00 | 0.00 | 0 |"), "the judge's numbers:\n{md}");
 }
 
 /// Copies the traces, metadata and results below `from` to `to`, leaving caches, journals and logs.
