@@ -23,6 +23,16 @@ pub enum AgentError {
     /// The GM refused to let this participant join.
     #[error("the GM refused the join: {0}")]
     JoinRefused(String),
+    /// No live GM was on the bus for the participant's whole wait (`--gm-wait-secs`): the GM is gone and was
+    /// not restarted, or this process lost its router.
+    #[error(
+        "no live GM on the bus for {waited_secs} s (it never came or is gone, or this process lost its router); leaving \
+         (--gm-wait-secs sets the wait, 0 waits for ever)"
+    )]
+    NoGm {
+        /// How long it waited.
+        waited_secs: u64,
+    },
     /// The configuration does not fit the scenario.
     #[error("{0}")]
     Config(String),

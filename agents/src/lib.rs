@@ -6,6 +6,7 @@
 //! one line in [`Mind::new`].
 
 mod error;
+pub mod gm_presence;
 pub mod join;
 pub mod memory;
 pub mod minds;

@@ -5,6 +5,7 @@
 //! turns while it was down, it catches up from the GM's `gm/history/<agent>` before answering.
 
 use crate::error::AgentError;
+use crate::gm_presence::{self, GmPresence};
 use crate::snapshot::{Snapshot, SnapshotFile};
 use crate::Mind;
 use bus_schema::process::new_instance_id;
@@ -41,6 +42,8 @@ pub struct AgentConfig {
     pub security: bus_schema::ClientSecurity,
     /// Where the participant's snapshot is kept, so a restart resumes (none: nothing is saved).
     pub state_dir: Option<std::path::PathBuf>,
+    /// How long to wait without a live GM on the bus (none yet, or gone) before leaving (None: for ever).
+    pub gm_wait: Option<Duration>,
 }
 
 fn zerr(e: impl std::fmt::Display) -> AgentError {
@@ -83,6 +86,7 @@ pub async fn run(config: AgentConfig, llm: LlmClient, shutdown: impl Future<Outp
     let session = open_client_secure(&config.connect, &config.security).await?;
     let turns = session.declare_subscriber(keys.turn(&name)).await.map_err(zerr)?;
     let events = session.declare_subscriber(keys.event()).await.map_err(zerr)?;
+    let mut gm_presence = GmPresence::watch(&session, &keys).await?;
     // Declared last: the GM sends turns once it sees this token, and by then we are subscribed.
     let _token =
         session.liveliness().declare_token(keys.alive(Role::Agent, name.as_str(), &instance)).await.map_err(zerr)?;
@@ -105,11 +109,20 @@ pub async fn run(config: AgentConfig, llm: LlmClient, shutdown: impl Future<Outp
         last_step: answered.as_ref().map_or(0, |a| a.id.step),
     };
     let outcome = 'run: loop {
+        let gm_gives_up_at = gm_presence.gives_up_at(config.gm_wait);
         tokio::select! {
             _ = &mut shutdown => {
                 tracing::info!("leaving the party");
                 publish(&session, &keys.leave(&name), &leave(&answered)).await?;
                 break Ok(());
+            }
+            _ = gm_presence.changed() => {}
+            _ = gm_presence::until(gm_gives_up_at) => {
+                let waited_secs = config.gm_wait.map_or(0, |w| w.as_secs());
+                tracing::error!(waited_secs, "no live GM on the bus for the whole wait; leaving");
+                // Said anyway: a GM that comes back (or is only out of this process's reach) learns of it.
+                publish(&session, &keys.leave(&name), &leave(&answered)).await?;
+                break Err(AgentError::NoGm { waited_secs });
             }
             sample = turns.recv_async() => {
                 let sample = sample.map_err(zerr)?;

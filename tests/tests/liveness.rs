@@ -3,7 +3,8 @@
 //! 10 s lease (the router drops its session), then SIGCONT, ends with everyone present and the run
 //! completing; so does a restart of the router in the middle of a run; a participant stopped past the lease
 //! is absent while it is away and takes part again once it is continued; and a participant that comes back
-//! while the GM resolves a long step is not marked absent for the next one.
+//! while the GM resolves a long step is not marked absent for the next one. A participant that sees no live GM
+//! for its whole `--gm-wait-secs` (the GM dead, or the router gone) leaves with an error saying so.
 //!
 //! Every wait is for an event (a sample, a token going, a line in a log, a process exit); the guard only
 //! turns a stall, the failure these used to cause, into a test failure instead of a hang.
@@ -45,17 +46,33 @@ async fn all_acted(
     }
 }
 
-/// Waits for the GM to exit and returns whether it succeeded, failing the test if the run stalls.
-async fn gm_exit(mut gm: KillOnDrop, log: &Path) -> bool {
+/// Waits for a process to exit, failing the test if it never does (its log in the message).
+async fn exit_of(mut process: KillOnDrop, log: &Path) -> std::process::ExitStatus {
     let wait = tokio::task::spawn_blocking(move || {
-        let status = gm.0.wait().unwrap();
-        (gm, status)
+        let status = process.0.wait().unwrap();
+        (process, status)
     });
-    let (_gm, status) = tokio::time::timeout(GUARD, wait)
+    let (_process, status) = tokio::time::timeout(GUARD, wait)
         .await
-        .unwrap_or_else(|_| panic!("the run stalled; GM log:\n{}", std::fs::read_to_string(log).unwrap_or_default()))
+        .unwrap_or_else(|_| panic!("it never exited; its log:\n{}", std::fs::read_to_string(log).unwrap_or_default()))
         .unwrap();
-    status.success()
+    status
+}
+
+/// Waits for the GM to exit and returns whether it succeeded, failing the test if the run stalls.
+async fn gm_exit(gm: KillOnDrop, log: &Path) -> bool {
+    exit_of(gm, log).await.success()
+}
+
+/// Each participant exits with an error saying it had no live GM for its whole `--gm-wait-secs 1`.
+async fn each_leaves_for_want_of_a_gm(party: &HandMadeParty, agents: Vec<(KillOnDrop, &str)>) {
+    for (agent, label) in agents {
+        let log = party.log(label);
+        let status = exit_of(agent, &log).await;
+        let text = std::fs::read_to_string(&log).unwrap();
+        assert!(!status.success(), "{label} exits with an error: {status}\n{text}");
+        assert!(text.contains("no live GM on the bus for 1 s"), "{label} says why:\n{text}");
+    }
 }
 
 /// Polls `file` until it contains `needle` (the process writes it when the event happens), up to [`GUARD`].
@@ -124,6 +141,46 @@ async fn a_router_restart_in_the_middle_of_a_run_ends_with_the_run_completing() 
     assert!(gm_exit(gm, &gm_log).await, "{}", std::fs::read_to_string(&gm_log).unwrap());
     assert!(std::fs::read_to_string(&gm_log).unwrap().contains("the router is back"));
     assert_everyone_present(&party.trace(), 4);
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn a_participant_with_no_live_gm_for_its_wait_leaves_whether_the_gm_or_the_router_is_gone() {
+    let llm = ScriptedLlm::start_with_latency(Duration::from_millis(20));
+    let names = ["Alice", "Bob", "Charlie"];
+    let wait = ["--gm-wait-secs", "1"];
+
+    // The GM dies and nobody restarts it.
+    let party = HandMadeParty::start("no-gm", OUTDOOR, llm.url(), 6);
+    let keys = RunKeys::new(RunId::new(&party.run).unwrap());
+    let session = bus_schema::open_client(std::slice::from_ref(&party.endpoint)).await.unwrap();
+    let acts = session.declare_subscriber(keys.act_all()).await.unwrap();
+    let mut gm = party.gm("gm", 4, &[]);
+    let agents: Vec<(KillOnDrop, &str)> = names.map(|n| (party.agent(n, n, &wait), n)).into();
+    all_acted(&acts, 1).await;
+    let _ = gm.0.kill();
+    let _ = gm.0.wait();
+    each_leaves_for_want_of_a_gm(&party, agents).await;
+    session.close().await.unwrap();
+
+    // The router goes (the GM is alive, out of reach): the same, while it is down.
+    let mut party = HandMadeParty::start("no-router", OUTDOOR, llm.url(), 6);
+    let keys = RunKeys::new(RunId::new(&party.run).unwrap());
+    let _gm = party.gm("gm", 4, &[]);
+    let agents: Vec<(KillOnDrop, &str)> = names.map(|n| (party.agent(n, n, &wait), n)).into();
+    {
+        let session = bus_schema::open_client(std::slice::from_ref(&party.endpoint)).await.unwrap();
+        let acts = session.declare_subscriber(keys.act_all()).await.unwrap();
+        all_acted(&acts, 1).await;
+        session.close().await.unwrap();
+    }
+    let logs: Vec<_> = names.map(|n| party.log(n)).into();
+    let left = async {
+        for log in &logs {
+            log_says(log, "no live GM on the bus for the whole wait").await;
+        }
+    };
+    party.restart_router(left).await;
+    each_leaves_for_want_of_a_gm(&party, agents).await;
 }
 
 #[tokio::test(flavor = "multi_thread")]

@@ -67,6 +67,10 @@ struct Cli {
     /// A human player's time to answer a turn, in seconds; past it the participant stays put (default: wait).
     #[arg(long)]
     human_timeout_secs: Option<u64>,
+    /// Seconds to wait without a live GM on the bus (none yet, or gone: the GM ended without a word, or
+    /// the router vanished) before leaving with an error; 0 waits for ever.
+    #[arg(long, default_value_t = 600)]
+    gm_wait_secs: u64,
     #[command(flatten)]
     llm: llm::LlmArgs,
 }
@@ -129,6 +133,7 @@ async fn run(cli: Cli) -> anyhow::Result<()> {
         security,
         connect: cli.connect,
         state_dir: cli.state_dir,
+        gm_wait: (cli.gm_wait_secs > 0).then(|| std::time::Duration::from_secs(cli.gm_wait_secs)),
     };
     agents::run(config, llm, bus_schema::process::shutdown_signal())
         .await
