@@ -3,10 +3,16 @@
 
 use tracing_subscriber::EnvFilter;
 
+/// The module whose debug output holds the session's configuration, secrets included.
+const QUIET_CONFIG_DUMP: &str = "zenoh::api::session=info";
+
 /// Logs to stderr, filtered by `RUST_LOG` (default: info for this project, warnings for zenoh and llama.cpp).
 pub fn init_tracing() {
     let filter = EnvFilter::try_from_default_env()
-        .unwrap_or_else(|_| EnvFilter::new("info,zenoh=warn,zenoh_transport=warn,llama-cpp-2=warn"));
+        .unwrap_or_else(|_| EnvFilter::new("info,zenoh=warn,zenoh_transport=warn,llama-cpp-2=warn"))
+        // zenoh prints its whole configuration at debug level when a session opens, the usrpwd password of
+        // a `--secure` run's credential in it: that line never reaches a log, whatever RUST_LOG says.
+        .add_directive(QUIET_CONFIG_DUMP.parse().expect("a valid directive"));
     // Colours only on a terminal: logs that go to files (`runs/<id>/logs`) stay greppable.
     let ansi = std::io::IsTerminal::is_terminal(&std::io::stderr());
     let _ = tracing_subscriber::fmt().with_env_filter(filter).with_writer(std::io::stderr).with_ansi(ansi).try_init();

@@ -317,9 +317,11 @@ async fn a_tap_reads_but_cannot_publish() {
     let keys = RunKeys::new(RunId::new(run).unwrap());
     meta(out.path(), run).await;
 
-    // `d2a tap --run-dir` of a secure run takes the tap credential from the run's secrets.
+    // `d2a tap --run-dir` of a secure run takes the tap credential from the run's secrets. Its log at debug
+    // level (zenoh's too) must not hold the password: zenoh prints its whole configuration there.
     let mut tap = tokio::process::Command::new(bin_dir().join("d2a"));
     tap.arg("tap").arg("--run-dir").arg(out.path().join(run)).args(["--until-finished", "event"]);
+    tap.env("RUST_LOG", "debug");
     tap.stdout(std::process::Stdio::piped()).stderr(std::process::Stdio::piped()).kill_on_drop(true);
     let tap = tap.spawn().unwrap();
     // Without a credential, a tap never reaches the secure router.
@@ -351,6 +353,11 @@ async fn a_tap_reads_but_cannot_publish() {
     assert!(tapped.status.success(), "{}", String::from_utf8_lossy(&tapped.stderr));
     let lines: Vec<Value> = stdout.lines().map(|l| serde_json::from_str(l).unwrap()).collect();
     assert!(lines.iter().any(|l| l["message"]["finished"] == true), "the tap read the end of the run: {stdout}");
+    let credential = std::fs::read_to_string(dir.join("tap.cred")).unwrap();
+    let (_, password) = credential.trim().split_once(':').expect("USER:PASSWORD");
+    let log = String::from_utf8_lossy(&tapped.stderr);
+    assert!(log.contains("DEBUG"), "the tap logged at debug level");
+    assert!(!log.contains(password), "the tap's debug log holds its password");
     assert!(lines.len() >= 3, "the tap read every step's events: {stdout}");
     let refused = finish(bare).await;
     assert!(!refused.status.success(), "a tap without a credential reached the secure router");
