@@ -232,10 +232,14 @@ fn join_request(n: &str) -> JoinRequest {
     }
 }
 
-async fn join(session: &zenoh::Session, keys: &RunKeys, n: &str) -> JoinReply {
+/// Asks the GM of a run whose model calls `llm` holds to admit `n`, then lets the run go on: without the
+/// hold, a run on an instant double could finish before the request reaches its GM.
+async fn join(session: &zenoh::Session, keys: &RunKeys, llm: &ScriptedLlm, n: &str) -> JoinReply {
     wait_for_gm(session, keys).await;
     let request = bus_schema::encode(&join_request(n));
-    query_gm::<JoinReply>(session, keys, &keys.gm_join(), Some(request)).await.expect("the GM answers gm/join")
+    let reply = query_gm::<JoinReply>(session, keys, &keys.gm_join(), Some(request)).await;
+    llm.release();
+    reply.expect("the GM answers gm/join")
 }
 
 #[tokio::test(flavor = "multi_thread")]
@@ -247,9 +251,10 @@ async fn a_name_that_differs_only_in_case_is_refused() {
     let run = "case";
     let session = bus_schema::open_client(std::slice::from_ref(&endpoint)).await.unwrap();
     let keys = RunKeys::new(RunId::new(run).unwrap());
+    llm.hold();
     let child = run_cmd(&llm, out.path(), run, Some(&endpoint), &["--steps", "2", "--seed", SEED]).spawn().unwrap();
 
-    let reply = join(&session, &keys, "alice").await;
+    let reply = join(&session, &keys, &llm, "alice").await;
     assert!(!reply.accepted, "{reply:?}");
     assert!(reply.reason.contains("only in case"), "{reply:?}");
 
@@ -270,9 +275,10 @@ async fn an_admitted_newcomer_that_never_comes_is_absent_after_the_grace_period(
     let session = bus_schema::open_client(std::slice::from_ref(&endpoint)).await.unwrap();
     let keys = RunKeys::new(RunId::new(run).unwrap());
     let extra = ["--steps", "3", "--seed", SEED, "--grace-ms", "300"];
+    llm.hold();
     let child = run_cmd(&llm, out.path(), run, Some(&endpoint), &extra).spawn().unwrap();
 
-    let reply = join(&session, &keys, "Dave").await;
+    let reply = join(&session, &keys, &llm, "Dave").await;
     assert!(reply.accepted, "{reply:?}");
     let first = reply.first_step;
 
