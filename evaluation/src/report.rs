@@ -56,7 +56,8 @@ impl Page {
             escape(name),
             escape(caption)
         );
-        let _ = writeln!(self.md, "_Figure: {caption} (in report.html)_\n");
+        // Named, setting included: the table that follows in report.md says nothing of its setting itself.
+        let _ = writeln!(self.md, "_Figure {name}: {caption} (in report.html)_\n");
     }
     fn table(&mut self, header: &[String], rows: &[Vec<String>]) {
         self.html.push_str("<table><thead><tr>");

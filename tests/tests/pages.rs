@@ -173,6 +173,13 @@ fn the_report_of_a_comparison_shows_every_figure_the_sequences_and_the_heatmap()
     let row = md.lines().find(|l| l.starts_with("| d2a | ") && l.split('|').count() == 10).expect("d2a's category row");
     let socializing: u32 = row.split('|').nth(4).unwrap().trim().parse().unwrap();
     assert!(socializing >= 1, "{row}");
+    // Each table in report.md follows the figure it goes with, named with its setting.
+    let table_at = md.find(row).unwrap();
+    let figure_at = md.find("_Figure categories (fixed-12): ").expect("the category figure, with its setting");
+    assert!(
+        figure_at < table_at && !md[figure_at + 1..table_at].contains("_Figure "),
+        "the figure just before its table:\n{md}"
+    );
     assert!(md.contains("| d2a | llmob | 4 | 4 | 0 | 0 | 1.00 | 0.00 | 0.00 | 0 |"), "the judge's numbers:\n{md}");
 
     let url = format!("file://{}", html_path.display());
