@@ -153,6 +153,15 @@ pub async fn run(config: GmConfig, llm: LlmClient, shutdown: impl Future<Output 
     let keys = RunKeys::new(config.run.clone());
     let actions = session.declare_subscriber(keys.act_all()).await.map_err(GmError::zenoh)?;
     let leaves = session.declare_subscriber(keys.leave_all()).await.map_err(GmError::zenoh)?;
+    // Asked before the subscriber is declared: once it is, zenoh answers a liveliness query from what the
+    // subscriber has received so far, which is nothing yet.
+    let present = session.liveliness().get(keys.alive_role(Role::Agent)).await.map_err(GmError::zenoh)?;
+    let mut present_tokens = Vec::new();
+    while let Ok(reply) = present.recv_async().await {
+        if let Ok(sample) = reply.into_result() {
+            present_tokens.push(sample);
+        }
+    }
     let alive = session
         .liveliness()
         .declare_subscriber(keys.alive_role(Role::Agent))
@@ -191,7 +200,10 @@ pub async fn run(config: GmConfig, llm: LlmClient, shutdown: impl Future<Output 
         offline_since: None,
     };
     let result = tokio::select! {
-        r = gm.drive(recovered) => r,
+        r = async {
+            gm.take_in_present_members(&present_tokens).await?;
+            gm.drive(recovered).await
+        } => r,
         _ = shutdown => {
             tracing::warn!("interrupted; the journal holds every completed phase and the run can be resumed");
             Err(GmError::Interrupted)
@@ -358,6 +370,19 @@ impl Gm {
         }
     }
 
+    /// Takes in the members whose tokens are there as the GM starts, before any turn goes out: the first
+    /// turns reach them, so their tokens arriving again through the liveliness history must not send each
+    /// its turn a second time.
+    async fn take_in_present_members(&mut self, tokens: &[Sample]) -> Result<(), GmError> {
+        let step = lock(&self.shared).state.current_step().max(1);
+        let none = BTreeMap::new();
+        for sample in tokens {
+            self.on_alive(sample, step, &none, |_| false).await?;
+        }
+        tracing::debug!(found = tokens.len(), "members there as the GM starts");
+        Ok(())
+    }
+
     /// Takes in one liveliness change of a member: its presence, a turn at once for a member that is back
     /// and `awaited` (it may have missed the last one), the start of its grace period when its last token
     /// went away, and its return to the roster when it had left.
@@ -370,25 +395,30 @@ impl Gm {
     ) -> Result<(), GmError> {
         let Some((_, _, name, instance)) = RunKeys::parse_alive(sample.key_expr().as_str()) else { return Ok(()) };
         let present = sample.kind() == SampleKind::Put;
-        let rejoin = {
+        let (rejoin, new_incarnation) = {
             let mut s = lock(&self.shared);
             let set = s.alive.entry(name.clone()).or_default();
-            if present {
-                set.insert(instance.clone());
+            // A token seen again (the liveliness history repeating what the GM's start-up query found) is
+            // not news: its process has been subscribed since before its token showed.
+            let new_incarnation = if present {
+                set.insert(instance.clone())
             } else {
                 set.remove(&instance);
-            }
+                false
+            };
             if present {
                 s.incarnations.insert((name.clone(), instance.clone()));
             }
             let known =
                 s.state.joined_profile(&name).is_some() || self.config.scenario.participant(name.as_str()).is_some();
-            present && known && !s.state.is_member(&name)
+            (present && known && !s.state.is_member(&name), new_incarnation)
         };
         if present {
-            tracing::info!(%name, %instance, "member present");
+            if new_incarnation {
+                tracing::info!(%name, %instance, "member present");
+            }
             self.gone_since.remove(&name);
-            if awaited(&name) {
+            if new_incarnation && awaited(&name) {
                 if let Some(turn) = turns.get(&name) {
                     publish(&self.session, &self.keys.turn(&name), turn).await?;
                 }

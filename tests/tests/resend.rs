@@ -1,5 +1,7 @@
 //! The GM re-sends a pending turn only to a member that has not said it is working on it: a model that takes
-//! minutes per step must not fill the bus (and every tap) with copies of the same turn and action.
+//! minutes per step must not fill the bus (and every tap) with copies of the same turn and action; and a
+//! member already there when the GM starts is not sent its first turn twice (once for the start, once more
+//! when its token arrives through the liveliness history).
 
 use bus_schema::{decode_sample, AgentState, RunId, RunKeys, StepEvents, Turn};
 use std::collections::BTreeMap;
@@ -57,4 +59,39 @@ async fn a_member_thinking_about_its_turn_is_not_sent_it_again() {
             "{agent} was sent step {step} {after_thinking} times while thinking ({all} in all)"
         );
     }
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn members_there_before_the_gm_get_each_turn_once() {
+    let llm = ScriptedLlm::start_with_latency(Duration::from_millis(20));
+    let party = HandMadeParty::start("once", OUTDOOR, llm.url(), 5);
+    let session = bus_schema::open_client(std::slice::from_ref(&party.endpoint)).await.unwrap();
+    let keys = RunKeys::new(RunId::new("once").unwrap());
+    let everything = session.declare_subscriber(keys.all()).await.unwrap();
+    let tokens = session.liveliness().declare_subscriber(keys.alive_role(bus_schema::Role::Agent)).await.unwrap();
+    let _agents: Vec<_> = ["Alice", "Bob", "Charlie"].iter().map(|n| party.agent(n, n, &[])).collect();
+    // Every member is up (subscribed, since its token comes last) before the GM starts.
+    for _ in 0..3 {
+        tokens.recv_async().await.unwrap();
+    }
+    // No timed re-sends: any second copy would come from the GM taking a member's token for news.
+    let mut gm = party.gm("gm", 2, &["--resend-ms", "600000"]);
+
+    let mut turns: BTreeMap<(String, u32), usize> = BTreeMap::new();
+    while let Ok(sample) = everything.recv_async().await {
+        let key = sample.key_expr().as_str().to_owned();
+        match key.split('/').nth(2) {
+            Some("turn") => {
+                let turn: Turn = decode_sample(&sample).unwrap();
+                *turns.entry((RunKeys::last_chunk(&key).unwrap().to_string(), turn.step)).or_default() += 1;
+            }
+            Some("event") if decode_sample::<StepEvents>(&sample).unwrap().finished => break,
+            _ => {}
+        }
+    }
+    let status = tokio::task::spawn_blocking(move || gm.0.wait()).await.unwrap().unwrap();
+    assert!(status.success(), "{}", std::fs::read_to_string(party.log("gm")).unwrap());
+    // Two steps and the closing turn, each once to each of the three.
+    assert_eq!(turns.len(), 9, "{turns:?}");
+    assert!(turns.values().all(|n| *n == 1), "a member was sent a turn twice: {turns:?}");
 }
