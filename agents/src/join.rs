@@ -20,13 +20,14 @@ pub struct Admission {
     pub first_step: u32,
 }
 
-/// Asks the GM of `run` to admit `npc`, waiting for the GM as long as it takes; a refusal is an error that
-/// says why.
+/// Asks the GM of `run` to admit `npc`, waiting for a GM to answer up to `gm_wait` (None: as long as it
+/// takes); a refusal is an error that says why.
 pub async fn enter(
     connect: &[String],
     security: &ClientSecurity,
     run: &RunId,
     npc: &Participant,
+    gm_wait: Option<Duration>,
 ) -> Result<Admission, AgentError> {
     if npc.kind != AgentKind::Npc {
         return Err(AgentError::Config(format!("{}: only NPCs (kind = \"npc\") can join a running party", npc.name)));
@@ -38,9 +39,14 @@ pub async fn enter(
         instance: new_instance_id(),
         profile: NpcProfile { goal: npc.goal.clone(), profile: npc.profile.clone(), backstory: npc.backstory.clone() },
     };
+    let gives_up_at = gm_wait.map(|w| std::time::Instant::now() + w);
     let reply = loop {
         match ask(&session, &keys, &request).await {
             Some(reply) => break reply,
+            None if gives_up_at.is_some_and(|at| std::time::Instant::now() >= at) => {
+                let _ = session.close().await;
+                return Err(AgentError::NoGm { waited_secs: gm_wait.map_or(0, |w| w.as_secs()) });
+            }
             None => {
                 tracing::info!(%run, "waiting for the GM to answer the join request");
                 tokio::time::sleep(Duration::from_secs(1)).await;

@@ -4,7 +4,8 @@
 //! completing; so does a restart of the router in the middle of a run; a participant stopped past the lease
 //! is absent while it is away and takes part again once it is continued; and a participant that comes back
 //! while the GM resolves a long step is not marked absent for the next one. A participant that sees no live GM
-//! for its whole `--gm-wait-secs` (the GM dead, or the router gone) leaves with an error saying so.
+//! for its whole `--gm-wait-secs` (the GM dead, or the router gone) leaves with an error saying so, and so
+//! does a newcomer whose join request no GM answers.
 //!
 //! Every wait is for an event (a sample, a token going, a line in a log, a process exit); the guard only
 //! turns a stall, the failure these used to cause, into a test failure instead of a hang.
@@ -181,6 +182,17 @@ async fn a_participant_with_no_live_gm_for_its_wait_leaves_whether_the_gm_or_the
     };
     party.restart_router(left).await;
     each_leaves_for_want_of_a_gm(&party, agents).await;
+
+    // A newcomer asking to join a run whose GM never answers gives up the same way.
+    let party = HandMadeParty::start("no-gm-to-join", OUTDOOR, llm.url(), 6);
+    let dave = concat!(env!("CARGO_MANIFEST_DIR"), "/../scenarios/npcs/dave.toml");
+    let args = ["--connect", &party.endpoint, "--run", "no-gm-to-join", "--join", dave, "--gm-wait-secs", "1"];
+    let newcomer = test_support::procs::participant(
+        "d2a-agent",
+        &[&args[..], &["--llm", "openai", "--base-url", llm.url()]].concat(),
+        &party.log("Dave"),
+    );
+    each_leaves_for_want_of_a_gm(&party, vec![(newcomer, "Dave")]).await;
 }
 
 #[tokio::test(flavor = "multi_thread")]

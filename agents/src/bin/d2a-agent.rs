@@ -121,6 +121,7 @@ async fn run(cli: Cli) -> anyhow::Result<()> {
     let llm = cli.llm.build(seed).context("setting up the language model")?;
     let name = me.name.clone();
     let security = security(&cli);
+    let gm_wait = gm_wait(&cli);
     let config = agents::AgentConfig {
         run: cli.run,
         scenario: Arc::new(scenario),
@@ -133,11 +134,16 @@ async fn run(cli: Cli) -> anyhow::Result<()> {
         security,
         connect: cli.connect,
         state_dir: cli.state_dir,
-        gm_wait: (cli.gm_wait_secs > 0).then(|| std::time::Duration::from_secs(cli.gm_wait_secs)),
+        gm_wait,
     };
     agents::run(config, llm, bus_schema::process::shutdown_signal())
         .await
         .with_context(|| format!("participant {name}"))
+}
+
+/// How long to wait without a live GM (None: for ever).
+fn gm_wait(cli: &Cli) -> Option<std::time::Duration> {
+    (cli.gm_wait_secs > 0).then(|| std::time::Duration::from_secs(cli.gm_wait_secs))
 }
 
 /// How this process authenticates to a `--secure` router.
@@ -150,7 +156,7 @@ async fn admitted(cli: &Cli, file: &Path) -> anyhow::Result<(scenario::Scenario,
     let npc = scenario::load_npc(file)?;
     let security = security(cli);
     let admission = tokio::select! {
-        a = agents::join::enter(&cli.connect, &security, &cli.run, &npc) => a.with_context(|| format!("joining run {}", cli.run))?,
+        a = agents::join::enter(&cli.connect, &security, &cli.run, &npc, gm_wait(cli)) => a.with_context(|| format!("joining run {}", cli.run))?,
         _ = bus_schema::process::shutdown_signal() => anyhow::bail!("interrupted while waiting to join"),
     };
     Ok((admission.scenario, npc, admission.seed))
