@@ -17,8 +17,8 @@ use crate::trace::TraceWriter;
 use crate::world::WorldNote;
 use bus_schema::process::new_instance_id;
 use bus_schema::{
-    decode_sample, open_client_secure, publish, Action, AgentState, Departure, EventEntry, Outcome, ParticipantName,
-    Role, RunId, RunKeys, StepEvents, Turn,
+    decode_sample, open_client_secure, publish, Action, AgentState, Departure, EventEntry, InstanceId, Outcome,
+    ParticipantName, Role, RunId, RunKeys, StepEvents, Turn,
 };
 use futures::future::try_join_all;
 use journal::Journal;
@@ -89,6 +89,9 @@ struct Gm {
     /// Since when this GM has had no router (None while it has one): meanwhile every token looks gone, so
     /// nobody is marked absent until the link is back and each has had a grace period after it.
     offline_since: Option<Instant>,
+    /// The members' incarnations whose tokens were there as this GM started: the first turns it sends
+    /// reach them, so their tokens showing through the liveliness history send no second copy.
+    first_turn_covers: BTreeSet<(ParticipantName, InstanceId)>,
 }
 
 /// How often a GM without a router checks whether the link is back (zenoh reconnects by itself).
@@ -153,13 +156,18 @@ pub async fn run(config: GmConfig, llm: LlmClient, shutdown: impl Future<Output 
     let keys = RunKeys::new(config.run.clone());
     let actions = session.declare_subscriber(keys.act_all()).await.map_err(GmError::zenoh)?;
     let leaves = session.declare_subscriber(keys.leave_all()).await.map_err(GmError::zenoh)?;
-    // Asked before the subscriber is declared: once it is, zenoh answers a liveliness query from what the
-    // subscriber has received so far, which is nothing yet.
+    // The members already there, whom the first turns will reach: their tokens, arriving again through the
+    // subscriber's history, are then no reason to send a turn twice. Asked before the subscriber is
+    // declared: once it is, zenoh answers a liveliness query from what the subscriber has received so far,
+    // which is nothing yet. Only remembered, never taken for presence: a token gone before the subscriber
+    // is declared brings no Delete.
     let present = session.liveliness().get(keys.alive_role(Role::Agent)).await.map_err(GmError::zenoh)?;
-    let mut present_tokens = Vec::new();
+    let mut first_turn_covers = BTreeSet::new();
     while let Ok(reply) = present.recv_async().await {
-        if let Ok(sample) = reply.into_result() {
-            present_tokens.push(sample);
+        if let Some((_, Role::Agent, name, instance)) =
+            reply.result().ok().and_then(|sample| RunKeys::parse_alive(sample.key_expr().as_str()))
+        {
+            first_turn_covers.insert((name, instance));
         }
     }
     let alive = session
@@ -198,12 +206,10 @@ pub async fn run(config: GmConfig, llm: LlmClient, shutdown: impl Future<Output 
         trace,
         gone_since: BTreeMap::new(),
         offline_since: None,
+        first_turn_covers,
     };
     let result = tokio::select! {
-        r = async {
-            gm.take_in_present_members(&present_tokens).await?;
-            gm.drive(recovered).await
-        } => r,
+        r = gm.drive(recovered) => r,
         _ = shutdown => {
             tracing::warn!("interrupted; the journal holds every completed phase and the run can be resumed");
             Err(GmError::Interrupted)
@@ -370,19 +376,6 @@ impl Gm {
         }
     }
 
-    /// Takes in the members whose tokens are there as the GM starts, before any turn goes out: the first
-    /// turns reach them, so their tokens arriving again through the liveliness history must not send each
-    /// its turn a second time.
-    async fn take_in_present_members(&mut self, tokens: &[Sample]) -> Result<(), GmError> {
-        let step = lock(&self.shared).state.current_step().max(1);
-        let none = BTreeMap::new();
-        for sample in tokens {
-            self.on_alive(sample, step, &none, |_| false).await?;
-        }
-        tracing::debug!(found = tokens.len(), "members there as the GM starts");
-        Ok(())
-    }
-
     /// Takes in one liveliness change of a member: its presence, a turn at once for a member that is back
     /// and `awaited` (it may have missed the last one), the start of its grace period when its last token
     /// went away, and its return to the roster when it had left.
@@ -395,11 +388,11 @@ impl Gm {
     ) -> Result<(), GmError> {
         let Some((_, _, name, instance)) = RunKeys::parse_alive(sample.key_expr().as_str()) else { return Ok(()) };
         let present = sample.kind() == SampleKind::Put;
+        // A token the start-up query found is no news to the first turns (see `first_turn_covers`).
+        let covered = self.first_turn_covers.remove(&(name.clone(), instance.clone()));
         let (rejoin, new_incarnation) = {
             let mut s = lock(&self.shared);
             let set = s.alive.entry(name.clone()).or_default();
-            // A token seen again (the liveliness history repeating what the GM's start-up query found) is
-            // not news: its process has been subscribed since before its token showed.
             let new_incarnation = if present {
                 set.insert(instance.clone())
             } else {
@@ -418,7 +411,7 @@ impl Gm {
                 tracing::info!(%name, %instance, "member present");
             }
             self.gone_since.remove(&name);
-            if new_incarnation && awaited(&name) {
+            if new_incarnation && !covered && awaited(&name) {
                 if let Some(turn) = turns.get(&name) {
                     publish(&self.session, &self.keys.turn(&name), turn).await?;
                 }
