@@ -11,12 +11,11 @@ use tokio::sync::watch;
 use zenoh::sample::SampleKind;
 use zenoh::Session;
 
-/// The run's live GM tokens, kept up to date by zenoh's callback (which never blocks its thread: a queue
-/// left unread while the participant thinks for minutes could otherwise fill).
+/// Since when the run has had no live GM token (None while one is live), kept by zenoh's callback as the
+/// tokens come and go: the time is right even when the participant was busy thinking meanwhile, and the
+/// callback never blocks zenoh's thread (a queue left unread for minutes could otherwise fill).
 pub struct GmPresence {
-    live: watch::Receiver<usize>,
-    /// Since when no GM token has been seen (None: one is live now).
-    missing_since: Option<Instant>,
+    missing_since: watch::Receiver<Option<Instant>>,
     _subscriber: zenoh::pubsub::Subscriber<()>,
 }
 
@@ -24,7 +23,7 @@ impl GmPresence {
     /// Watches the run's GM tokens, those already there included. Until one shows, the GM counts as missing
     /// from now.
     pub async fn watch(session: &Session, keys: &RunKeys) -> Result<Self, AgentError> {
-        let (tx, live) = watch::channel(0usize);
+        let (tx, missing_since) = watch::channel(Some(Instant::now()));
         let tokens = Mutex::new(BTreeSet::new());
         let subscriber = session
             .liveliness()
@@ -37,38 +36,40 @@ impl GmPresence {
                     SampleKind::Put => tokens.insert(key),
                     SampleKind::Delete => tokens.remove(&key),
                 };
-                tx.send_replace(tokens.len());
+                let live = !tokens.is_empty();
+                tx.send_if_modified(|since| match (live, *since) {
+                    (true, Some(_)) => {
+                        *since = None;
+                        true
+                    }
+                    (false, None) => {
+                        *since = Some(Instant::now());
+                        true
+                    }
+                    _ => false,
+                });
             })
             .await
             .map_err(|e| AgentError::Bus(BusError::Zenoh(e.to_string())))?;
-        Ok(Self { live, missing_since: Some(Instant::now()), _subscriber: subscriber })
+        Ok(Self { missing_since, _subscriber: subscriber })
     }
 
-    /// Waits until the tokens change, then notes whether a GM is live; returns whether one is.
-    pub async fn changed(&mut self) -> bool {
-        if self.live.changed().await.is_err() {
+    /// Waits until a GM comes or goes, and logs it.
+    pub async fn changed(&mut self) {
+        if self.missing_since.changed().await.is_err() {
             // The subscriber is gone with its sender: nothing will change any more.
             std::future::pending::<()>().await;
         }
-        let live = *self.live.borrow_and_update() > 0;
-        match (live, self.missing_since) {
-            (true, Some(since)) => {
-                tracing::debug!(missing_ms = since.elapsed().as_millis() as u64, "a live GM is on the bus");
-                self.missing_since = None;
-            }
-            (false, None) => {
-                tracing::warn!("no live GM on the bus (the GM went away, or this process lost its router)");
-                self.missing_since = Some(Instant::now());
-            }
-            _ => {}
+        match *self.missing_since.borrow_and_update() {
+            None => tracing::debug!("a live GM is on the bus"),
+            Some(_) => tracing::warn!("no live GM on the bus (the GM went away, or this process lost its router)"),
         }
-        live
     }
 
     /// When this participant gives up waiting for a GM after `wait` without one (None: a GM is live, or no
     /// wait is set).
     pub fn gives_up_at(&self, wait: Option<Duration>) -> Option<Instant> {
-        Some(self.missing_since? + wait?)
+        Some((*self.missing_since.borrow())? + wait?)
     }
 }
 

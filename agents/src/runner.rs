@@ -118,10 +118,15 @@ pub async fn run(config: AgentConfig, llm: LlmClient, shutdown: impl Future<Outp
             }
             _ = gm_presence.changed() => {}
             _ = gm_presence::until(gm_gives_up_at) => {
+                // A GM that showed up just now, its news not yet read, keeps us here.
+                if gm_presence.gives_up_at(config.gm_wait).is_none_or(|at| at > std::time::Instant::now()) {
+                    continue;
+                }
                 let waited_secs = config.gm_wait.map_or(0, |w| w.as_secs());
                 tracing::error!(waited_secs, "no live GM on the bus for the whole wait; leaving");
-                // Said anyway: a GM that comes back (or is only out of this process's reach) learns of it.
-                publish(&session, &keys.leave(&name), &leave(&answered)).await?;
+                // Said anyway, for a GM that is live but out of this process's sight; the error below is
+                // what matters, so a failure to say it is not.
+                let _ = publish(&session, &keys.leave(&name), &leave(&answered)).await;
                 break Err(AgentError::NoGm { waited_secs });
             }
             sample = turns.recv_async() => {

@@ -215,6 +215,9 @@ pub async fn run_party(options: RunOptions, shutdown: impl Future<Output = ()>) 
         }
         let mut extra =
             vec!["--name".into(), label.clone(), "--state-dir".into(), run_dir.join("agents").display().to_string()];
+        // This launcher keeps the GM going (and takes every child with it when it dies): its agents never
+        // give up on the GM, however long it takes to start.
+        extra.extend(["--gm-wait-secs".into(), "0".into()]);
         extra.extend(options.agent_args.iter().cloned());
         extra.extend(credential(secrets.as_ref().map(|s| s.participant(&p.name)).transpose()?));
         children.push(Supervised::start(&label, "d2a-agent", common(extra), logs.join(format!("{label}.log")))?);

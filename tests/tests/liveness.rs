@@ -71,7 +71,7 @@ async fn each_leaves_for_want_of_a_gm(party: &HandMadeParty, agents: Vec<(KillOn
         let log = party.log(label);
         let status = exit_of(agent, &log).await;
         let text = std::fs::read_to_string(&log).unwrap();
-        assert!(!status.success(), "{label} exits with an error: {status}\n{text}");
+        assert_eq!(status.code(), Some(1), "{label} exits with an error a restart may mend: {status}\n{text}");
         assert!(text.contains("no live GM on the bus for 1 s"), "{label} says why:\n{text}");
     }
 }
@@ -145,11 +145,24 @@ async fn a_router_restart_in_the_middle_of_a_run_ends_with_the_run_completing() 
 }
 
 #[tokio::test(flavor = "multi_thread")]
-async fn a_participant_with_no_live_gm_for_its_wait_leaves_whether_the_gm_or_the_router_is_gone() {
-    let llm = ScriptedLlm::start_with_latency(Duration::from_millis(20));
+async fn a_participant_with_no_live_gm_for_its_wait_leaves_whether_the_gm_or_the_router_is_gone_and_stays_with_one() {
     let names = ["Alice", "Bob", "Charlie"];
     let wait = ["--gm-wait-secs", "1"];
 
+    // With the GM live the whole time, a run much longer than the wait ends with everyone there (at 100 ms
+    // a call, Alice's chain of 9 dependent calls makes each of the 3 steps last about a second).
+    let slow = ScriptedLlm::start_with_latency(Duration::from_millis(100));
+    let party = HandMadeParty::start("gm-all-along", OUTDOOR, slow.url(), 6);
+    let gm = party.gm("gm", 3, &[]);
+    let agents: Vec<(KillOnDrop, &str)> = names.map(|n| (party.agent(n, n, &wait), n)).into();
+    assert!(gm_exit(gm, &party.log("gm")).await, "{}", std::fs::read_to_string(party.log("gm")).unwrap());
+    assert_everyone_present(&party.trace(), 3);
+    for (agent, label) in agents {
+        let status = exit_of(agent, &party.log(label)).await;
+        assert!(status.success(), "{label}: {status}\n{}", std::fs::read_to_string(party.log(label)).unwrap());
+    }
+
+    let llm = ScriptedLlm::start_with_latency(Duration::from_millis(20));
     // The GM dies and nobody restarts it.
     let party = HandMadeParty::start("no-gm", OUTDOOR, llm.url(), 6);
     let keys = RunKeys::new(RunId::new(&party.run).unwrap());
