@@ -43,6 +43,15 @@ pub enum EvalError {
         /// What was found, for the message.
         found: String,
     },
+    /// Every comparison the judge was asked for had an answer out of format (after its re-ask): there is
+    /// no result to write.
+    #[error("the judge's answer was unusable in all {asked} comparisons ({reasons}); nothing to count")]
+    NothingJudged {
+        /// Comparisons asked for.
+        asked: usize,
+        /// What was wrong with the answers, each once.
+        reasons: String,
+    },
     /// The evaluator's model failed.
     #[error(transparent)]
     Llm(#[from] llm::LlmError),

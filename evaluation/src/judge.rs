@@ -14,7 +14,7 @@ use llm::{ChatMessage, Purpose, Schema};
 use rand::{Rng, SeedableRng};
 use serde::{Deserialize, Serialize};
 use serde_json::json;
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, BTreeSet};
 use std::path::{Path, PathBuf};
 
 /// The file `d2a judge` writes and `d2a report` draws the heatmap from.
@@ -189,8 +189,9 @@ pub struct Unusable {
     pub reason: String,
 }
 
-/// Counts per pair (in order of first appearance), un-swapping scores as well as choices; rates are over
-/// the comparisons made, and each pair says how many it lacks.
+/// Counts per pair (in order of first appearance among the comparisons made, then the pairs with none
+/// made), un-swapping scores as well as choices; rates are over the comparisons made, and each pair says
+/// how many it lacks.
 pub fn aggregate(comparisons: &[Comparison], unusable: &[Unusable]) -> Vec<PairResult> {
     let mut order: Vec<(String, String, String)> = Vec::new();
     let mut by: BTreeMap<(String, String, String), Vec<&Comparison>> = BTreeMap::new();
@@ -257,7 +258,8 @@ pub fn win_matrix(pairs: &[&PairResult]) -> (Vec<String>, Vec<Vec<Option<f64>>>)
     }
     let idx = |n: &str| names.iter().position(|x| x == n).unwrap_or(0);
     let mut m = vec![vec![None; names.len()]; names.len()];
-    for p in pairs {
+    // A pair whose every comparison was unusable has no rate, not a rate of 0.
+    for p in pairs.iter().filter(|p| p.comparisons > 0) {
         m[idx(&p.a)][idx(&p.b)] = Some(p.a_win_rate);
         m[idx(&p.b)][idx(&p.a)] = Some(p.b_win_rate);
     }
@@ -476,6 +478,13 @@ pub async fn judge(
         }
         add_usage(&mut usage, u);
     }
+    if comparisons.is_empty() {
+        let reasons: BTreeSet<&str> = unusable.iter().map(|u| u.reason.as_str()).collect();
+        return Err(EvalError::NothingJudged {
+            asked: unusable.len(),
+            reasons: reasons.into_iter().collect::<Vec<_>>().join("; "),
+        });
+    }
     Ok(JudgeResults {
         k,
         rewrite: do_rewrite,
@@ -563,6 +572,9 @@ mod tests {
         assert_eq!((p.a_win_rate, p.tie_rate), (0.5, 0.5), "rates over the comparisons made");
         let q = &pairs[1];
         assert_eq!((q.b.as_str(), q.comparisons, q.unusable, q.a_win_rate), ("llmob", 0, 1, 0.0));
+        let (names, m) = win_matrix(&[p, q]);
+        assert_eq!(names, vec!["d2a", "react", "llmob"]);
+        assert_eq!((m[0][1], m[0][2], m[2][0]), (Some(0.5), None, None), "no comparison made: no rate");
     }
 
     #[test]

@@ -72,8 +72,8 @@ impl Evaluator {
             temperature: args.temperature.unwrap_or(args.backend.default_temperature()),
             cache: Some(CompletionCache::new(args.cache_dir.clone().unwrap_or_else(|| default_cache.to_owned()))),
             replay: args.replay,
-            // A categorisation or verdict still unusable after its re-ask stops the evaluation: a rerun must
-            // ask the model again rather than replay the same failure.
+            // A categorisation or verdict still unusable after its re-ask is left out of the results: a rerun
+            // must ask the model again rather than replay the same failure.
             cache_unusable: false,
             ..ClientOptions::default()
         };

@@ -246,6 +246,15 @@ fn an_unusable_verdict_or_categorisation_is_left_out_said_so_and_asked_again_by_
     let said = md.lines().find(|l| l.contains("distinct actions are left out")).unwrap_or_else(|| panic!("{md}"));
     assert!(said.starts_with("1 of "), "{said}");
     assert!(md.contains("| d2a | llmob | 4 | 4 | 0 | 0 | 1.00 | 0.00 | 0.00 | 0 |"), "the judge's numbers:\n{md}");
+
+    // With every verdict unusable there is nothing to count: an error, and the last judge.json stays.
+    llm.inject_for("judge", (0..8).map(|_| Fault::BadContent));
+    let output = d2a().args([&["judge", &dir_s, "-k", "4", "--seed", "7"][..], &judge_llm].concat()).output().unwrap();
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert!(!output.status.success(), "nothing judged is a failure:\n{stderr}");
+    assert!(stderr.contains("unusable in all 4 comparisons"), "{stderr}");
+    let kept: Value = serde_json::from_slice(&std::fs::read(dir.join("judge.json")).unwrap()).unwrap();
+    assert_eq!(kept["pairs"][0]["comparisons"].as_u64(), Some(4), "the last results are kept");
 }
 
 /// Copies the traces, metadata and results below `from` to `to`, leaving caches, journals and logs.
