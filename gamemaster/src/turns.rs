@@ -268,6 +268,8 @@ impl Gm {
                     }
                     let turns = lock(&self.shared).state.turns(step);
                     let (actions, absent) = self.collect(step, &turns).await?;
+                    // The history has long come through by now; what is left of the start-up's view is stale.
+                    self.first_turn_covers.clear();
                     tracing::debug!(step, "every action collected");
                     let new_records = {
                         let mut s = lock(&self.shared);
@@ -362,6 +364,14 @@ impl Gm {
     /// gone, for at most [`LINGER`]: a participant believes an end of run only when the live GM confirms it.
     async fn linger(&mut self) {
         let until = Instant::now() + LINGER;
+        // A GM restarted after the end waits for those there as it started too, their tokens perhaps not
+        // yet through the history (a stale one costs at most the LINGER).
+        {
+            let mut s = lock(&self.shared);
+            for (name, instance) in &self.first_turn_covers {
+                s.alive.entry(name.clone()).or_default().insert(instance.clone());
+            }
+        }
         while lock(&self.shared).alive.values().any(|set| !set.is_empty()) {
             let Ok(Ok(sample)) = tokio::time::timeout_at(until, self.alive.recv_async()).await else { break };
             if let Some((_, _, name, instance)) = RunKeys::parse_alive(sample.key_expr().as_str()) {
@@ -455,6 +465,11 @@ impl Gm {
         }
         if let Some(since) = self.gone_since.get(name) {
             return Some(*since + self.config.grace);
+        }
+        // There as this GM started, its token not yet through the subscriber's history (which zenoh sends
+        // after the subscriber is declared): a grace period, not absence at once.
+        if self.first_turn_covers.iter().any(|(n, _)| n == name) {
+            return Some(started + self.config.grace);
         }
         if step > 1 && s.state.absent(step - 1).contains(name) {
             return Some(started); // still away: no second grace period
@@ -600,7 +615,9 @@ impl Gm {
                     let mut s = lock(&self.shared);
                     // Only an incarnation the GM has seen can leave, and only while no newer one runs: a forged
                     // departure, or an old incarnation's while a new one is up, is ignored.
-                    let known = s.incarnations.contains(&(departure.agent.clone(), departure.instance.clone()));
+                    let incarnation = (departure.agent.clone(), departure.instance.clone());
+                    // Seen through the subscriber, or found there as this GM started.
+                    let known = s.incarnations.contains(&incarnation) || self.first_turn_covers.contains(&incarnation);
                     let newer = s.alive.get(&departure.agent).is_some_and(|set| set.iter().any(|i| i != &departure.instance));
                     if !s.state.is_member(&departure.agent) || !known || newer {
                         tracing::warn!(agent = %departure.agent, instance = %departure.instance,
