@@ -83,6 +83,15 @@ impl Page {
     }
 }
 
+/// A pair's rate for the table: none when no comparison of the pair was made.
+fn rate(pair: &crate::judge::PairResult, value: f64) -> String {
+    if pair.comparisons == 0 {
+        "-".to_owned()
+    } else {
+        format!("{value:.2}")
+    }
+}
+
 fn fmt_point(p: Option<&Point>) -> String {
     p.map_or("-".to_owned(), |p| {
         if p.trials > 1 {
@@ -419,9 +428,9 @@ pub async fn report(dir: &Path, evaluator: Option<&Evaluator>) -> Result<ReportF
                         p.a_wins.to_string(),
                         p.ties.to_string(),
                         p.b_wins.to_string(),
-                        format!("{:.2}", p.a_win_rate),
-                        format!("{:.2}", p.tie_rate),
-                        format!("{:.2}", p.b_win_rate),
+                        rate(p, p.a_win_rate),
+                        rate(p, p.tie_rate),
+                        rate(p, p.b_win_rate),
                         p.unusable.to_string(),
                     ]
                 })

@@ -49,18 +49,22 @@ pub async fn judge(command: JudgeCommand, model: &EvaluatorArgs) -> anyhow::Resu
     std::fs::write(&out, serde_json::to_vec_pretty(&results)?).with_context(|| format!("writing {}", out.display()))?;
     for p in &results.pairs {
         let setting = if p.setting.is_empty() { String::new() } else { format!("{}: ", p.setting) };
-        eprintln!(
-            "judge: {setting}{} vs {}: {} wins, {} ties, {} losses of {} ({:.0}% / {:.0}% / {:.0}%)",
-            p.a,
-            p.b,
-            p.a_wins,
-            p.ties,
-            p.b_wins,
-            p.comparisons,
-            p.a_win_rate * 100.0,
-            p.tie_rate * 100.0,
-            p.b_win_rate * 100.0
-        );
+        if p.comparisons == 0 {
+            eprintln!("judge: {setting}{} vs {}: no comparison made, so no rates", p.a, p.b);
+        } else {
+            eprintln!(
+                "judge: {setting}{} vs {}: {} wins, {} ties, {} losses of {} ({:.0}% / {:.0}% / {:.0}%)",
+                p.a,
+                p.b,
+                p.a_wins,
+                p.ties,
+                p.b_wins,
+                p.comparisons,
+                p.a_win_rate * 100.0,
+                p.tie_rate * 100.0,
+                p.b_win_rate * 100.0
+            );
+        }
         if p.unusable > 0 {
             eprintln!(
                 "judge: {setting}{} vs {}: {} of {} comparisons left out, the judge's answer out of format after its \

@@ -57,6 +57,8 @@ pub fn agent_args(options: &PlayOptions) -> anyhow::Result<Vec<String>> {
     let mut args = vec!["--name".to_owned(), name.clone(), "--agent".into(), format!("{name}=human")];
     args.extend(["--run".to_owned(), run.to_string(), "--connect".into(), target.endpoint.clone()]);
     args.extend(["--scenario".to_owned(), scenario, "--seed".into(), seed.to_string()]);
+    // A person at the keyboard decides when to stop waiting for a GM (one loading a model, say).
+    args.extend(["--gm-wait-secs".to_owned(), "0".into()]);
     // The run's agent options (initial values, traits, ablations) apply to the player's desires too.
     if let Some(m) = &meta {
         args.extend(m["agent_args"].as_array().into_iter().flatten().filter_map(|a| a.as_str().map(String::from)));
