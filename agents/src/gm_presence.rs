@@ -1,75 +1,62 @@
-//! Whether a live GM is on the bus, as its liveliness tokens say. A participant started by hand keeps
-//! waiting for turns when the GM is gone for good or its own router has vanished (zenoh reconnects for
-//! ever); with this it can give up after a while and say why, instead of hanging silently.
+//! Whether a live GM is on the bus. A participant started by hand keeps waiting for turns when the GM is
+//! gone for good or its own router has vanished (zenoh reconnects for ever); with this it can give up
+//! after a while and say why, instead of hanging silently.
+//!
+//! The GM's tokens are asked for now and then, not watched with a liveliness subscriber: with one on the
+//! GM's keys in the same session, zenoh 1.10.2 sometimes answered the liveliness queries that check the
+//! GM's replies with no token at all (three in a row in one CI run), and the participant then took the
+//! live GM's replies for a stranger's.
 
-use crate::error::AgentError;
-use bus_schema::{BusError, Role, RunKeys};
-use std::collections::BTreeSet;
-use std::sync::Mutex;
+use bus_schema::{live_gm_instances, RunKeys};
 use std::time::{Duration, Instant};
-use tokio::sync::watch;
-use zenoh::sample::SampleKind;
 use zenoh::Session;
 
-/// Since when the run has had no live GM token (None while one is live), kept by zenoh's callback as the
-/// tokens come and go: the time is right even when the participant was busy thinking meanwhile, and the
-/// callback never blocks zenoh's thread (a queue left unread for minutes could otherwise fill).
+/// Since when no live GM has been seen (None: one was, at the last look).
 pub struct GmPresence {
-    missing_since: watch::Receiver<Option<Instant>>,
-    _subscriber: zenoh::pubsub::Subscriber<()>,
+    missing_since: Option<Instant>,
+}
+
+impl Default for GmPresence {
+    fn default() -> Self {
+        Self::new()
+    }
 }
 
 impl GmPresence {
-    /// Watches the run's GM tokens, those already there included. Until one shows, the GM counts as missing
-    /// from now.
-    pub async fn watch(session: &Session, keys: &RunKeys) -> Result<Self, AgentError> {
-        let (tx, missing_since) = watch::channel(Some(Instant::now()));
-        let tokens = Mutex::new(BTreeSet::new());
-        let subscriber = session
-            .liveliness()
-            .declare_subscriber(keys.alive_role(Role::Gm))
-            .history(true)
-            .callback(move |sample| {
-                let mut tokens = tokens.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
-                let key = sample.key_expr().as_str().to_owned();
-                match sample.kind() {
-                    SampleKind::Put => tokens.insert(key),
-                    SampleKind::Delete => tokens.remove(&key),
-                };
-                let live = !tokens.is_empty();
-                tx.send_if_modified(|since| match (live, *since) {
-                    (true, Some(_)) => {
-                        *since = None;
-                        true
-                    }
-                    (false, None) => {
-                        *since = Some(Instant::now());
-                        true
-                    }
-                    _ => false,
-                });
-            })
-            .await
-            .map_err(|e| AgentError::Bus(BusError::Zenoh(e.to_string())))?;
-        Ok(Self { missing_since, _subscriber: subscriber })
+    /// Until a GM is seen, it counts as missing from now.
+    pub fn new() -> Self {
+        Self { missing_since: Some(Instant::now()) }
     }
 
-    /// Waits until a GM comes or goes, and logs it.
-    pub async fn changed(&mut self) {
-        if self.missing_since.changed().await.is_err() {
-            // The subscriber is gone with its sender: nothing will change any more.
-            std::future::pending::<()>().await;
+    /// How often to look for a GM when giving up after `wait`: often enough that the give-up comes within a
+    /// quarter of the wait of its time, at most every 10 s.
+    pub fn look_every(wait: Duration) -> Duration {
+        (wait / 4).clamp(Duration::from_millis(100), Duration::from_secs(10))
+    }
+
+    /// Asks the bus whether a GM is live, and notes the answer; returns whether one is.
+    pub async fn look(&mut self, session: &Session, keys: &RunKeys) -> bool {
+        let live = live_gm_instances(session, keys).await.is_ok_and(|gms| !gms.is_empty());
+        if live {
+            self.seen();
+        } else if self.missing_since.is_none() {
+            tracing::warn!("no live GM on the bus (the GM went away, or this process lost its router)");
+            self.missing_since = Some(Instant::now());
         }
-        match *self.missing_since.borrow_and_update() {
-            None => tracing::debug!("a live GM is on the bus"),
-            Some(_) => tracing::warn!("no live GM on the bus (the GM went away, or this process lost its router)"),
+        live
+    }
+
+    /// Notes that a live GM was just heard from (it confirmed a turn).
+    pub fn seen(&mut self) {
+        if self.missing_since.take().is_some() {
+            tracing::debug!("a live GM is on the bus");
         }
     }
 
-    /// When this participant gives up waiting for a GM after `wait` without one (None: a GM is live, or no
-    /// wait is set).
+    /// When this participant gives up waiting for a GM after `wait` without one (None: a GM was live at the
+    /// last look, or no wait is set).
     pub fn gives_up_at(&self, wait: Option<Duration>) -> Option<Instant> {
-        Some((*self.missing_since.borrow())? + wait?)
+        Some(self.missing_since? + wait?)
     }
 }
 
@@ -77,6 +64,16 @@ impl GmPresence {
 pub async fn until(at: Option<Instant>) {
     match at {
         Some(at) => tokio::time::sleep_until(at.into()).await,
+        None => std::future::pending().await,
+    }
+}
+
+/// Waits for the next tick of `looks`, or for ever without one (no wait set: nothing to look for).
+pub async fn next_look(looks: &mut Option<tokio::time::Interval>) {
+    match looks {
+        Some(interval) => {
+            interval.tick().await;
+        }
         None => std::future::pending().await,
     }
 }

@@ -86,7 +86,12 @@ pub async fn run(config: AgentConfig, llm: LlmClient, shutdown: impl Future<Outp
     let session = open_client_secure(&config.connect, &config.security).await?;
     let turns = session.declare_subscriber(keys.turn(&name)).await.map_err(zerr)?;
     let events = session.declare_subscriber(keys.event()).await.map_err(zerr)?;
-    let mut gm_presence = GmPresence::watch(&session, &keys).await?;
+    let mut gm_presence = GmPresence::new();
+    let mut gm_looks = config.gm_wait.map(|wait| {
+        let mut looks = tokio::time::interval(GmPresence::look_every(wait));
+        looks.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
+        looks
+    });
     // Declared last: the GM sends turns once it sees this token, and by then we are subscribed.
     let _token =
         session.liveliness().declare_token(keys.alive(Role::Agent, name.as_str(), &instance)).await.map_err(zerr)?;
@@ -116,10 +121,12 @@ pub async fn run(config: AgentConfig, llm: LlmClient, shutdown: impl Future<Outp
                 publish(&session, &keys.leave(&name), &leave(&answered)).await?;
                 break Ok(());
             }
-            _ = gm_presence.changed() => {}
+            _ = gm_presence::next_look(&mut gm_looks) => {
+                gm_presence.look(&session, &keys).await;
+            }
             _ = gm_presence::until(gm_gives_up_at) => {
-                // A GM that showed up just now, its news not yet read, keeps us here.
-                if gm_presence.gives_up_at(config.gm_wait).is_none_or(|at| at > std::time::Instant::now()) {
+                // One last look: a GM that came since the last one keeps us here.
+                if gm_presence.look(&session, &keys).await {
                     continue;
                 }
                 let waited_secs = config.gm_wait.map_or(0, |w| w.as_secs());
@@ -159,6 +166,7 @@ pub async fn run(config: AgentConfig, llm: LlmClient, shutdown: impl Future<Outp
                     continue;
                 }
                 tracing::debug!(step = turn.step, "turn confirmed by the live GM");
+                gm_presence.seen();
                 let known = answered.as_ref().map_or(0, |a| a.id.step);
                 if turn.step > known + 1 {
                     catch_up(&session, &keys, &name, &mut mind, known, turn.step).await;
