@@ -8,12 +8,25 @@ pub fn is_placeholder(text: &str) -> bool {
 }
 
 /// The first piece of a template's placeholder copied into a text (`... or<the place where Alice is>`,
-/// `</one sentence ...`): small models weave the example's slots into their answers.
+/// `</one sentence ...`): small models weave the example's slots into their answers. A slot opened and
+/// never closed counts too (`<where Bob is at the end of these minutes and what he has ...`: the embedded
+/// model starts with a slot's opening and runs on into the instructions); then the fragment is its first
+/// 60 characters. A `<` before a space or a digit (`x < 3`) is no slot.
 pub fn placeholder_fragment(text: &str) -> Option<&str> {
-    let open = text.find('<')?;
-    let rest = &text[open..];
-    let close = rest.find('>')?;
-    (close > 1).then(|| &rest[..=close])
+    const SHOWN: usize = 60;
+    let mut from = 0;
+    while let Some(found) = text[from..].find('<') {
+        let rest = &text[from + found..];
+        match rest.find('>') {
+            Some(close) if close > 1 => return Some(&rest[..=close]),
+            _ if rest[1..].starts_with(|c: char| c.is_alphabetic() || c == '/') => {
+                let end = rest.char_indices().nth(SHOWN).map_or(rest.len(), |(i, _)| i);
+                return Some(&rest[..end]);
+            }
+            _ => from += found + 1,
+        }
+    }
+    None
 }
 
 /// What is wrong with a text field of an answer, if anything: empty, a copied placeholder, or a text with a
@@ -124,6 +137,18 @@ mod tests {
         assert_eq!(placeholder_fragment("Bob dances with Alice by the stage."), None);
         assert_eq!(placeholder_fragment("a <> b"), None);
         assert!(content_problem("the outcome", "x <where Bob is at>").unwrap().contains("copies the placeholder"));
+    }
+
+    #[test]
+    fn a_slot_opened_and_never_closed_is_a_placeholder_too() {
+        // As the embedded model resolved Bob's action in a run of the outdoor party.
+        let copied = "<where Bob is at the end of these minutes and what he has with him/using it up (or nothing),";
+        assert_eq!(placeholder_fragment(copied), Some("<where Bob is at the end of these minutes and what he has wi"));
+        assert!(content_problem("the outcome", copied).unwrap().contains("copies the placeholder"));
+        assert_eq!(placeholder_fragment("Bob waits; then </one sentence"), Some("</one sentence"));
+        // A comparison is no slot, nor is a bracket before a later real slot hidden.
+        assert_eq!(placeholder_fragment("Alice has < 3 cups left and x<2"), None);
+        assert_eq!(placeholder_fragment("fewer than < 3, then <the place>"), Some("< 3, then <the place>"));
     }
 
     #[test]
