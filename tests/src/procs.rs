@@ -3,7 +3,7 @@
 use std::io::{BufRead, BufReader};
 use std::net::TcpListener;
 use std::path::PathBuf;
-use std::process::{Child, ChildStderr, Command, Stdio};
+use std::process::{Child, ChildStderr, Command, ExitStatus, Stdio};
 use std::sync::mpsc;
 
 /// The directory holding `d2a`, `d2a-gm` and `d2a-agent` (the target directory this test was built into).
@@ -63,6 +63,25 @@ impl Drop for KillOnDrop {
     fn drop(&mut self) {
         let _ = self.0.kill();
         let _ = self.0.wait();
+    }
+}
+
+/// Waits for `process` to exit, for at most `limit` (a guard against a stall, never a timing check), and
+/// fails the test with `log`'s contents otherwise. Polled rather than waited on a blocking thread: a
+/// process that never exits is then killed as the test fails, instead of holding its runtime open for ever.
+pub async fn exit_within(mut process: KillOnDrop, limit: std::time::Duration, log: &std::path::Path) -> ExitStatus {
+    let deadline = tokio::time::Instant::now() + limit;
+    loop {
+        if let Some(status) = process.0.try_wait().expect("the child's status") {
+            return status;
+        }
+        assert!(
+            tokio::time::Instant::now() < deadline,
+            "{} never exited; its log:\n{}",
+            log.display(),
+            std::fs::read_to_string(log).unwrap_or_default()
+        );
+        tokio::time::sleep(std::time::Duration::from_millis(20)).await;
     }
 }
 

@@ -326,12 +326,8 @@ async fn party_with_odd_bob(run: &str, tweak: impl Fn(&mut Action)) -> (HandMade
     let procs: Vec<KillOnDrop> =
         vec![party.gm("gm", 2, &[]), party.agent("Alice", "Alice", &[]), party.agent("Charlie", "Charlie", &[])];
     tokio::time::timeout(STALL, odd_bob(&party.endpoint, run, tweak)).await.expect("the run stalled");
-    for (label, mut p) in ["gm", "Alice", "Charlie"].into_iter().zip(procs) {
-        let status = tokio::time::timeout(STALL, tokio::task::spawn_blocking(move || p.0.wait()))
-            .await
-            .expect("the run stalled")
-            .unwrap()
-            .unwrap();
+    for (label, p) in ["gm", "Alice", "Charlie"].into_iter().zip(procs) {
+        let status = test_support::procs::exit_within(p, STALL, &party.log(label)).await;
         let text = std::fs::read_to_string(party.log(label)).unwrap();
         assert!(status.success(), "{label} ended well: {text}");
         assert!(!text.contains("panicked"), "{text}");
