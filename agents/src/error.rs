@@ -33,6 +33,29 @@ pub enum AgentError {
         /// How long it waited.
         waited_secs: u64,
     },
+    /// A live GM was on the bus but none of its replies to the join request could be read for the whole wait
+    /// (a GM of another schema version, or a reply too large).
+    #[error(
+        "a live GM is on the bus but no reply of it to the join request could be read for {waited_secs} s (a GM of \
+         another d2a version? the warnings above say what was wrong with its replies)"
+    )]
+    JoinUnanswered {
+        /// How long it waited.
+        waited_secs: u64,
+    },
+    /// No router at `--connect` accepted the session within the participant's wait (`--gm-wait-secs`): a
+    /// wrong endpoint, a router that never came up, or one refusing this participant's credential.
+    #[error(
+        "no router at {endpoints} accepted this participant's session within {waited_secs} s (none is listening \
+         there, or it refused this participant's credential); leaving (check --connect and --credentials; \
+         --gm-wait-secs sets the wait, 0 waits for ever)"
+    )]
+    NoRouter {
+        /// The endpoints tried, as given.
+        endpoints: String,
+        /// How long it waited.
+        waited_secs: u64,
+    },
     /// The configuration does not fit the scenario.
     #[error("{0}")]
     Config(String),

@@ -7,9 +7,35 @@
 //! GM's replies with no token at all (three in a row in one CI run), and the participant then took the
 //! live GM's replies for a stranger's.
 
-use bus_schema::{live_gm_instances, RunKeys};
+use crate::error::AgentError;
+use bus_schema::{live_gm_instances, open_client_secure, open_client_within, ClientSecurity, RunKeys};
 use std::time::{Duration, Instant};
 use zenoh::Session;
+
+/// Opens this participant's session to the router(s) at `connect`, giving up after `wait` (None: as long as
+/// it takes): zenoh waits for a router for ever, so a wrong `--connect` would otherwise hang silently.
+/// The wait for a GM then counts from the start of this, not from the session's opening.
+pub async fn open_within(
+    connect: &[String],
+    security: &ClientSecurity,
+    wait: Option<Duration>,
+) -> Result<(Session, GmPresence), AgentError> {
+    let presence = GmPresence::new();
+    let started = Instant::now();
+    let session = match wait {
+        None => open_client_secure(connect, security).await?,
+        Some(wait) => match open_client_within(connect, security, wait).await {
+            Ok(session) => session,
+            // zenoh's own error says only "Timeout!"; past the wait that is what it means.
+            Err(e) if started.elapsed() + Duration::from_millis(50) >= wait => {
+                tracing::debug!(error = %e, "the session did not open");
+                return Err(AgentError::NoRouter { endpoints: connect.join(", "), waited_secs: wait.as_secs() });
+            }
+            Err(e) => return Err(e.into()),
+        },
+    };
+    Ok((session, presence))
+}
 
 /// Since when no live GM has been seen (None: one was, at the last look).
 pub struct GmPresence {
@@ -36,7 +62,13 @@ impl GmPresence {
 
     /// Asks the bus whether a GM is live, and notes the answer; returns whether one is.
     pub async fn look(&mut self, session: &Session, keys: &RunKeys) -> bool {
-        let live = live_gm_instances(session, keys).await.is_ok_and(|gms| !gms.is_empty());
+        let live = match live_gm_instances(session, keys).await {
+            Ok(gms) => !gms.is_empty(),
+            Err(e) => {
+                tracing::warn!(error = %e, "cannot ask the bus for the GM's liveliness tokens");
+                false
+            }
+        };
         if live {
             self.seen();
         } else if self.missing_since.is_none() {
@@ -54,9 +86,9 @@ impl GmPresence {
     }
 
     /// When this participant gives up waiting for a GM after `wait` without one (None: a GM was live at the
-    /// last look, or no wait is set).
+    /// last look, no wait is set, or the wait is too long to be reached).
     pub fn gives_up_at(&self, wait: Option<Duration>) -> Option<Instant> {
-        Some(self.missing_since? + wait?)
+        self.missing_since?.checked_add(wait?)
     }
 }
 

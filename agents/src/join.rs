@@ -3,9 +3,7 @@
 
 use crate::error::AgentError;
 use bus_schema::process::new_instance_id;
-use bus_schema::{
-    encode, open_client_secure, query_gm, ClientSecurity, JoinReply, JoinRequest, NpcProfile, RunId, RunKeys,
-};
+use bus_schema::{encode, query_gm, ClientSecurity, JoinReply, JoinRequest, NpcProfile, RunId, RunKeys};
 use scenario::{AgentKind, Participant, Scenario};
 use std::time::Duration;
 
@@ -32,20 +30,27 @@ pub async fn enter(
     if npc.kind != AgentKind::Npc {
         return Err(AgentError::Config(format!("{}: only NPCs (kind = \"npc\") can join a running party", npc.name)));
     }
-    let session = open_client_secure(connect, security).await?;
+    let (session, since_start) = crate::gm_presence::open_within(connect, security, gm_wait).await?;
     let keys = RunKeys::new(run.clone());
     let request = JoinRequest {
         name: npc.name.clone(),
         instance: new_instance_id(),
         profile: NpcProfile { goal: npc.goal.clone(), profile: npc.profile.clone(), backstory: npc.backstory.clone() },
     };
-    let gives_up_at = gm_wait.map(|w| std::time::Instant::now() + w);
+    let gives_up_at = since_start.gives_up_at(gm_wait);
     let reply = loop {
         match ask(&session, &keys, &request).await {
             Some(reply) => break reply,
             None if gives_up_at.is_some_and(|at| std::time::Instant::now() >= at) => {
+                let waited_secs = gm_wait.map_or(0, |w| w.as_secs());
+                // A live GM whose replies never read is another fault than no GM at all: say which.
+                let gm_live = crate::gm_presence::GmPresence::new().look(&session, &keys).await;
                 let _ = session.close().await;
-                return Err(AgentError::NoGm { waited_secs: gm_wait.map_or(0, |w| w.as_secs()) });
+                return Err(if gm_live {
+                    AgentError::JoinUnanswered { waited_secs }
+                } else {
+                    AgentError::NoGm { waited_secs }
+                });
             }
             None => {
                 tracing::info!(%run, "waiting for the GM to answer the join request");

@@ -10,8 +10,8 @@ use crate::snapshot::{Snapshot, SnapshotFile};
 use crate::Mind;
 use bus_schema::process::new_instance_id;
 use bus_schema::{
-    decode_sample, open_client_secure, publish, query_gm, Action, ActionId, AgentState, BusError, Departure,
-    HistoryReply, ParticipantName, Role, RunId, RunKeys, StatusReply, StepEvents, Turn, TurnReply,
+    decode_sample, publish, query_gm, Action, ActionId, AgentState, BusError, Departure, HistoryReply, ParticipantName,
+    Role, RunId, RunKeys, StatusReply, StepEvents, Turn, TurnReply,
 };
 use llm::LlmClient;
 use scenario::{Participant, Scenario};
@@ -83,10 +83,10 @@ pub async fn run(config: AgentConfig, llm: LlmClient, shutdown: impl Future<Outp
         }
     }
 
-    let session = open_client_secure(&config.connect, &config.security).await?;
+    let (session, mut gm_presence) =
+        gm_presence::open_within(&config.connect, &config.security, config.gm_wait).await?;
     let turns = session.declare_subscriber(keys.turn(&name)).await.map_err(zerr)?;
     let events = session.declare_subscriber(keys.event()).await.map_err(zerr)?;
-    let mut gm_presence = GmPresence::new();
     let mut gm_looks = config.gm_wait.map(|wait| {
         let mut looks = tokio::time::interval(GmPresence::look_every(wait));
         looks.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);

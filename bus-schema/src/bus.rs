@@ -135,6 +135,19 @@ pub async fn open_client_secure(endpoints: &[String], security: &ClientSecurity)
     zenoh::open(client_config(endpoints, security)?).await.map_err(zerr)
 }
 
+/// As [`open_client_secure`], but failing once `wait` has passed with no router at `endpoints` accepting the
+/// session, where zenoh would keep trying for ever (and, its open being synchronous, no timeout around it
+/// could stop it). A router lost after the session is open is still sought without end.
+pub async fn open_client_within(
+    endpoints: &[String],
+    security: &ClientSecurity,
+    wait: std::time::Duration,
+) -> Result<Session, BusError> {
+    let mut config = client_config(endpoints, security)?;
+    set(&mut config, "connect/timeout_ms", &wait.as_millis().clamp(1, i64::MAX as u128).to_string())?;
+    zenoh::open(config).await.map_err(zerr)
+}
+
 /// Opens a router listening at `listen`, optionally linked to other routers at `connect`.
 pub async fn open_router(listen: &[String], connect: &[String]) -> Result<Session, BusError> {
     open_router_secure(listen, connect, None).await

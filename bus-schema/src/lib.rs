@@ -14,8 +14,8 @@ pub mod messages;
 pub mod process;
 
 pub use bus::{
-    client_config, decode_sample, live_gm_instances, open_client, open_client_secure, open_router, open_router_secure,
-    publish, query_gm, BusError, ClientSecurity, FromGm, RouterSecurity, RouterTls,
+    client_config, decode_sample, live_gm_instances, open_client, open_client_secure, open_client_within, open_router,
+    open_router_secure, publish, query_gm, BusError, ClientSecurity, FromGm, RouterSecurity, RouterTls,
 };
 pub use codec::{decode, decode_to_json, encode, DecodeError, WireMessage, MAX_MESSAGE_BYTES, SCHEMA_VERSION};
 pub use ids::{ActionId, IdError, InstanceId, ParticipantName, Role, RunId};

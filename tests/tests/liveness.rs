@@ -5,7 +5,8 @@
 //! is absent while it is away and takes part again once it is continued; and a participant that comes back
 //! while the GM resolves a long step is not marked absent for the next one. A participant that sees no live GM
 //! for its whole `--gm-wait-secs` (the GM dead, or the router gone) leaves with an error saying so, and so
-//! does a newcomer whose join request no GM answers.
+//! does a newcomer whose join request no GM answers (or only one whose replies do not read), and a
+//! participant with no router behind its `--connect`.
 //!
 //! Every wait is for an event (a sample, a token going, a line in a log, a process exit); the guard only
 //! turns a stall, the failure these used to cause, into a test failure instead of a hang.
@@ -48,16 +49,8 @@ async fn all_acted(
 }
 
 /// Waits for a process to exit, failing the test if it never does (its log in the message).
-async fn exit_of(mut process: KillOnDrop, log: &Path) -> std::process::ExitStatus {
-    let wait = tokio::task::spawn_blocking(move || {
-        let status = process.0.wait().unwrap();
-        (process, status)
-    });
-    let (_process, status) = tokio::time::timeout(GUARD, wait)
-        .await
-        .unwrap_or_else(|_| panic!("it never exited; its log:\n{}", std::fs::read_to_string(log).unwrap_or_default()))
-        .unwrap();
-    status
+async fn exit_of(process: KillOnDrop, log: &Path) -> std::process::ExitStatus {
+    test_support::procs::exit_within(process, GUARD, log).await
 }
 
 /// Waits for the GM to exit and returns whether it succeeded, failing the test if the run stalls.
@@ -149,11 +142,14 @@ async fn a_participant_with_no_live_gm_for_its_wait_leaves_whether_the_gm_or_the
     let names = ["Alice", "Bob", "Charlie"];
     let wait = ["--gm-wait-secs", "1"];
 
-    // With the GM live the whole time, a run much longer than the wait ends with everyone there (at 100 ms
-    // a call, Alice's chain of 9 dependent calls makes each of the 3 steps last about a second).
-    let slow = ScriptedLlm::start_with_latency(Duration::from_millis(100));
+    // With the GM live the whole time, a run much longer than the wait ends with everyone there: at 300 ms
+    // a call, Alice's chain of 9 dependent calls makes each of the 3 steps last nearly 3 s, so her thinking
+    // alone outlasts the wait three times (it must not count as time without a GM).
+    let slow = ScriptedLlm::start_with_latency(Duration::from_millis(300));
     let party = HandMadeParty::start("gm-all-along", OUTDOOR, slow.url(), 6);
     let gm = party.gm("gm", 3, &[]);
+    // Started once the GM's token is up, so that a slow GM start-up is not a GM missing for the wait.
+    log_says(&party.log("gm"), "game master up").await;
     let agents: Vec<(KillOnDrop, &str)> = names.map(|n| (party.agent(n, n, &wait), n)).into();
     assert!(gm_exit(gm, &party.log("gm")).await, "{}", std::fs::read_to_string(party.log("gm")).unwrap());
     assert_everyone_present(&party.trace(), 3);
@@ -169,6 +165,7 @@ async fn a_participant_with_no_live_gm_for_its_wait_leaves_whether_the_gm_or_the
     let session = bus_schema::open_client(std::slice::from_ref(&party.endpoint)).await.unwrap();
     let acts = session.declare_subscriber(keys.act_all()).await.unwrap();
     let mut gm = party.gm("gm", 4, &[]);
+    log_says(&party.log("gm"), "game master up").await;
     let agents: Vec<(KillOnDrop, &str)> = names.map(|n| (party.agent(n, n, &wait), n)).into();
     all_acted(&acts, 1).await;
     let _ = gm.0.kill();
@@ -180,6 +177,7 @@ async fn a_participant_with_no_live_gm_for_its_wait_leaves_whether_the_gm_or_the
     let mut party = HandMadeParty::start("no-router", OUTDOOR, llm.url(), 6);
     let keys = RunKeys::new(RunId::new(&party.run).unwrap());
     let _gm = party.gm("gm", 4, &[]);
+    log_says(&party.log("gm"), "game master up").await;
     let agents: Vec<(KillOnDrop, &str)> = names.map(|n| (party.agent(n, n, &wait), n)).into();
     {
         let session = bus_schema::open_client(std::slice::from_ref(&party.endpoint)).await.unwrap();
@@ -206,6 +204,46 @@ async fn a_participant_with_no_live_gm_for_its_wait_leaves_whether_the_gm_or_the
         &party.log("Dave"),
     );
     each_leaves_for_want_of_a_gm(&party, vec![(newcomer, "Dave")]).await;
+
+    // A live GM token whose gm/join replies do not decode (a GM of another version): the newcomer says that,
+    // not that there is no GM.
+    let party = HandMadeParty::start("unreadable-gm", OUTDOOR, llm.url(), 6);
+    let keys = RunKeys::new(RunId::new(&party.run).unwrap());
+    let impostor = bus_schema::open_client(std::slice::from_ref(&party.endpoint)).await.unwrap();
+    let _token = impostor.liveliness().declare_token(keys.alive(Role::Gm, "gm", &new_instance_id())).await.unwrap();
+    let joins = impostor.declare_queryable(keys.gm_join()).await.unwrap();
+    let answering = tokio::spawn(async move {
+        while let Ok(query) = joins.recv_async().await {
+            let _ = query.reply(query.key_expr().clone(), b"not a JoinReply".to_vec()).await;
+        }
+    });
+    let args = ["--connect", &party.endpoint, "--run", "unreadable-gm", "--join", dave, "--gm-wait-secs", "1"];
+    let newcomer = test_support::procs::participant(
+        "d2a-agent",
+        &[&args[..], &["--llm", "openai", "--base-url", llm.url()]].concat(),
+        &party.log("Dave"),
+    );
+    let status = exit_of(newcomer, &party.log("Dave")).await;
+    let text = std::fs::read_to_string(party.log("Dave")).unwrap();
+    assert_eq!(status.code(), Some(1), "{status}\n{text}");
+    assert!(text.contains("a live GM is on the bus but no reply of it to the join request could be read"), "{text}");
+    answering.abort();
+    impostor.close().await.unwrap();
+
+    // No router at all behind --connect: a participant gives up after the same wait, naming the endpoint.
+    let nowhere = test_support::procs::free_endpoint();
+    let log = party.log("nowhere");
+    let args =
+        ["--connect", &nowhere, "--scenario", OUTDOOR, "--name", "Bob", "--run", "nowhere", "--gm-wait-secs", "1"];
+    let lost = test_support::procs::participant(
+        "d2a-agent",
+        &[&args[..], &["--llm", "openai", "--base-url", llm.url()]].concat(),
+        &log,
+    );
+    let status = exit_of(lost, &log).await;
+    let text = std::fs::read_to_string(&log).unwrap();
+    assert_eq!(status.code(), Some(1), "{status}\n{text}");
+    assert!(text.contains(&format!("no router at {nowhere} accepted this participant's session within 1 s")), "{text}");
 }
 
 #[tokio::test(flavor = "multi_thread")]
