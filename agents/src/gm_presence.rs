@@ -22,17 +22,19 @@ pub async fn open_within(
 ) -> Result<(Session, GmPresence), AgentError> {
     let presence = GmPresence::new();
     let started = Instant::now();
-    let session = match wait {
-        None => open_client_secure(connect, security).await?,
-        Some(wait) => match open_client_within(connect, security, wait).await {
-            Ok(session) => session,
-            // zenoh's own error says only "Timeout!"; past the wait that is what it means.
-            Err(e) if started.elapsed() + Duration::from_millis(50) >= wait => {
-                tracing::debug!(error = %e, "the session did not open");
-                return Err(AgentError::NoRouter { endpoints: connect.join(", "), waited_secs: wait.as_secs() });
-            }
-            Err(e) => return Err(e.into()),
-        },
+    let Some(wait) = wait else {
+        return Ok((open_client_secure(connect, security).await?, presence));
+    };
+    let endpoints = connect.join(", ");
+    tracing::info!(%endpoints, wait_secs = wait.as_secs(), "connecting to the router");
+    let session = match open_client_within(connect, security, wait).await {
+        Ok(session) => session,
+        // zenoh's own error says only "Timeout!"; past the wait that is what it means.
+        Err(e) if started.elapsed() + Duration::from_millis(50) >= wait => {
+            tracing::debug!(error = %e, "the session did not open");
+            return Err(AgentError::NoRouter { endpoints, waited_secs: wait.as_secs() });
+        }
+        Err(e) => return Err(e.into()),
     };
     Ok((session, presence))
 }
