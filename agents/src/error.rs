@@ -33,11 +33,11 @@ pub enum AgentError {
         /// How long it waited.
         waited_secs: u64,
     },
-    /// A live GM was on the bus but none of its replies to the join request could be read for the whole wait
-    /// (a GM of another schema version, or a reply too large).
+    /// A live GM was on the bus but no usable reply of it to the join request came for the whole wait (a GM
+    /// of another schema version, or one that is stuck).
     #[error(
-        "a live GM is on the bus but no reply of it to the join request could be read for {waited_secs} s (a GM of \
-         another d2a version? the warnings above say what was wrong with its replies)"
+        "a live GM is on the bus but no usable reply of it to the join request came in {waited_secs} s (a GM of \
+         another d2a version, or a stuck one? any warning above says what was wrong with a reply)"
     )]
     JoinUnanswered {
         /// How long it waited.

@@ -8,23 +8,21 @@ pub fn is_placeholder(text: &str) -> bool {
 }
 
 /// The first piece of a template's placeholder copied into a text (`... or<the place where Alice is>`,
-/// `</one sentence ...`): small models weave the example's slots into their answers. A slot opened and
-/// never closed counts too (`<where Bob is at the end of these minutes and what he has ...`: the embedded
-/// model starts with a slot's opening and runs on into the instructions); then the fragment is its first
-/// 60 characters. A `<` before a space or a digit (`x < 3`) is no slot.
+/// `</one sentence ...`): small models weave the example's slots into their answers. A slot opens with `<`
+/// and a letter or `/` (`x < 3 and y > 2` holds none); one never closed counts too (`<where Bob is at the
+/// end of these minutes and what he has ...`: the embedded model starts with a slot's opening and runs on
+/// into the instructions). At most its first 60 characters are returned, for the re-ask to quote.
 pub fn placeholder_fragment(text: &str) -> Option<&str> {
     const SHOWN: usize = 60;
     let mut from = 0;
     while let Some(found) = text[from..].find('<') {
         let rest = &text[from + found..];
-        match rest.find('>') {
-            Some(close) if close > 1 => return Some(&rest[..=close]),
-            _ if rest[1..].starts_with(|c: char| c.is_alphabetic() || c == '/') => {
-                let end = rest.char_indices().nth(SHOWN).map_or(rest.len(), |(i, _)| i);
-                return Some(&rest[..end]);
-            }
-            _ => from += found + 1,
+        if rest[1..].starts_with(|c: char| c.is_alphabetic() || c == '/') {
+            let slot = rest.find('>').map_or(rest, |close| &rest[..=close]);
+            let end = slot.char_indices().nth(SHOWN).map_or(slot.len(), |(i, _)| i);
+            return Some(&slot[..end]);
         }
+        from += found + 1;
     }
     None
 }
@@ -146,9 +144,13 @@ mod tests {
         assert_eq!(placeholder_fragment(copied), Some("<where Bob is at the end of these minutes and what he has wi"));
         assert!(content_problem("the outcome", copied).unwrap().contains("copies the placeholder"));
         assert_eq!(placeholder_fragment("Bob waits; then </one sentence"), Some("</one sentence"));
-        // A comparison is no slot, nor is a bracket before a later real slot hidden.
+        // A comparison is no slot, and does not hide a real slot after it.
         assert_eq!(placeholder_fragment("Alice has < 3 cups left and x<2"), None);
-        assert_eq!(placeholder_fragment("fewer than < 3, then <the place>"), Some("< 3, then <the place>"));
+        assert_eq!(placeholder_fragment("x < 3 and y > 2"), None);
+        assert_eq!(placeholder_fragment("fewer than < 3, then <the place>"), Some("<the place>"));
+        // A long closed slot is quoted by its first 60 characters too; non-ASCII text is cut on a character.
+        let long = "é<où Bob est à la fin de ces minutes et ce qu'il a avec lui, ou ce qu'il utilise>";
+        assert_eq!(placeholder_fragment(long).map(|f| f.chars().count()), Some(60));
     }
 
     #[test]

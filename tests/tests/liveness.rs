@@ -212,6 +212,12 @@ async fn a_participant_with_no_live_gm_for_its_wait_leaves_whether_the_gm_or_the
     let impostor = bus_schema::open_client(std::slice::from_ref(&party.endpoint)).await.unwrap();
     let _token = impostor.liveliness().declare_token(keys.alive(Role::Gm, "gm", &new_instance_id())).await.unwrap();
     let joins = impostor.declare_queryable(keys.gm_join()).await.unwrap();
+    // The newcomer starts once the token is on the router, so that its wait is spent on the bad replies.
+    let deadline = tokio::time::Instant::now() + GUARD;
+    while bus_schema::live_gm_instances(&impostor, &keys).await.unwrap().is_empty() {
+        assert!(tokio::time::Instant::now() < deadline, "the impostor's token never reached the router");
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
     let answering = tokio::spawn(async move {
         while let Ok(query) = joins.recv_async().await {
             let _ = query.reply(query.key_expr().clone(), b"not a JoinReply".to_vec()).await;
@@ -226,12 +232,16 @@ async fn a_participant_with_no_live_gm_for_its_wait_leaves_whether_the_gm_or_the
     let status = exit_of(newcomer, &party.log("Dave")).await;
     let text = std::fs::read_to_string(party.log("Dave")).unwrap();
     assert_eq!(status.code(), Some(1), "{status}\n{text}");
-    assert!(text.contains("a live GM is on the bus but no reply of it to the join request could be read"), "{text}");
+    assert!(text.contains("a live GM is on the bus but no usable reply of it to the join request came"), "{text}");
+    assert!(text.contains("ignoring an unreadable reply"), "{text}");
     answering.abort();
     impostor.close().await.unwrap();
 
-    // No router at all behind --connect: a participant gives up after the same wait, naming the endpoint.
-    let nowhere = test_support::procs::free_endpoint();
+    // No router behind --connect, only a socket that takes connections and never answers (held for the
+    // whole case, so no other test's router can take the port): a participant gives up after the same wait,
+    // naming the endpoint.
+    let silent = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+    let nowhere = format!("tcp/{}", silent.local_addr().unwrap());
     let log = party.log("nowhere");
     let args =
         ["--connect", &nowhere, "--scenario", OUTDOOR, "--name", "Bob", "--run", "nowhere", "--gm-wait-secs", "1"];
@@ -244,6 +254,7 @@ async fn a_participant_with_no_live_gm_for_its_wait_leaves_whether_the_gm_or_the
     let text = std::fs::read_to_string(&log).unwrap();
     assert_eq!(status.code(), Some(1), "{status}\n{text}");
     assert!(text.contains(&format!("no router at {nowhere} accepted this participant's session within 1 s")), "{text}");
+    drop(silent);
 }
 
 #[tokio::test(flavor = "multi_thread")]
