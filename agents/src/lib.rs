@@ -137,6 +137,18 @@ impl Mind {
         }
     }
 
+    /// A copy to think a turn through before it is known to be real (the runner confirms a turn with the GM
+    /// while the copy thinks, and keeps the copy only if the GM confirms it): None for a person at a
+    /// terminal, who must never be asked about a turn that may be forged.
+    pub fn draft(&self) -> Option<Mind> {
+        match self {
+            Mind::D2a(m) => Some(Mind::D2a(m.clone())),
+            Mind::Npc(m) => Some(Mind::Npc(m.clone())),
+            Mind::Baseline(m) => Some(Mind::Baseline(m.clone())),
+            Mind::Human(_) => None,
+        }
+    }
+
     /// Replays a turn answered in an earlier life, from the GM's history.
     pub fn catch_up(&mut self, turn: &Turn, action: Option<&bus_schema::Action>) {
         match self {

@@ -160,39 +160,89 @@ pub async fn run(config: AgentConfig, llm: LlmClient, shutdown: impl Future<Outp
                 // A turn counts only when it is the one the live GM waits on from us: a turn from a stale or
                 // buggy process (from the future, or of the GM's step but saying something else) would
                 // otherwise be answered, and make the real ones look stale or repeat a forged answer.
-                if !gm_issued(&session, &keys, &name, &turn).await {
-                    tracing::warn!(step = turn.step, closing = turn.closing,
-                                   "ignoring a turn the live GM has not issued (it re-sends the real one)");
-                    continue;
-                }
-                tracing::debug!(step = turn.step, "turn confirmed by the live GM");
-                gm_presence.seen();
+                // Asking the GM is a round trip through the router, on every turn's critical path; so a copy
+                // of the mind thinks the turn through meanwhile, and is kept only once the GM confirms it (a
+                // rejected turn's thinking is dropped there and then). A turn that needs a catch-up first,
+                // and a person's, are confirmed before anything else.
                 let known = answered.as_ref().map_or(0, |a| a.id.step);
-                if turn.step > known + 1 {
-                    catch_up(&session, &keys, &name, &mut mind, known, turn.step).await;
+                let mut draft = if turn.step > known + 1 { None } else { mind.draft() };
+                let mut confirmed = draft.is_none();
+                if confirmed {
+                    if !gm_issued(&session, &keys, &name, &turn).await {
+                        tracing::warn!(step = turn.step, closing = turn.closing,
+                                       "ignoring a turn the live GM has not issued (it re-sends the real one)");
+                        continue;
+                    }
+                    tracing::debug!(step = turn.step, "turn confirmed by the live GM");
+                    gm_presence.seen();
+                    if turn.step > known + 1 {
+                        catch_up(&session, &keys, &name, &mut mind, known, turn.step).await;
+                    }
+                    publish(&session, &keys.state(&name), &state(turn.step, AgentState::THINKING, &mind)).await?;
                 }
-                publish(&session, &keys.state(&name), &state(turn.step, AgentState::THINKING, &mind)).await?;
+                let thinking = state(turn.step, AgentState::THINKING, &mind);
                 let before = llm.usage();
                 let decision = {
-                let answer = mind.answer(&turn);
-                tokio::pin!(answer);
-                loop {
-                    tokio::select! {
-                        d = &mut answer => break d?,
-                        _ = &mut shutdown => {
-                            tracing::info!("leaving the party");
-                            publish(&session, &keys.leave(&name), &leave(&answered)).await?;
-                            break 'run Ok(());
-                        }
-                        Ok(()) = phase_rx.changed() => {
-                            // What the mind is doing now, for progress displays and taps.
-                            let phase = format!("{}: {}", AgentState::THINKING, *phase_rx.borrow_and_update());
-                            let report = AgentState { agent: name.clone(), step: turn.step, phase, desires: None, usage: llm.usage() };
-                            publish(&session, &keys.state(&name), &report).await?;
+                    let thinker = match draft.as_mut() {
+                        Some(copy) => copy,
+                        None => &mut mind,
+                    };
+                    let answer = thinker.answer(&turn);
+                    tokio::pin!(answer);
+                    let confirmation = gm_issued(&session, &keys, &name, &turn);
+                    tokio::pin!(confirmation);
+                    // The answer (once thought through) and whether the GM issued the turn, whichever comes
+                    // first: a turn thought through before the GM answers (an instant model) waits for it.
+                    let mut thought = None;
+                    loop {
+                        tokio::select! {
+                            d = &mut answer, if thought.is_none() => {
+                                thought = Some(d);
+                                if confirmed {
+                                    break;
+                                }
+                            }
+                            issued = &mut confirmation, if !confirmed => {
+                                if !issued {
+                                    thought = None;
+                                    break;
+                                }
+                                confirmed = true;
+                                tracing::debug!(step = turn.step, "turn confirmed by the live GM");
+                                gm_presence.seen();
+                                publish(&session, &keys.state(&name), &thinking).await?;
+                                if thought.is_some() {
+                                    break;
+                                }
+                            }
+                            _ = &mut shutdown => {
+                                tracing::info!("leaving the party");
+                                publish(&session, &keys.leave(&name), &leave(&answered)).await?;
+                                break 'run Ok(());
+                            }
+                            Ok(()) = phase_rx.changed(), if confirmed => {
+                                // What the mind is doing now, for progress displays and taps.
+                                let phase = format!("{}: {}", AgentState::THINKING, *phase_rx.borrow_and_update());
+                                let report = AgentState { agent: name.clone(), step: turn.step, phase, desires: None, usage: llm.usage() };
+                                publish(&session, &keys.state(&name), &report).await?;
+                            }
                         }
                     }
-                }
+                    thought
                 };
+                let decision = match decision {
+                    Some(decision) => decision?,
+                    // Rejected, while thought or once thought through (or failed): the copy that thought it is
+                    // dropped, the mind is as it was, and nothing said it was thinking.
+                    _ => {
+                        tracing::warn!(step = turn.step, closing = turn.closing,
+                                       "ignoring a turn the live GM has not issued (it re-sends the real one)");
+                        continue;
+                    }
+                };
+                if let Some(copy) = draft {
+                    mind = copy;
+                }
                 let mut text = decision.text;
                 if bus_schema::limits::truncate_chars(&mut text, bus_schema::limits::MAX_ACTION_CHARS) {
                     tracing::warn!(step = turn.step, limit = bus_schema::limits::MAX_ACTION_CHARS, "action truncated to the limit");

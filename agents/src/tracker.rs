@@ -39,6 +39,7 @@ pub struct Feeling<'a> {
 }
 
 /// One agent's desires and the model calls that keep them.
+#[derive(Clone)]
 pub struct ValueTracker {
     name: String,
     profile: String,

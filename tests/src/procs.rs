@@ -85,6 +85,19 @@ pub async fn exit_within(mut process: KillOnDrop, limit: std::time::Duration, lo
     }
 }
 
+/// Waits until `file` (a participant's log) says `needle`, for at most `limit` (a guard, never a timing
+/// check): how a test waits for what a process did that nothing on the bus shows.
+pub async fn log_says(file: &std::path::Path, needle: &str, limit: std::time::Duration) {
+    let deadline = tokio::time::Instant::now() + limit;
+    loop {
+        if std::fs::read_to_string(file).unwrap_or_default().contains(needle) {
+            return;
+        }
+        assert!(tokio::time::Instant::now() < deadline, "{} never said {needle:?}", file.display());
+        tokio::time::sleep(std::time::Duration::from_millis(50)).await;
+    }
+}
+
 /// Starts `d2a router` on `endpoint` and returns once it listens.
 pub fn start_router(endpoint: &str) -> KillOnDrop {
     let mut command = d2a();

@@ -52,6 +52,8 @@ struct State {
     seen: Mutex<Vec<Seen>>,
     /// While true, requests wait before they are answered (see [`ScriptedLlm::hold`]).
     held: tokio::sync::watch::Sender<bool>,
+    /// The schema whose next request starts a hold (see [`ScriptedLlm::hold_from`]).
+    hold_from: Mutex<Option<String>>,
     /// Requests received so far (its condition variable is `arrivals`, for [`ScriptedLlm::wait_served`]).
     served: Mutex<usize>,
     /// Notified as each request comes in.
@@ -73,15 +75,22 @@ fn json_response(status: StatusCode, body: &[u8]) -> Response {
 /// latency) or as the next injected fault says. Requests are served concurrently, as a model server
 /// serves them; only the bookkeeping is behind locks, never the waiting.
 async fn respond(state: Arc<State>, api: Api, request: Bytes) -> Response {
-    let mut held = state.held.subscribe();
-    // The sender lives in `state`, so the channel cannot close while a request is served.
-    let _ = held.wait_for(|held| !*held).await;
     let raw: Value = serde_json::from_slice(&request).unwrap_or(Value::Null);
     let body = match api {
         Api::OpenAi => raw,
         Api::Ollama => from_ollama(raw),
     };
     let schema = body["response_format"]["json_schema"]["name"].as_str().unwrap_or("").to_owned();
+    {
+        let mut hold_from = state.hold_from.lock().unwrap();
+        if hold_from.as_deref() == Some(schema.as_str()) {
+            *hold_from = None;
+            state.held.send_replace(true);
+        }
+    }
+    let mut held = state.held.subscribe();
+    // The sender lives in `state`, so the channel cannot close while a request is served.
+    let _ = held.wait_for(|held| !*held).await;
     let arrived = state.started.elapsed();
     // The request is recorded and its fault taken under one lock, so the k-th request seen is the one that
     // got the k-th fault even when requests come in together.
@@ -160,6 +169,7 @@ impl ScriptedLlm {
             schema_faults: Mutex::default(),
             seen: Mutex::default(),
             held: tokio::sync::watch::Sender::new(false),
+            hold_from: Mutex::default(),
             served: Mutex::new(0),
             arrivals: std::sync::Condvar::new(),
         });
@@ -217,6 +227,18 @@ impl ScriptedLlm {
     /// test can be sure something (a page, a watcher) is in place before the next step happens.
     pub fn hold(&self) {
         self.state.held.send_replace(true);
+    }
+
+    /// Holds every request from the next one asking for the schema `name` on, that one included, until
+    /// [`release`](Self::release): the run stops at a known point (the GM resolving, say) however fast it goes.
+    pub fn hold_from(&self, name: &str) {
+        *self.state.hold_from.lock().unwrap() = Some(name.to_owned());
+    }
+
+    /// Waits until requests are held (by [`hold`](Self::hold) or [`hold_from`](Self::hold_from)).
+    pub async fn until_held(&self) {
+        let mut held = self.state.held.subscribe();
+        let _ = held.wait_for(|held| *held).await;
     }
 
     /// Answers the held requests, and the next ones as they come.

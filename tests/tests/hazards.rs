@@ -20,7 +20,7 @@ use std::path::{Path, PathBuf};
 use std::process::Output;
 use std::time::Duration;
 use test_support::party::{HandMadeParty, OUTDOOR};
-use test_support::procs::{bin_dir, free_endpoint, start_router, KillOnDrop};
+use test_support::procs::{bin_dir, free_endpoint, log_says, start_router, KillOnDrop};
 use test_support::scripted_llm::ScriptedLlm;
 use test_support::trace::essentials;
 use zenoh::sample::SampleKind;
@@ -138,6 +138,43 @@ async fn a_turn_from_the_future_is_not_answered_and_the_trace_is_undisturbed() {
     assert!(alice.contains("ignoring a turn the live GM has not issued"), "Alice's log:\n{alice}");
     // The forgeries she reads after answering step 2 may find the GM already at step 3; they still differ
     // from the turn it sent her, so none of her saved states (every step's memory) holds what they told her.
+    let journal = std::fs::read(out.path().join(run).join("agents").join("Alice.journal")).unwrap();
+    let forged_text = forged.perceptions[0].as_bytes();
+    assert!(!journal.windows(forged_text.len()).any(|w| w == forged_text), "a forgery reached Alice's memory");
+    assert!(journal.windows(4).any(|w| w == b"[09:"), "the journal holds her memories (the check can fail)");
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn a_forged_turn_of_the_next_step_is_dropped_while_thought_and_the_trace_is_undisturbed() {
+    // Alice thinks a turn of her next step through on a copy of her mind while she asks the GM whether it
+    // sent it; a forgery must leave that copy behind. The double holds every call from the GM's first
+    // resolution on: every action of step 1 is in (hers too), step 2's real turn cannot come, and the
+    // forged step 2 is the one she answers next, whatever the machine's speed.
+    let llm = ScriptedLlm::start();
+    let expected = reference(&llm, "calm-next").await;
+
+    let out = tempfile::tempdir().unwrap();
+    let endpoint = free_endpoint();
+    let _router = start_router(&endpoint);
+    let run = "next";
+    let session = bus_schema::open_client(std::slice::from_ref(&endpoint)).await.unwrap();
+    let keys = RunKeys::new(RunId::new(run).unwrap());
+    let turns = session.declare_subscriber(keys.turn(&name("Alice"))).await.unwrap();
+    llm.hold_from("resolve");
+    let child = run_cmd(&llm, out.path(), run, Some(&endpoint), &["--steps", "3", "--seed", SEED]).spawn().unwrap();
+
+    let first: Turn = decode_sample(&turns.recv_async().await.unwrap()).unwrap();
+    assert_eq!(first.step, 1);
+    tokio::time::timeout(STALL, llm.until_held()).await.expect("the GM resolves step 1");
+    let forged = Turn { step: 2, perceptions: vec!["[09:00 AM] A forged turn.".into()], ..first };
+    publish(&session, &keys.turn(&name("Alice")), &forged).await.unwrap();
+    let alice_log = out.path().join(run).join("logs").join("Alice.log");
+    log_says(&alice_log, "ignoring a turn the live GM has not issued", STALL).await;
+    llm.release();
+
+    let output = finish(child).await;
+    assert_clean(&output, out.path(), run);
+    assert_eq!(essentials(&out.path().join(run).join("trace.jsonl")), expected, "the trace is undisturbed");
     let journal = std::fs::read(out.path().join(run).join("agents").join("Alice.journal")).unwrap();
     let forged_text = forged.perceptions[0].as_bytes();
     assert!(!journal.windows(forged_text.len()).any(|w| w == forged_text), "a forgery reached Alice's memory");

@@ -21,7 +21,7 @@ use std::collections::BTreeSet;
 use std::path::Path;
 use std::time::Duration;
 use test_support::party::{scripted_participant, HandMadeParty, OUTDOOR};
-use test_support::procs::KillOnDrop;
+use test_support::procs::{log_says, KillOnDrop};
 use test_support::scripted_llm::{Fault, ScriptedLlm};
 use zenoh::sample::SampleKind;
 
@@ -66,18 +66,6 @@ async fn each_leaves_for_want_of_a_gm(party: &HandMadeParty, agents: Vec<(KillOn
         let text = std::fs::read_to_string(&log).unwrap();
         assert_eq!(status.code(), Some(1), "{label} exits with an error a restart may mend: {status}\n{text}");
         assert!(text.contains("no live GM on the bus for 1 s"), "{label} says why:\n{text}");
-    }
-}
-
-/// Polls `file` until it contains `needle` (the process writes it when the event happens), up to [`GUARD`].
-async fn log_says(file: &Path, needle: &str) {
-    let deadline = tokio::time::Instant::now() + GUARD;
-    loop {
-        if std::fs::read_to_string(file).unwrap_or_default().contains(needle) {
-            return;
-        }
-        assert!(tokio::time::Instant::now() < deadline, "{} never said {needle:?}", file.display());
-        tokio::time::sleep(Duration::from_millis(50)).await;
     }
 }
 
@@ -130,7 +118,7 @@ async fn a_router_restart_in_the_middle_of_a_run_ends_with_the_run_completing() 
     }
     let gm_log = party.log("gm");
     // Down until the GM has noticed, so the run really goes through a GM without a router.
-    party.restart_router(log_says(&gm_log, "lost the router")).await;
+    party.restart_router(log_says(&gm_log, "lost the router", GUARD)).await;
 
     assert!(gm_exit(gm, &gm_log).await, "{}", std::fs::read_to_string(&gm_log).unwrap());
     assert!(std::fs::read_to_string(&gm_log).unwrap().contains("the router is back"));
@@ -149,7 +137,7 @@ async fn a_participant_with_no_live_gm_for_its_wait_leaves_whether_the_gm_or_the
     let party = HandMadeParty::start("gm-all-along", OUTDOOR, slow.url(), 6);
     let gm = party.gm("gm", 3, &[]);
     // Started once the GM's token is up, so that a slow GM start-up is not a GM missing for the wait.
-    log_says(&party.log("gm"), "game master up").await;
+    log_says(&party.log("gm"), "game master up", GUARD).await;
     let agents: Vec<(KillOnDrop, &str)> = names.map(|n| (party.agent(n, n, &wait), n)).into();
     assert!(gm_exit(gm, &party.log("gm")).await, "{}", std::fs::read_to_string(party.log("gm")).unwrap());
     assert_everyone_present(&party.trace(), 3);
@@ -165,7 +153,7 @@ async fn a_participant_with_no_live_gm_for_its_wait_leaves_whether_the_gm_or_the
     let session = bus_schema::open_client(std::slice::from_ref(&party.endpoint)).await.unwrap();
     let acts = session.declare_subscriber(keys.act_all()).await.unwrap();
     let mut gm = party.gm("gm", 4, &[]);
-    log_says(&party.log("gm"), "game master up").await;
+    log_says(&party.log("gm"), "game master up", GUARD).await;
     let agents: Vec<(KillOnDrop, &str)> = names.map(|n| (party.agent(n, n, &wait), n)).into();
     all_acted(&acts, 1).await;
     let _ = gm.0.kill();
@@ -177,7 +165,7 @@ async fn a_participant_with_no_live_gm_for_its_wait_leaves_whether_the_gm_or_the
     let mut party = HandMadeParty::start("no-router", OUTDOOR, llm.url(), 6);
     let keys = RunKeys::new(RunId::new(&party.run).unwrap());
     let _gm = party.gm("gm", 4, &[]);
-    log_says(&party.log("gm"), "game master up").await;
+    log_says(&party.log("gm"), "game master up", GUARD).await;
     let agents: Vec<(KillOnDrop, &str)> = names.map(|n| (party.agent(n, n, &wait), n)).into();
     {
         let session = bus_schema::open_client(std::slice::from_ref(&party.endpoint)).await.unwrap();
@@ -188,7 +176,7 @@ async fn a_participant_with_no_live_gm_for_its_wait_leaves_whether_the_gm_or_the
     let logs: Vec<_> = names.map(|n| party.log(n)).into();
     let left = async {
         for log in &logs {
-            log_says(log, "no live GM on the bus for the whole wait").await;
+            log_says(log, "no live GM on the bus for the whole wait", GUARD).await;
         }
     };
     party.restart_router(left).await;

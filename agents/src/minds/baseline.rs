@@ -20,6 +20,7 @@ use scenario::{AgentKind, Participant, Scenario};
 use std::sync::Arc;
 
 /// What every baseline procedure works with.
+#[derive(Clone)]
 pub struct BaselineCore {
     /// Who it plays.
     pub name: String,
@@ -43,6 +44,7 @@ impl BaselineCore {
 }
 
 /// Which procedure, with its own state.
+#[derive(Clone)]
 pub enum Procedure {
     /// Reason, then act.
     React,
@@ -53,6 +55,7 @@ pub enum Procedure {
 }
 
 /// A baseline agent.
+#[derive(Clone)]
 pub struct Baseline {
     core: BaselineCore,
     procedure: Procedure,

@@ -30,6 +30,7 @@ use std::collections::HashMap;
 use std::sync::Arc;
 
 /// A desire-driven agent's mind.
+#[derive(Clone)]
 pub struct D2aMind {
     name: String,
     scenario: Arc<Scenario>,

@@ -13,6 +13,7 @@ use serde::Deserialize;
 use std::sync::Arc;
 
 /// An NPC's mind.
+#[derive(Clone)]
 pub struct NpcMind {
     me: Participant,
     scenario: Arc<Scenario>,
