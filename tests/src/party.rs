@@ -2,14 +2,20 @@
 //! them on separate hosts, all sharing one argument list. Also a scripted stand-in participant (a TEST DOUBLE
 //! of an agent process) that answers its turns from a fixed script, for tests that need exact actions.
 
-use crate::procs::{free_endpoint, participant, start_router, KillOnDrop};
+use crate::procs::{exit_within, free_endpoint, participant, start_router, KillOnDrop};
 use bus_schema::process::new_instance_id;
 use bus_schema::{decode_sample, open_client, publish, Action, ActionId, ParticipantName, Role, RunId, RunKeys, Turn};
 use std::path::{Path, PathBuf};
+use std::process::ExitStatus;
+use std::time::Duration;
 use tempfile::TempDir;
 
 /// The outdoor party scenario of the repository.
 pub const OUTDOOR: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../scenarios/outdoor-party.toml");
+
+/// How long a test waits for one of a party's processes to exit before it fails as stalled: a guard
+/// against a hang (which would otherwise hold CI until its own limit), never a timing check.
+pub const STALL: Duration = Duration::from_secs(300);
 
 /// A router on a free loopback port and the arguments every process of one run shares.
 pub struct HandMadeParty {
@@ -56,6 +62,21 @@ impl HandMadeParty {
         let _ = self.router.0.wait();
         while_down.await;
         self.router = start_router(&self.endpoint);
+    }
+
+    /// A session on the party's router: how a test watches and pokes the run, as any client could.
+    pub async fn session(&self) -> zenoh::Session {
+        open_client(std::slice::from_ref(&self.endpoint)).await.expect("a session on the party's router")
+    }
+
+    /// The run's key expressions.
+    pub fn keys(&self) -> RunKeys {
+        RunKeys::new(RunId::new(&self.run).expect("a valid run id"))
+    }
+
+    /// Waits for `process`, started under `label`, to exit (failing the test with its log after [`STALL`]).
+    pub async fn exit_of(&self, process: KillOnDrop, label: &str) -> ExitStatus {
+        exit_within(process, STALL, &self.log(label)).await
     }
 
     /// Where participants keep their journals (`--state-dir`).

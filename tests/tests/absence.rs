@@ -2,7 +2,7 @@
 //! period, marks it absent for the step (in the events and the trace), goes on with the others, and takes
 //! it back when it returns.
 
-use bus_schema::{decode, decode_sample, Action, RunId, RunKeys, StatusReply, StepEvents};
+use bus_schema::{decode, decode_sample, Action, RunKeys, StatusReply, StepEvents};
 use std::time::{Duration, Instant};
 use test_support::party::{HandMadeParty, OUTDOOR};
 use test_support::scripted_llm::ScriptedLlm;
@@ -17,11 +17,11 @@ async fn status(session: &zenoh::Session, keys: &RunKeys) -> StatusReply {
 async fn a_dead_member_is_absent_after_the_grace_period_and_taken_back_when_it_returns() {
     let llm = ScriptedLlm::start_with_latency(Duration::from_millis(50));
     let party = HandMadeParty::start("absence", OUTDOOR, llm.url(), 4);
-    let session = bus_schema::open_client(std::slice::from_ref(&party.endpoint)).await.unwrap();
-    let keys = RunKeys::new(RunId::new("absence").unwrap());
+    let session = party.session().await;
+    let keys = party.keys();
     let events = session.declare_subscriber(keys.event()).await.unwrap();
     let bob_acts = session.declare_subscriber(keys.act(&"Bob".parse().unwrap())).await.unwrap();
-    let mut gm = party.gm("gm", 5, &["--resend-ms", "200", "--grace-ms", "800"]);
+    let gm = party.gm("gm", 5, &["--resend-ms", "200", "--grace-ms", "800"]);
     let _alice = party.agent("Alice", "Alice", &[]);
     let _charlie = party.agent("Charlie", "Charlie", &[]);
     let mut bob = party.agent("Bob", "bob-1", &[]);
@@ -62,7 +62,7 @@ async fn a_dead_member_is_absent_after_the_grace_period_and_taken_back_when_it_r
     };
     assert!(back_step > absent_step);
 
-    let status = tokio::task::spawn_blocking(move || gm.0.wait()).await.unwrap().unwrap();
+    let status = party.exit_of(gm, "gm").await;
     assert!(status.success(), "{}", std::fs::read_to_string(party.log("gm")).unwrap());
     let trace = party.trace();
     assert_eq!(trace.len(), 15, "5 steps x 3 participants, absent ones included");

@@ -3,7 +3,7 @@
 //! result, LLMob re-planning when an outcome contradicts its plan, the hidden desire tracker (its values
 //! in the trace, nothing of it in the baseline's prompts), and the state surviving a SIGKILL.
 
-use bus_schema::{decode_sample, Action, RunId, RunKeys};
+use bus_schema::{decode_sample, Action};
 use serde_json::Value;
 use std::path::Path;
 use test_support::party::{HandMadeParty, OUTDOOR};
@@ -213,11 +213,11 @@ fn llmob_replans_when_an_outcome_contradicts_its_plan() {
 async fn a_babyagi_killed_after_its_first_task_resumes_with_its_task_list() {
     let llm = ScriptedLlm::start();
     let party = HandMadeParty::start("baby-restart", OUTDOOR, llm.url(), 6);
-    let session = bus_schema::open_client(std::slice::from_ref(&party.endpoint)).await.unwrap();
-    let keys = RunKeys::new(RunId::new("baby-restart").unwrap());
+    let session = party.session().await;
+    let keys = party.keys();
     let alice_acts = session.declare_subscriber(keys.act(&"Alice".parse().unwrap())).await.unwrap();
     let as_baby = ["--agent", "Alice=babyagi"];
-    let mut gm = party.gm("gm", 2, &["--resend-ms", "200", "--agent", "Alice=babyagi"]);
+    let gm = party.gm("gm", 2, &["--resend-ms", "200", "--agent", "Alice=babyagi"]);
     let _bob = party.agent("Bob", "bob", &[]);
     let _charlie = party.agent("Charlie", "charlie", &[]);
     let mut alice = party.agent("Alice", "alice-1", &as_baby);
@@ -229,7 +229,7 @@ async fn a_babyagi_killed_after_its_first_task_resumes_with_its_task_list() {
     alice.0.kill().unwrap();
     alice.0.wait().unwrap();
     let _alice2 = party.agent("Alice", "alice-2", &as_baby);
-    let status = tokio::task::spawn_blocking(move || gm.0.wait()).await.unwrap().unwrap();
+    let status = party.exit_of(gm, "gm").await;
     assert!(status.success(), "{}", std::fs::read_to_string(party.log("gm")).unwrap());
 
     let calls = alice_calls(&llm);

@@ -11,7 +11,8 @@ use serde_json::Value;
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
-use test_support::procs::{d2a, free_endpoint, KillOnDrop};
+use test_support::party::STALL;
+use test_support::procs::{d2a, exit_within, free_endpoint, KillOnDrop};
 use test_support::scripted_llm::ScriptedLlm;
 use test_support::trace::essentials;
 use zenoh::sample::SampleKind;
@@ -71,7 +72,7 @@ async fn every_participant_and_the_gm_killed_mid_step_leave_the_trace_unchanged(
     let out = tempfile::tempdir().unwrap();
     let endpoint = free_endpoint();
     let run = "faulty";
-    let mut launcher = KillOnDrop(party(&llm, out.path(), run, &endpoint).spawn().unwrap());
+    let launcher = KillOnDrop(party(&llm, out.path(), run, &endpoint).spawn().unwrap());
     let session = bus_schema::open_client(std::slice::from_ref(&endpoint)).await.unwrap();
     let keys = RunKeys::new(RunId::new(run).unwrap());
     let bus = session.declare_subscriber(keys.all()).await.unwrap();
@@ -146,7 +147,7 @@ async fn every_participant_and_the_gm_killed_mid_step_leave_the_trace_unchanged(
         }
     }
     assert_eq!(next, plan.len(), "every planned kill happened");
-    let status = tokio::task::spawn_blocking(move || launcher.0.wait()).await.unwrap().unwrap();
+    let status = exit_within(launcher, STALL, &out.path().join(run).join("logs/gm.log")).await;
     assert!(status.success(), "d2a run failed after the kills");
 
     let meta: Value = serde_json::from_slice(&std::fs::read(out.path().join(run).join("meta.json")).unwrap()).unwrap();
@@ -175,7 +176,7 @@ async fn an_interrupted_run_resumes_under_its_run_id_with_the_same_trace() {
 
     let out = tempfile::tempdir().unwrap();
     let endpoint = free_endpoint();
-    let mut first = KillOnDrop(party(&llm, out.path(), "cut", &endpoint).spawn().unwrap());
+    let first = KillOnDrop(party(&llm, out.path(), "cut", &endpoint).spawn().unwrap());
     let session = bus_schema::open_client(std::slice::from_ref(&endpoint)).await.unwrap();
     let events = session.declare_subscriber(RunKeys::new(RunId::new("cut").unwrap()).event()).await.unwrap();
     loop {
@@ -187,7 +188,7 @@ async fn an_interrupted_run_resumes_under_its_run_id_with_the_same_trace() {
     // Ctrl-C on the launcher: every process stops, the journals stay.
     // SAFETY: kill(2) on a pid this test spawned, with a valid signal number.
     assert_eq!(unsafe { libc::kill(first.0.id() as i32, libc::SIGINT) }, 0);
-    let status = tokio::task::spawn_blocking(move || first.0.wait()).await.unwrap().unwrap();
+    let status = exit_within(first, STALL, &out.path().join("cut/logs/gm.log")).await;
     assert!(!status.success(), "an interrupted run says so");
     let _ = session.close().await;
     let partial = std::fs::read_to_string(out.path().join("cut/trace.jsonl")).unwrap();

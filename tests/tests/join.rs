@@ -6,7 +6,8 @@ use bus_schema::{decode_sample, Action, RunId, RunKeys, StepEvents};
 use serde_json::Value;
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
-use test_support::procs::{d2a, free_endpoint, start_router, KillOnDrop};
+use test_support::party::STALL;
+use test_support::procs::{d2a, exit_within, free_endpoint, start_router, KillOnDrop};
 use test_support::scripted_llm::ScriptedLlm;
 
 fn repo(path: &str) -> PathBuf {
@@ -47,7 +48,7 @@ async fn an_npc_from_its_own_file_joins_a_running_party_and_leaves_on_ctrl_c() {
     join.arg("join").arg(repo("scenarios/npcs/dave.toml")).args(["--run", run, "--connect", &endpoint]);
     join.args(model).arg("--cache-dir").arg(out.path().join("cache"));
     join.stderr(std::fs::File::create(out.path().join("join.log")).unwrap());
-    let mut join = KillOnDrop(join.spawn().unwrap());
+    let join = KillOnDrop(join.spawn().unwrap());
 
     let first: Action = decode_sample(&dave_acts.recv_async().await.unwrap()).unwrap();
     let join_to_action = joined_at.elapsed();
@@ -63,7 +64,7 @@ async fn an_npc_from_its_own_file_joins_a_running_party_and_leaves_on_ctrl_c() {
     }
     // SAFETY: kill(2) on a pid this test spawned, with a valid signal number.
     assert_eq!(unsafe { libc::kill(join.0.id() as i32, libc::SIGINT) }, 0);
-    let join_status = tokio::task::spawn_blocking(move || join.0.wait()).await.unwrap().unwrap();
+    let join_status = exit_within(join, STALL, &out.path().join("join.log")).await;
     let join_log = std::fs::read_to_string(out.path().join("join.log")).unwrap();
     assert!(join_status.success(), "d2a join exits cleanly on Ctrl-C: {join_log}");
     assert!(join_log.contains("leaving the party"), "{join_log}");

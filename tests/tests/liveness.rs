@@ -13,8 +13,7 @@
 
 use bus_schema::process::new_instance_id;
 use bus_schema::{
-    decode_sample, publish, query_gm, Action, ActionId, ParticipantName, Role, RunId, RunKeys, StatusReply, StepEvents,
-    Turn,
+    decode_sample, publish, query_gm, Action, ActionId, ParticipantName, Role, RunKeys, StatusReply, StepEvents, Turn,
 };
 use serde_json::Value;
 use std::collections::BTreeSet;
@@ -81,8 +80,8 @@ fn assert_everyone_present(trace: &[Value], steps: usize) {
 async fn a_gm_stopped_past_the_lease_and_continued_finishes_the_run_with_everyone_present() {
     let llm = ScriptedLlm::start_with_latency(Duration::from_millis(20));
     let party = HandMadeParty::start("gm-stopped", OUTDOOR, llm.url(), 5);
-    let session = bus_schema::open_client(std::slice::from_ref(&party.endpoint)).await.unwrap();
-    let keys = RunKeys::new(RunId::new(&party.run).unwrap());
+    let session = party.session().await;
+    let keys = party.keys();
     let acts = session.declare_subscriber(keys.act_all()).await.unwrap();
     let gm_alive = session.liveliness().declare_subscriber(keys.alive_role(Role::Gm)).history(true).await.unwrap();
     let gm = party.gm("gm", 4, &["--resend-ms", "200", "--grace-ms", "800"]);
@@ -106,12 +105,12 @@ async fn a_gm_stopped_past_the_lease_and_continued_finishes_the_run_with_everyon
 async fn a_router_restart_in_the_middle_of_a_run_ends_with_the_run_completing() {
     let llm = ScriptedLlm::start_with_latency(Duration::from_millis(20));
     let mut party = HandMadeParty::start("router-restart", OUTDOOR, llm.url(), 6);
-    let keys = RunKeys::new(RunId::new(&party.run).unwrap());
+    let keys = party.keys();
     let gm = party.gm("gm", 4, &["--resend-ms", "200", "--grace-ms", "3000"]);
     let _agents: Vec<KillOnDrop> = ["Alice", "Bob", "Charlie"].map(|n| party.agent(n, n, &[])).into();
     {
         // Its own session, closed before the router goes: the test's view must not outlive the router.
-        let session = bus_schema::open_client(std::slice::from_ref(&party.endpoint)).await.unwrap();
+        let session = party.session().await;
         let acts = session.declare_subscriber(keys.act_all()).await.unwrap();
         all_acted(&acts, 2).await;
         session.close().await.unwrap();
@@ -149,8 +148,8 @@ async fn a_participant_with_no_live_gm_for_its_wait_leaves_whether_the_gm_or_the
     let llm = ScriptedLlm::start_with_latency(Duration::from_millis(20));
     // The GM dies and nobody restarts it.
     let party = HandMadeParty::start("no-gm", OUTDOOR, llm.url(), 6);
-    let keys = RunKeys::new(RunId::new(&party.run).unwrap());
-    let session = bus_schema::open_client(std::slice::from_ref(&party.endpoint)).await.unwrap();
+    let keys = party.keys();
+    let session = party.session().await;
     let acts = session.declare_subscriber(keys.act_all()).await.unwrap();
     let mut gm = party.gm("gm", 4, &[]);
     log_says(&party.log("gm"), "game master up", GUARD).await;
@@ -163,12 +162,12 @@ async fn a_participant_with_no_live_gm_for_its_wait_leaves_whether_the_gm_or_the
 
     // The router goes (the GM is alive, out of reach): the same, while it is down.
     let mut party = HandMadeParty::start("no-router", OUTDOOR, llm.url(), 6);
-    let keys = RunKeys::new(RunId::new(&party.run).unwrap());
+    let keys = party.keys();
     let _gm = party.gm("gm", 4, &[]);
     log_says(&party.log("gm"), "game master up", GUARD).await;
     let agents: Vec<(KillOnDrop, &str)> = names.map(|n| (party.agent(n, n, &wait), n)).into();
     {
-        let session = bus_schema::open_client(std::slice::from_ref(&party.endpoint)).await.unwrap();
+        let session = party.session().await;
         let acts = session.declare_subscriber(keys.act_all()).await.unwrap();
         all_acted(&acts, 1).await;
         session.close().await.unwrap();
@@ -196,8 +195,8 @@ async fn a_participant_with_no_live_gm_for_its_wait_leaves_whether_the_gm_or_the
     // A live GM token whose gm/join replies do not decode (a GM of another version): the newcomer says that,
     // not that there is no GM.
     let party = HandMadeParty::start("unreadable-gm", OUTDOOR, llm.url(), 6);
-    let keys = RunKeys::new(RunId::new(&party.run).unwrap());
-    let impostor = bus_schema::open_client(std::slice::from_ref(&party.endpoint)).await.unwrap();
+    let keys = party.keys();
+    let impostor = party.session().await;
     let _token = impostor.liveliness().declare_token(keys.alive(Role::Gm, "gm", &new_instance_id())).await.unwrap();
     let joins = impostor.declare_queryable(keys.gm_join()).await.unwrap();
     // The newcomer starts once the token is on the router, so that its wait is spent on the bad replies.
@@ -249,8 +248,8 @@ async fn a_participant_with_no_live_gm_for_its_wait_leaves_whether_the_gm_or_the
 async fn a_participant_stopped_past_the_lease_is_absent_meanwhile_and_takes_part_again_when_continued() {
     let llm = ScriptedLlm::start_with_latency(Duration::from_millis(50));
     let party = HandMadeParty::start("agent-stopped", OUTDOOR, llm.url(), 7);
-    let session = bus_schema::open_client(std::slice::from_ref(&party.endpoint)).await.unwrap();
-    let keys = RunKeys::new(RunId::new(&party.run).unwrap());
+    let session = party.session().await;
+    let keys = party.keys();
     let acts = session.declare_subscriber(keys.act_all()).await.unwrap();
     let events = session.declare_subscriber(keys.event()).await.unwrap();
     let agents_alive =
@@ -336,8 +335,8 @@ async fn a_member_back_during_a_long_resolution_is_not_marked_absent_for_the_nex
     let llm = ScriptedLlm::start();
     // Every participant is a scripted double: only the GM asks the model, so a fault lands on a resolution.
     let party = HandMadeParty::start("back-in-time", OUTDOOR, llm.url(), 8);
-    let keys = RunKeys::new(RunId::new(&party.run).unwrap());
-    let session = bus_schema::open_client(std::slice::from_ref(&party.endpoint)).await.unwrap();
+    let keys = party.keys();
+    let session = party.session().await;
     let gm = party.gm("gm", 2, &["--resend-ms", "200", "--grace-ms", "500"]);
 
     // Bob answers step 1 and goes away; the GM notices while it still waits for the others.

@@ -3,7 +3,7 @@
 //! member already there when the GM starts is not sent its first turn twice (once for the start, once more
 //! when its token arrives through the liveliness history).
 
-use bus_schema::{decode_sample, AgentState, RunId, RunKeys, StepEvents, Turn};
+use bus_schema::{decode_sample, AgentState, RunKeys, StepEvents, Turn};
 use std::collections::BTreeMap;
 use std::time::Duration;
 use test_support::party::{HandMadeParty, OUTDOOR};
@@ -14,11 +14,11 @@ async fn a_member_thinking_about_its_turn_is_not_sent_it_again() {
     // Every answer takes 100 ms: Alice thinks for seconds per step, the GM's re-send period is 100 ms.
     let llm = ScriptedLlm::start_with_latency(Duration::from_millis(100));
     let party = HandMadeParty::start("quiet", OUTDOOR, llm.url(), 5);
-    let session = bus_schema::open_client(std::slice::from_ref(&party.endpoint)).await.unwrap();
-    let keys = RunKeys::new(RunId::new("quiet").unwrap());
+    let session = party.session().await;
+    let keys = party.keys();
     // One subscriber for both kinds, so they arrive in the order the router forwards them.
     let everything = session.declare_subscriber(keys.all()).await.unwrap();
-    let mut gm = party.gm("gm", 2, &["--resend-ms", "100"]);
+    let gm = party.gm("gm", 2, &["--resend-ms", "100"]);
     let _agents: Vec<_> = ["Alice", "Bob", "Charlie"].iter().map(|n| party.agent(n, n, &[])).collect();
 
     // Per (agent, step): turns seen in all, and turns seen after the agent said it was thinking about it.
@@ -47,7 +47,7 @@ async fn a_member_thinking_about_its_turn_is_not_sent_it_again() {
             _ => {}
         }
     }
-    let status = tokio::task::spawn_blocking(move || gm.0.wait()).await.unwrap().unwrap();
+    let status = party.exit_of(gm, "gm").await;
     assert!(status.success(), "{}", std::fs::read_to_string(party.log("gm")).unwrap());
 
     let alice_step1 = turns[&("Alice".to_owned(), 1)];
@@ -65,8 +65,8 @@ async fn a_member_thinking_about_its_turn_is_not_sent_it_again() {
 async fn members_there_before_the_gm_get_each_turn_once() {
     let llm = ScriptedLlm::start_with_latency(Duration::from_millis(20));
     let party = HandMadeParty::start("once", OUTDOOR, llm.url(), 5);
-    let session = bus_schema::open_client(std::slice::from_ref(&party.endpoint)).await.unwrap();
-    let keys = RunKeys::new(RunId::new("once").unwrap());
+    let session = party.session().await;
+    let keys = party.keys();
     let everything = session.declare_subscriber(keys.all()).await.unwrap();
     let tokens = session.liveliness().declare_subscriber(keys.alive_role(bus_schema::Role::Agent)).await.unwrap();
     let _agents: Vec<_> = ["Alice", "Bob", "Charlie"].iter().map(|n| party.agent(n, n, &[])).collect();
@@ -75,7 +75,7 @@ async fn members_there_before_the_gm_get_each_turn_once() {
         tokens.recv_async().await.unwrap();
     }
     // No timed re-sends: any second copy would come from the GM taking a member's token for news.
-    let mut gm = party.gm("gm", 2, &["--resend-ms", "600000"]);
+    let gm = party.gm("gm", 2, &["--resend-ms", "600000"]);
 
     let mut turns: BTreeMap<(String, u32), usize> = BTreeMap::new();
     while let Ok(sample) = everything.recv_async().await {
@@ -89,7 +89,7 @@ async fn members_there_before_the_gm_get_each_turn_once() {
             _ => {}
         }
     }
-    let status = tokio::task::spawn_blocking(move || gm.0.wait()).await.unwrap().unwrap();
+    let status = party.exit_of(gm, "gm").await;
     assert!(status.success(), "{}", std::fs::read_to_string(party.log("gm")).unwrap());
     // Two steps and the closing turn, each once to each of the three.
     assert_eq!(turns.len(), 9, "{turns:?}");

@@ -4,7 +4,7 @@
 //! started again, replays its journal, and the run completes.
 //! The GM and agents are started by hand here, one process each, as a user would on separate hosts.
 
-use bus_schema::{decode_sample, Action, RunId, RunKeys, StatusReply, Turn};
+use bus_schema::{decode_sample, Action, StatusReply, Turn};
 use test_support::party::{HandMadeParty, OUTDOOR};
 use test_support::scripted_llm::ScriptedLlm;
 
@@ -21,10 +21,10 @@ async fn a_killed_agent_without_its_journal_catches_up_from_the_gms_history() {
 async fn killed_alice_resumes(keep_journal: bool) {
     let llm = ScriptedLlm::start();
     let party = HandMadeParty::start("restart", OUTDOOR, llm.url(), 5);
-    let session = bus_schema::open_client(std::slice::from_ref(&party.endpoint)).await.unwrap();
-    let keys = RunKeys::new(RunId::new("restart").unwrap());
+    let session = party.session().await;
+    let keys = party.keys();
     let alice_acts = session.declare_subscriber(keys.act(&"Alice".parse().unwrap())).await.unwrap();
-    let mut gm = party.gm("gm", 3, &["--resend-ms", "200"]);
+    let gm = party.gm("gm", 3, &["--resend-ms", "200"]);
     let _bob = party.agent("Bob", "bob", &[]);
     let _charlie = party.agent("Charlie", "charlie", &[]);
     let mut alice = party.agent("Alice", "alice-1", &[]);
@@ -50,7 +50,7 @@ async fn killed_alice_resumes(keep_journal: bool) {
     let state_dir = if keep_journal { party.state_dir() } else { party.dir.path().join("another-host") };
     let _alice2 = party.agent_in("Alice", "alice-2", &state_dir, &[]);
 
-    let status = tokio::task::spawn_blocking(move || gm.0.wait()).await.unwrap().unwrap();
+    let status = party.exit_of(gm, "gm").await;
     assert!(status.success(), "{}", std::fs::read_to_string(party.log("gm")).unwrap());
     let trace = party.trace();
     assert_eq!(trace.len(), 9, "no step of anyone is missing");
@@ -88,8 +88,8 @@ async fn the_gm_killed_while_the_agents_wait_is_restarted_and_the_run_completes(
     // Answers take a moment, so the GM is still resolving step 1 when it is killed.
     let llm = ScriptedLlm::start_with_latency(std::time::Duration::from_millis(150));
     let party = HandMadeParty::start("gmdown", OUTDOOR, llm.url(), 8);
-    let session = bus_schema::open_client(std::slice::from_ref(&party.endpoint)).await.unwrap();
-    let keys = RunKeys::new(RunId::new("gmdown").unwrap());
+    let session = party.session().await;
+    let keys = party.keys();
     let acts = session.declare_subscriber(keys.act_all()).await.unwrap();
     let turns = session.declare_subscriber(keys.turn_all()).await.unwrap();
     let gm_args = ["--resend-ms", "200"];
@@ -106,8 +106,8 @@ async fn the_gm_killed_while_the_agents_wait_is_restarted_and_the_run_completes(
     }
     // A second GM on the same run directory (e.g. `d2a run --run-id` while an orphaned GM lives) is refused
     // before it touches the journal or the bus.
-    let mut twin = party.gm("gm-twin", 3, &gm_args);
-    let twin_status = tokio::task::spawn_blocking(move || twin.0.wait()).await.unwrap().unwrap();
+    let twin = party.gm("gm-twin", 3, &gm_args);
+    let twin_status = party.exit_of(twin, "gm-twin").await;
     let twin_log = std::fs::read_to_string(party.log("gm-twin")).unwrap();
     assert!(!twin_status.success() && twin_log.contains("in use by another process"), "{twin_log}");
     gm.0.kill().unwrap();
@@ -123,11 +123,11 @@ async fn the_gm_killed_while_the_agents_wait_is_restarted_and_the_run_completes(
     while turns.try_recv().ok().flatten().is_some() {}
 
     let restarted = std::time::Instant::now();
-    let mut gm2 = party.gm("gm-2", 3, &gm_args);
+    let gm2 = party.gm("gm-2", 3, &gm_args);
     let first_turn: Turn = decode_sample(&turns.recv_async().await.unwrap()).unwrap();
     let to_first_turn = restarted.elapsed();
     assert!(first_turn.step <= 2, "the new GM carries on where the old one was: {first_turn:?}");
-    let status = tokio::task::spawn_blocking(move || gm2.0.wait()).await.unwrap().unwrap();
+    let status = party.exit_of(gm2, "gm-2").await;
     let log2 = std::fs::read_to_string(party.log("gm-2")).unwrap();
     assert!(status.success(), "{log2}");
     assert!(log2.contains("recovered from the journal"), "{log2}");
