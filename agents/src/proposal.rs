@@ -95,13 +95,22 @@ impl Proposal {
         let mut found = Candidates::default();
         for slot in slots {
             let activity = self.activities.get(&slot.key).map(|a| a.trim()).unwrap_or("");
-            match content_problem(&format!("the activity \"{}\"", slot.key), activity) {
+            let what = format!("the activity \"{}\"", slot.key);
+            match content_problem(&what, activity).or_else(|| copied_label(&what, activity, slots)) {
                 Some(problem) => found.problems.push(problem),
                 None => found.usable.push(action_text(activity, &slot.company)),
             }
         }
         found
     }
+}
+
+/// Why an activity is not one, when it weaves in the proposal's slot labels ("Dance 2. with Bob 3. alone:"):
+/// a small model runs on from its activity into the next slots of the example answer.
+fn copied_label(what: &str, activity: &str, slots: &[Slot]) -> Option<String> {
+    let lower = activity.to_lowercase();
+    let label = slots.iter().find(|s| lower.contains(&s.key.to_lowercase()))?;
+    Some(format!("{what} copies the slot label {:?} instead of saying what to do", label.key))
 }
 
 /// What a proposal offers to choose from.
@@ -193,6 +202,24 @@ mod tests {
         );
         let only_one = Proposal { activities: [(s[0].key.clone(), "Dance".to_owned())].into_iter().collect() };
         assert_eq!(only_one.candidates(&s).problems.len(), 1);
+    }
+
+    #[test]
+    fn an_activity_that_weaves_in_the_slot_labels_is_left_out() {
+        let s = slots(3, &["Bob", "Charlie"], 2);
+        let p = Proposal {
+            activities: [
+                (s[0].key.clone(), "Dance by the stage 2. with Charlie 3. alone:".to_owned()),
+                (s[1].key.clone(), "Share a juice with Charlie".to_owned()),
+                (s[2].key.clone(), "Rest on a bean bag, alone and content".to_owned()),
+            ]
+            .into_iter()
+            .collect(),
+        };
+        let got = p.candidates(&s);
+        assert_eq!(got.usable, ["Share a juice with Charlie", "Rest on a bean bag, alone and content"]);
+        assert_eq!(got.problems.len(), 1);
+        assert!(got.problems[0].contains("copies the slot label \"2. with Charlie\""), "{:?}", got.problems);
     }
 
     #[test]

@@ -8,17 +8,22 @@ pub fn is_placeholder(text: &str) -> bool {
 }
 
 /// The first piece of a template's placeholder copied into a text (`... or<the place where Alice is>`,
-/// `</one sentence ...`): small models weave the example's slots into their answers. A slot opens with `<`
-/// and a letter or `/` (`x < 3 and y > 2` holds none); one never closed counts too (`<where Bob is at the
-/// end of these minutes and what he has ...`: the embedded model starts with a slot's opening and runs on
-/// into the instructions). At most its first 60 characters are returned, for the re-ask to quote.
+/// `</one sentence ...`, `{name of the party}`): small models weave the example's slots into their
+/// answers. A slot opens with `<` and a letter or `/`, or with `{` and a letter (`x < 3 and y > 2` holds
+/// none, nor does `{"a": 1}`); one never closed counts too (`<where Bob is at the end of these minutes and
+/// what he has ...`: the embedded model starts with a slot's opening and runs on into the instructions).
+/// At most its first 60 characters are returned, for the re-ask to quote.
 pub fn placeholder_fragment(text: &str) -> Option<&str> {
     const SHOWN: usize = 60;
     let mut from = 0;
-    while let Some(found) = text[from..].find('<') {
+    while let Some(found) = text[from..].find(['<', '{']) {
         let rest = &text[from + found..];
-        if rest[1..].starts_with(|c: char| c.is_alphabetic() || c == '/') {
-            let slot = rest.find('>').map_or(rest, |close| &rest[..=close]);
+        let (opens_slot, close) = match rest.strip_prefix('<') {
+            Some(inside) => (inside.starts_with(|c: char| c.is_alphabetic() || c == '/'), '>'),
+            None => (rest[1..].starts_with(char::is_alphabetic), '}'),
+        };
+        if opens_slot {
+            let slot = rest.find(close).map_or(rest, |end| &rest[..=end]);
             let end = slot.char_indices().nth(SHOWN).map_or(slot.len(), |(i, _)| i);
             return Some(&slot[..end]);
         }
@@ -146,6 +151,15 @@ mod tests {
         assert_eq!(placeholder_fragment("Bob waits; then </one sentence"), Some("</one sentence"));
         // A comparison is no slot, and does not hide a real slot after it.
         assert_eq!(placeholder_fragment("Alice has < 3 cups left and x<2"), None);
+    }
+
+    #[test]
+    fn a_slot_in_braces_is_a_placeholder_and_json_is_not() {
+        let copied = "Alice walks to {name of the party's venue} with Bob";
+        assert_eq!(placeholder_fragment(copied), Some("{name of the party's venue}"));
+        assert!(content_problem("the action", copied).unwrap().contains("copies the placeholder"));
+        assert_eq!(placeholder_fragment("Bob waits {for ever"), Some("{for ever"));
+        assert_eq!(placeholder_fragment(r#"Bob says {"a": 1} and {} and { 2 }"#), None);
         assert_eq!(placeholder_fragment("x < 3 and y > 2"), None);
         assert_eq!(placeholder_fragment("fewer than < 3, then <the place>"), Some("<the place>"));
         // A long closed slot is quoted by its first 60 characters too; non-ASCII text is cut on a character.
