@@ -113,6 +113,9 @@ pub async fn run(config: AgentConfig, llm: LlmClient, shutdown: impl Future<Outp
         instance: instance.clone(),
         last_step: answered.as_ref().map_or(0, |a| a.id.step),
     };
+    // Whether the last turn read was one the GM had not issued: the next is then confirmed before it is
+    // thought about.
+    let mut rejected_last = false;
     let outcome = 'run: loop {
         let gm_gives_up_at = gm_presence.gives_up_at(config.gm_wait);
         tokio::select! {
@@ -162,15 +165,20 @@ pub async fn run(config: AgentConfig, llm: LlmClient, shutdown: impl Future<Outp
                 // otherwise be answered, and make the real ones look stale or repeat a forged answer.
                 // Asking the GM is a round trip through the router, on every turn's critical path; so a copy
                 // of the mind thinks the turn through meanwhile, and is kept only once the GM confirms it (a
-                // rejected turn's thinking is dropped there and then). A turn that needs a catch-up first,
-                // and a person's, are confirmed before anything else.
+                // rejected turn's thinking is dropped there and then). Confirmed before anything else: a
+                // turn that needs a catch-up first, a person's, one that does not follow from what this
+                // participant knows, and every turn after a rejected one until a turn is confirmed (a forger
+                // gets at most one turn thought about, and its model calls, per real turn).
                 let known = answered.as_ref().map_or(0, |a| a.id.step);
-                let mut draft = if turn.step > known + 1 { None } else { mind.draft() };
+                let follows = turn.step == known + 1
+                    && turn.last_outcome.as_ref().is_none_or(|o| o.step < turn.step && o.agent == name);
+                let mut draft = if follows && !rejected_last { mind.draft() } else { None };
                 let mut confirmed = draft.is_none();
                 if confirmed {
                     if !gm_issued(&session, &keys, &name, &turn).await {
                         tracing::warn!(step = turn.step, closing = turn.closing,
                                        "ignoring a turn the live GM has not issued (it re-sends the real one)");
+                        rejected_last = true;
                         continue;
                     }
                     tracing::debug!(step = turn.step, "turn confirmed by the live GM");
@@ -180,7 +188,10 @@ pub async fn run(config: AgentConfig, llm: LlmClient, shutdown: impl Future<Outp
                     }
                     publish(&session, &keys.state(&name), &state(turn.step, AgentState::THINKING, &mind)).await?;
                 }
+                rejected_last = false;
                 let thinking = state(turn.step, AgentState::THINKING, &mind);
+                // A phase left unseen from an earlier turn (a dropped copy's) is not this turn's.
+                phase_rx.borrow_and_update();
                 let before = llm.usage();
                 let decision = {
                     let thinker = match draft.as_mut() {
@@ -236,7 +247,8 @@ pub async fn run(config: AgentConfig, llm: LlmClient, shutdown: impl Future<Outp
                     // dropped, the mind is as it was, and nothing said it was thinking.
                     _ => {
                         tracing::warn!(step = turn.step, closing = turn.closing,
-                                       "ignoring a turn the live GM has not issued (it re-sends the real one)");
+                                       "dropping the thinking of a turn the live GM has not issued (it re-sends the real one)");
+                        rejected_last = true;
                         continue;
                     }
                 };

@@ -17,7 +17,9 @@ impl ClockTime {
 
     /// The time `minutes` later, wrapping at midnight.
     pub fn plus(self, minutes: u32) -> Self {
-        Self((self.0 + minutes) % (24 * 60))
+        const DAY: u32 = 24 * 60;
+        // Reduced first: any number of minutes, even one read off a malformed message, is a time of day.
+        Self((self.0 % DAY + minutes % DAY) % DAY)
     }
 
     /// The 12-hour form used in traces and prompts, e.g. `09:00 AM`, `12:20 PM`.
@@ -63,5 +65,13 @@ mod tests {
         assert_eq!(ClockTime::parse("00:10").unwrap().label(), "12:10 AM");
         assert!(ClockTime::parse("24:00").is_none());
         assert!(ClockTime::parse("nine").is_none());
+    }
+
+    #[test]
+    fn any_number_of_minutes_is_a_time_of_day() {
+        let nine = ClockTime::parse("09:00").unwrap();
+        assert_eq!(nine.plus(24 * 60).label(), "09:00 AM");
+        // u32::MAX minutes is 255 minutes past a whole number of days.
+        assert_eq!(nine.plus(u32::MAX).label(), "01:15 PM");
     }
 }

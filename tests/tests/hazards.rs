@@ -89,9 +89,15 @@ fn log(out: &Path, run: &str, label: &str) -> String {
     std::fs::read_to_string(out.join(run).join("logs").join(format!("{label}.log"))).unwrap()
 }
 
+/// Waits until `session` sees a live GM the way `query_gm` looks for one (a liveliness query). A liveliness
+/// subscriber would be the event to await, but in zenoh 1.10.2 one declared in the session that then queries
+/// can leave that query without the GM's token (seen here: `gm/join` once went unanswered after it).
 async fn wait_for_gm(session: &zenoh::Session, keys: &RunKeys) {
-    let gm = session.liveliness().declare_subscriber(keys.alive_role(Role::Gm)).history(true).await.unwrap();
-    gm.recv_async().await.unwrap();
+    let deadline = tokio::time::Instant::now() + STALL;
+    while !bus_schema::live_gm_instances(session, keys).await.is_ok_and(|live| !live.is_empty()) {
+        assert!(tokio::time::Instant::now() < deadline, "no GM came up");
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
 }
 
 #[tokio::test(flavor = "multi_thread")]
@@ -160,6 +166,7 @@ async fn a_forged_turn_of_the_next_step_is_dropped_while_thought_and_the_trace_i
     let session = bus_schema::open_client(std::slice::from_ref(&endpoint)).await.unwrap();
     let keys = RunKeys::new(RunId::new(run).unwrap());
     let turns = session.declare_subscriber(keys.turn(&name("Alice"))).await.unwrap();
+    let bob_turns = session.declare_subscriber(keys.turn(&name("Bob"))).await.unwrap();
     llm.hold_from("resolve");
     let child = run_cmd(&llm, out.path(), run, Some(&endpoint), &["--steps", "3", "--seed", SEED]).spawn().unwrap();
 
@@ -168,8 +175,22 @@ async fn a_forged_turn_of_the_next_step_is_dropped_while_thought_and_the_trace_i
     tokio::time::timeout(STALL, llm.until_held()).await.expect("the GM resolves step 1");
     let forged = Turn { step: 2, perceptions: vec!["[09:00 AM] A forged turn.".into()], ..first };
     publish(&session, &keys.turn(&name("Alice")), &forged).await.unwrap();
+    // And Bob's next turn with the outcome of a step no clock can reach: it once overflowed the time of day.
+    let bob_first: Turn = decode_sample(&bob_turns.recv_async().await.unwrap()).unwrap();
+    let outcome = bus_schema::Outcome {
+        step: u32::MAX,
+        agent: name("Bob"),
+        action: "Wait".into(),
+        text: "Bob waits.".into(),
+        failed: false,
+    };
+    let poisoned = Turn { step: 2, last_outcome: Some(outcome), ..bob_first };
+    publish(&session, &keys.turn(&name("Bob")), &poisoned).await.unwrap();
+    let bob_log = out.path().join(run).join("logs").join("Bob.log");
+    log_says(&bob_log, "ignoring a turn the live GM has not issued", STALL).await;
     let alice_log = out.path().join(run).join("logs").join("Alice.log");
-    log_says(&alice_log, "ignoring a turn the live GM has not issued", STALL).await;
+    // Said only where a copy thought the turn through while the GM was asked.
+    log_says(&alice_log, "dropping the thinking of a turn the live GM has not issued", STALL).await;
     llm.release();
 
     let output = finish(child).await;
@@ -614,14 +635,16 @@ async fn an_oversized_join_request_is_refused() {
     let run = "big-join";
     let session = bus_schema::open_client(std::slice::from_ref(&endpoint)).await.unwrap();
     let keys = RunKeys::new(RunId::new(run).unwrap());
+    // Held as in `join`: on an instant double the run could end before the request reaches its GM.
+    llm.hold();
     let child = run_cmd(&llm, out.path(), run, Some(&endpoint), &["--steps", "2", "--seed", SEED]).spawn().unwrap();
 
     wait_for_gm(&session, &keys).await;
     let mut request = join_request("Dave");
     request.profile.profile = "Dave talks a lot. ".repeat(1_000);
-    let reply = query_gm::<JoinReply>(&session, &keys, &keys.gm_join(), Some(bus_schema::encode(&request)))
-        .await
-        .expect("the GM answers gm/join");
+    let reply = query_gm::<JoinReply>(&session, &keys, &keys.gm_join(), Some(bus_schema::encode(&request))).await;
+    llm.release();
+    let reply = reply.expect("the GM answers gm/join");
     assert!(!reply.accepted && reply.reason.contains("over the limits"), "{reply:?}");
 
     let output = finish(child).await;
