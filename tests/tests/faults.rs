@@ -34,6 +34,13 @@ fn party(llm: &ScriptedLlm, out: &Path, run: &str, endpoint: &str) -> std::proce
     cmd
 }
 
+/// `cmd` with the launcher's console in `out/launcher.log`: read when a stalled run fails the test, and never
+/// a pipe nobody drains.
+fn logged(mut cmd: std::process::Command, out: &Path) -> std::process::Command {
+    cmd.stdout(std::process::Stdio::null()).stderr(std::fs::File::create(out.join("launcher.log")).unwrap());
+    cmd
+}
+
 /// An uninterrupted run `run` in its own output directory (and so its own completion cache): the trace to match.
 fn reference(llm: &ScriptedLlm, run: &str) -> BTreeMap<(String, u64), Value> {
     let out = tempfile::tempdir().unwrap();
@@ -72,7 +79,7 @@ async fn every_participant_and_the_gm_killed_mid_step_leave_the_trace_unchanged(
     let out = tempfile::tempdir().unwrap();
     let endpoint = free_endpoint();
     let run = "faulty";
-    let launcher = KillOnDrop(party(&llm, out.path(), run, &endpoint).spawn().unwrap());
+    let launcher = KillOnDrop(logged(party(&llm, out.path(), run, &endpoint), out.path()).spawn().unwrap());
     let session = bus_schema::open_client(std::slice::from_ref(&endpoint)).await.unwrap();
     let keys = RunKeys::new(RunId::new(run).unwrap());
     let bus = session.declare_subscriber(keys.all()).await.unwrap();
@@ -147,7 +154,7 @@ async fn every_participant_and_the_gm_killed_mid_step_leave_the_trace_unchanged(
         }
     }
     assert_eq!(next, plan.len(), "every planned kill happened");
-    let status = exit_within(launcher, STALL, &out.path().join(run).join("logs/gm.log")).await;
+    let status = exit_within(launcher, STALL, &out.path().join("launcher.log")).await;
     assert!(status.success(), "d2a run failed after the kills");
 
     let meta: Value = serde_json::from_slice(&std::fs::read(out.path().join(run).join("meta.json")).unwrap()).unwrap();
@@ -176,7 +183,7 @@ async fn an_interrupted_run_resumes_under_its_run_id_with_the_same_trace() {
 
     let out = tempfile::tempdir().unwrap();
     let endpoint = free_endpoint();
-    let first = KillOnDrop(party(&llm, out.path(), "cut", &endpoint).spawn().unwrap());
+    let first = KillOnDrop(logged(party(&llm, out.path(), "cut", &endpoint), out.path()).spawn().unwrap());
     let session = bus_schema::open_client(std::slice::from_ref(&endpoint)).await.unwrap();
     let events = session.declare_subscriber(RunKeys::new(RunId::new("cut").unwrap()).event()).await.unwrap();
     loop {
@@ -188,7 +195,7 @@ async fn an_interrupted_run_resumes_under_its_run_id_with_the_same_trace() {
     // Ctrl-C on the launcher: every process stops, the journals stay.
     // SAFETY: kill(2) on a pid this test spawned, with a valid signal number.
     assert_eq!(unsafe { libc::kill(first.0.id() as i32, libc::SIGINT) }, 0);
-    let status = exit_within(first, STALL, &out.path().join("cut/logs/gm.log")).await;
+    let status = exit_within(first, STALL, &out.path().join("launcher.log")).await;
     assert!(!status.success(), "an interrupted run says so");
     let _ = session.close().await;
     let partial = std::fs::read_to_string(out.path().join("cut/trace.jsonl")).unwrap();

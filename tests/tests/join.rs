@@ -33,7 +33,7 @@ async fn an_npc_from_its_own_file_joins_a_running_party_and_leaves_on_ctrl_c() {
     let mut party = d2a();
     party.arg("run").arg(&scenario).args(["--steps", "5", "--seed", "3", "--run-id", run, "--connect", &endpoint]);
     party.arg("--out").arg(out.path()).args(model);
-    party.stdout(std::process::Stdio::piped()).stderr(std::process::Stdio::piped());
+    party.stdout(std::process::Stdio::null()).stderr(std::fs::File::create(out.path().join("run.log")).unwrap());
     let party = KillOnDrop(party.spawn().unwrap());
 
     // Step 1 resolved: step 2 is under way. Dave joins now.
@@ -69,15 +69,8 @@ async fn an_npc_from_its_own_file_joins_a_running_party_and_leaves_on_ctrl_c() {
     assert!(join_status.success(), "d2a join exits cleanly on Ctrl-C: {join_log}");
     assert!(join_log.contains("leaving the party"), "{join_log}");
 
-    let output = tokio::task::spawn_blocking(move || {
-        let mut party = party;
-        let child = std::mem::replace(&mut party.0, std::process::Command::new("true").spawn().unwrap());
-        child.wait_with_output()
-    })
-    .await
-    .unwrap()
-    .unwrap();
-    assert!(output.status.success(), "{}", String::from_utf8_lossy(&output.stderr));
+    let status = exit_within(party, STALL, &out.path().join("run.log")).await;
+    assert!(status.success(), "{}", std::fs::read_to_string(out.path().join("run.log")).unwrap());
 
     let trace: Vec<Value> = std::fs::read_to_string(out.path().join(run).join("trace.jsonl"))
         .unwrap()

@@ -41,13 +41,13 @@ fn resolve_prompt(llm: &ScriptedLlm, start: &str, agent: &str) -> String {
 async fn the_gm_remembers_whereabouts_and_resolves_actions_that_touch_each_other_consistently() {
     let llm = ScriptedLlm::start();
     let party = HandMadeParty::start("world", OUTDOOR, llm.url(), 11);
-    let mut gm = party.gm("gm", 2, &["--resend-ms", "200"]);
+    let gm = party.gm("gm", 2, &["--resend-ms", "200"]);
     let (a, b, c) = tokio::join!(
         scripted_participant(&party.endpoint, &party.run, "Alice", alice),
         scripted_participant(&party.endpoint, &party.run, "Bob", bob),
         scripted_participant(&party.endpoint, &party.run, "Charlie", charlie),
     );
-    assert!(gm.0.wait().unwrap().success(), "{}", std::fs::read_to_string(party.log("gm")).unwrap());
+    assert!(party.exit_of(gm, "gm").await.success(), "{}", std::fs::read_to_string(party.log("gm")).unwrap());
 
     // The first turn tells each participant where it is and that the day begins.
     assert!(
