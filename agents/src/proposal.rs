@@ -94,7 +94,7 @@ impl Proposal {
     pub fn candidates(&self, slots: &[Slot]) -> Candidates {
         let mut found = Candidates::default();
         for slot in slots {
-            let activity = self.activities.get(&slot.key).map(|a| a.trim()).unwrap_or("");
+            let activity = self.activities.get(&slot.key).map(|a| without_own_label(a.trim(), &slot.key)).unwrap_or("");
             let what = format!("the activity \"{}\"", slot.key);
             match content_problem(&what, activity).or_else(|| copied_label(&what, activity, slots)) {
                 Some(problem) => found.problems.push(problem),
@@ -102,6 +102,17 @@ impl Proposal {
             }
         }
         found
+    }
+}
+
+/// The activity without a copy of its own slot's label before it ("1. with Bob: find Bob by the stage"):
+/// what follows the label is still an activity.
+fn without_own_label<'a>(activity: &'a str, key: &str) -> &'a str {
+    match activity.get(..key.len()) {
+        Some(head) if head.eq_ignore_ascii_case(key) => {
+            activity[key.len()..].trim_start_matches(|c: char| c == ':' || c == '-' || c.is_whitespace())
+        }
+        _ => activity,
     }
 }
 
@@ -220,6 +231,22 @@ mod tests {
         assert_eq!(got.usable, ["Share a juice with Charlie", "Rest on a bean bag, alone and content"]);
         assert_eq!(got.problems.len(), 1);
         assert!(got.problems[0].contains("copies the slot label \"2. with Charlie\""), "{:?}", got.problems);
+        // Its own label before it is dropped: what follows is still the activity.
+        let own = Proposal {
+            activities: [
+                (s[0].key.clone(), "1. With Bob: find Bob by the stage".to_owned()),
+                (s[1].key.clone(), "2. with Charlie".to_owned()),
+            ]
+            .into_iter()
+            .collect(),
+        };
+        let got = own.candidates(&s);
+        assert_eq!(got.usable, ["find Bob by the stage"]);
+        assert!(
+            got.problems.iter().any(|p| p.contains("\"2. with Charlie\" is missing or empty")),
+            "{:?}",
+            got.problems
+        );
     }
 
     #[test]
