@@ -3,6 +3,8 @@
 //! delay), reporting per step: wall time, model calls per purpose, the calls on the critical chain,
 //! prompt characters, and orchestration overhead: wall time minus the model time on the critical path, the
 //! chain of calls (each sent after the one before was answered) with the most time inside the stand-in.
+//! A step runs from the end of the step before's resolutions (the GM's `resolve` calls answered) to the end
+//! of its own, on the stand-in's clock; step 1 from its first call.
 //!
 //! With `--embedded` it runs the party on the embedded model instead and reports per step the wall time
 //! and the participants' calls, tokens and model time per purpose from the trace; `--d2a PATH` runs another
@@ -66,6 +68,28 @@ fn args() -> Args {
         }
     }
     a
+}
+
+/// The calls of each step, in order, told apart by the GM's resolutions: every step ends with the GM
+/// resolving its actions (`resolve` calls, after every action is in), and the next step's calls come only
+/// after, so a step's calls run up to the end of its resolutions. Cutting at the times the bench read the
+/// step events instead put the first calls of a step in the step before whenever an agent started thinking
+/// before the bench's subscriber had read the event (seen: per-step counts that varied from run to run of
+/// one seed). The calls after the last resolutions are the closing turn's.
+fn calls_by_step(seen: &[Seen]) -> Vec<Vec<&Seen>> {
+    let mut sorted: Vec<&Seen> = seen.iter().collect();
+    sorted.sort_by_key(|s| s.arrived);
+    let mut steps: Vec<Vec<&Seen>> = vec![Vec::new()];
+    let mut resolving = false;
+    for call in sorted {
+        let resolution = call.schema == "resolve";
+        if resolving && !resolution {
+            steps.push(Vec::new());
+        }
+        resolving = resolution;
+        steps.last_mut().expect("one step at least").push(call);
+    }
+    steps
 }
 
 /// The step's critical path through its calls: the chain of calls, each starting after the one before it
@@ -280,11 +304,19 @@ async fn main() {
             .collect();
         std::fs::write(path, lines).expect("write the calls");
     }
-    let first = seen.first().map_or(Duration::ZERO, |s| s.arrived);
+    let by_step = calls_by_step(&seen);
+    assert!(
+        by_step.len() >= resolved.len(),
+        "{} steps resolved but {} groups of calls told apart by their resolutions",
+        resolved.len(),
+        by_step.len()
+    );
+    let first = seen.iter().map(|s| s.arrived).min().unwrap_or(Duration::ZERO);
     let mut rows = Vec::new();
     let mut from = first;
-    for (step, until) in &resolved {
-        let calls: Vec<&Seen> = seen.iter().filter(|s| s.arrived >= from && s.arrived < *until).collect();
+    for (step, calls) in resolved.keys().zip(by_step) {
+        // The step ends when its last resolution is answered (on the double's own clock).
+        let until = calls.iter().filter_map(|c| c.answered).max().unwrap_or(from);
         // (participant, purpose) -> (calls, prompt characters)
         let mut purposes: BTreeMap<String, (usize, usize)> = BTreeMap::new();
         for c in &calls {
@@ -302,7 +334,7 @@ async fn main() {
         rows.push(json!({"step": step, "wall_s": wall.as_secs_f64(), "calls": calls.len(), "by_purpose": purposes,
                          "chain": chain, "model_s": model_time.as_secs_f64(), "prompt_chars": chars,
                          "overhead_s": overhead}));
-        from = *until;
+        from = until;
     }
     println!("latency {} ms, {} steps ({})", a.latency_ms, a.steps, a.scenario);
     println!(
