@@ -85,6 +85,24 @@ fn assert_clean(output: &Output, out: &Path, run: &str) {
     }
 }
 
+/// What a hazard's run needs around it: its output directory, a router of its own, and a session on that
+/// router through which the test plays the misbehaving client.
+struct Bus {
+    out: tempfile::TempDir,
+    endpoint: String,
+    _router: KillOnDrop,
+    session: zenoh::Session,
+    keys: RunKeys,
+}
+
+async fn bus(run: &str) -> Bus {
+    let out = tempfile::tempdir().unwrap();
+    let endpoint = free_endpoint();
+    let _router = start_router(&endpoint);
+    let session = bus_schema::open_client(std::slice::from_ref(&endpoint)).await.unwrap();
+    Bus { out, endpoint, _router, session, keys: RunKeys::new(RunId::new(run).unwrap()) }
+}
+
 fn log(out: &Path, run: &str, label: &str) -> String {
     std::fs::read_to_string(out.join(run).join("logs").join(format!("{label}.log"))).unwrap()
 }
@@ -108,12 +126,8 @@ async fn a_turn_from_the_future_is_not_answered_and_the_trace_is_undisturbed() {
     let llm = ScriptedLlm::start_with_latency(std::time::Duration::from_millis(100));
     let expected = reference(&llm, "calm-future").await;
 
-    let out = tempfile::tempdir().unwrap();
-    let endpoint = free_endpoint();
-    let _router = start_router(&endpoint);
     let run = "future";
-    let session = bus_schema::open_client(std::slice::from_ref(&endpoint)).await.unwrap();
-    let keys = RunKeys::new(RunId::new(run).unwrap());
+    let Bus { out, endpoint, _router, session, keys } = bus(run).await;
     let turns = session.declare_subscriber(keys.turn(&name("Alice"))).await.unwrap();
     let child = run_cmd(&llm, out.path(), run, Some(&endpoint), &["--steps", "3", "--seed", SEED]).spawn().unwrap();
 
@@ -159,12 +173,8 @@ async fn a_forged_turn_of_the_next_step_is_dropped_while_thought_and_the_trace_i
     let llm = ScriptedLlm::start();
     let expected = reference(&llm, "calm-next").await;
 
-    let out = tempfile::tempdir().unwrap();
-    let endpoint = free_endpoint();
-    let _router = start_router(&endpoint);
     let run = "next";
-    let session = bus_schema::open_client(std::slice::from_ref(&endpoint)).await.unwrap();
-    let keys = RunKeys::new(RunId::new(run).unwrap());
+    let Bus { out, endpoint, _router, session, keys } = bus(run).await;
     let turns = session.declare_subscriber(keys.turn(&name("Alice"))).await.unwrap();
     let bob_turns = session.declare_subscriber(keys.turn(&name("Bob"))).await.unwrap();
     llm.hold_from("resolve");
@@ -206,12 +216,8 @@ async fn a_forged_turn_of_the_next_step_is_dropped_while_thought_and_the_trace_i
 async fn the_live_gm_confirms_only_the_turn_it_sent_not_one_of_its_step_that_says_otherwise() {
     // Slow answers keep the GM collecting step 1 while the test asks about Alice's turn.
     let llm = ScriptedLlm::start_with_latency(std::time::Duration::from_millis(100));
-    let out = tempfile::tempdir().unwrap();
-    let endpoint = free_endpoint();
-    let _router = start_router(&endpoint);
     let run = "forged-now";
-    let session = bus_schema::open_client(std::slice::from_ref(&endpoint)).await.unwrap();
-    let keys = RunKeys::new(RunId::new(run).unwrap());
+    let Bus { out, endpoint, _router, session, keys } = bus(run).await;
     let turns = session.declare_subscriber(keys.turn(&name("Alice"))).await.unwrap();
     let child = run_cmd(&llm, out.path(), run, Some(&endpoint), &["--steps", "2", "--seed", SEED]).spawn().unwrap();
 
@@ -234,12 +240,8 @@ async fn a_departure_and_telemetry_on_another_key_are_ignored_and_the_trace_is_u
     let llm = ScriptedLlm::start();
     let expected = reference(&llm, "calm-leave").await;
 
-    let out = tempfile::tempdir().unwrap();
-    let endpoint = free_endpoint();
-    let _router = start_router(&endpoint);
     let run = "leave";
-    let session = bus_schema::open_client(std::slice::from_ref(&endpoint)).await.unwrap();
-    let keys = RunKeys::new(RunId::new(run).unwrap());
+    let Bus { out, endpoint, _router, session, keys } = bus(run).await;
     let alive = session.liveliness().declare_subscriber(keys.alive_role(Role::Agent)).history(true).await.unwrap();
     let events = session.declare_subscriber(keys.event()).await.unwrap();
     let child = run_cmd(&llm, out.path(), run, Some(&endpoint), &["--steps", "3", "--seed", SEED]).spawn().unwrap();
@@ -303,12 +305,8 @@ async fn join(session: &zenoh::Session, keys: &RunKeys, llm: &ScriptedLlm, n: &s
 #[tokio::test(flavor = "multi_thread")]
 async fn a_name_that_differs_only_in_case_is_refused() {
     let llm = ScriptedLlm::start();
-    let out = tempfile::tempdir().unwrap();
-    let endpoint = free_endpoint();
-    let _router = start_router(&endpoint);
     let run = "case";
-    let session = bus_schema::open_client(std::slice::from_ref(&endpoint)).await.unwrap();
-    let keys = RunKeys::new(RunId::new(run).unwrap());
+    let Bus { out, endpoint, _router, session, keys } = bus(run).await;
     llm.hold();
     let child = run_cmd(&llm, out.path(), run, Some(&endpoint), &["--steps", "2", "--seed", SEED]).spawn().unwrap();
 
@@ -326,12 +324,8 @@ async fn a_name_that_differs_only_in_case_is_refused() {
 #[tokio::test(flavor = "multi_thread")]
 async fn an_admitted_newcomer_that_never_comes_is_absent_after_the_grace_period() {
     let llm = ScriptedLlm::start();
-    let out = tempfile::tempdir().unwrap();
-    let endpoint = free_endpoint();
-    let _router = start_router(&endpoint);
     let run = "no-show";
-    let session = bus_schema::open_client(std::slice::from_ref(&endpoint)).await.unwrap();
-    let keys = RunKeys::new(RunId::new(run).unwrap());
+    let Bus { out, endpoint, _router, session, keys } = bus(run).await;
     let extra = ["--steps", "3", "--seed", SEED, "--grace-ms", "300"];
     llm.hold();
     let child = run_cmd(&llm, out.path(), run, Some(&endpoint), &extra).spawn().unwrap();
@@ -576,12 +570,8 @@ async fn a_forged_end_of_run_and_a_rogue_status_are_ignored_and_the_trace_is_und
     let llm = ScriptedLlm::start();
     let expected = reference(&llm, "calm-end").await;
 
-    let out = tempfile::tempdir().unwrap();
-    let endpoint = free_endpoint();
-    let _router = start_router(&endpoint);
     let run = "forged-end";
-    let session = bus_schema::open_client(std::slice::from_ref(&endpoint)).await.unwrap();
-    let keys = RunKeys::new(RunId::new(run).unwrap());
+    let Bus { out, endpoint, _router, session, keys } = bus(run).await;
     let events = session.declare_subscriber(keys.event()).await.unwrap();
     let rogue = tokio::spawn(rogue_status(session.clone(), keys.clone()));
     let child = run_cmd(&llm, out.path(), run, Some(&endpoint), &["--steps", "3", "--seed", SEED]).spawn().unwrap();
@@ -629,12 +619,8 @@ async fn the_gm_itself_refuses_a_journal_of_another_seed_and_leaves_it_untouched
 #[tokio::test(flavor = "multi_thread")]
 async fn an_oversized_join_request_is_refused() {
     let llm = ScriptedLlm::start();
-    let out = tempfile::tempdir().unwrap();
-    let endpoint = free_endpoint();
-    let _router = start_router(&endpoint);
     let run = "big-join";
-    let session = bus_schema::open_client(std::slice::from_ref(&endpoint)).await.unwrap();
-    let keys = RunKeys::new(RunId::new(run).unwrap());
+    let Bus { out, endpoint, _router, session, keys } = bus(run).await;
     // Held as in `join`: on an instant double the run could end before the request reaches its GM.
     llm.hold();
     let child = run_cmd(&llm, out.path(), run, Some(&endpoint), &["--steps", "2", "--seed", SEED]).spawn().unwrap();
@@ -675,12 +661,8 @@ async fn read_until(
 async fn a_forged_end_of_run_does_not_make_the_launcher_take_the_run_for_finished() {
     use tokio::io::AsyncBufReadExt;
     let llm = ScriptedLlm::start_with_latency(Duration::from_millis(50));
-    let out = tempfile::tempdir().unwrap();
-    let endpoint = free_endpoint();
-    let _router = start_router(&endpoint);
     let run = "forged-end-launcher";
-    let session = bus_schema::open_client(std::slice::from_ref(&endpoint)).await.unwrap();
-    let keys = RunKeys::new(RunId::new(run).unwrap());
+    let Bus { out, endpoint, _router, session, keys } = bus(run).await;
     let events = session.declare_subscriber(keys.event()).await.unwrap();
     let args = ["--steps", "5", "--seed", SEED, "--restart", "always", "--restart-backoff-ms", "1"];
     let mut child = run_cmd(&llm, out.path(), run, Some(&endpoint), &args).spawn().unwrap();
