@@ -173,6 +173,15 @@ pub struct PairResult {
     pub unusable: usize,
 }
 
+impl PairResult {
+    /// The pair's rates (`a` wins, ties, `b` wins), or None when no comparison of the pair was made: a pair
+    /// whose every comparison was unusable has no rate, not a rate of 0. Every reader of the rates (the
+    /// heatmap, the report's table, the console) asks here, so they all say the same.
+    pub fn rates(&self) -> Option<[f64; 3]> {
+        (self.comparisons > 0).then_some([self.a_win_rate, self.tie_rate, self.b_win_rate])
+    }
+}
+
 /// A comparison the judge could not make: its answer was out of format even after the re-ask. Kept so the
 /// results say which of the K are missing and why; it is not cached, so a rerun asks again.
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
@@ -258,10 +267,11 @@ pub fn win_matrix(pairs: &[&PairResult]) -> (Vec<String>, Vec<Vec<Option<f64>>>)
     }
     let idx = |n: &str| names.iter().position(|x| x == n).unwrap_or(0);
     let mut m = vec![vec![None; names.len()]; names.len()];
-    // A pair whose every comparison was unusable has no rate, not a rate of 0.
-    for p in pairs.iter().filter(|p| p.comparisons > 0) {
-        m[idx(&p.a)][idx(&p.b)] = Some(p.a_win_rate);
-        m[idx(&p.b)][idx(&p.a)] = Some(p.b_win_rate);
+    for p in pairs {
+        if let Some([a_wins, _, b_wins]) = p.rates() {
+            m[idx(&p.a)][idx(&p.b)] = Some(a_wins);
+            m[idx(&p.b)][idx(&p.a)] = Some(b_wins);
+        }
     }
     (names, m)
 }

@@ -83,13 +83,9 @@ impl Page {
     }
 }
 
-/// A pair's rate for the table: none when no comparison of the pair was made.
-fn rate(pair: &crate::judge::PairResult, value: f64) -> String {
-    if pair.comparisons == 0 {
-        "-".to_owned()
-    } else {
-        format!("{value:.2}")
-    }
+/// A pair's three rates for the table, "-" each when no comparison of the pair was made.
+fn rates(pair: &crate::judge::PairResult) -> [String; 3] {
+    pair.rates().map_or_else(|| ["-".to_owned(), "-".to_owned(), "-".to_owned()], |r| r.map(|v| format!("{v:.2}")))
 }
 
 fn fmt_point(p: Option<&Point>) -> String {
@@ -421,6 +417,7 @@ pub async fn report(dir: &Path, evaluator: Option<&Evaluator>) -> Result<ReportF
             let rows: Vec<Vec<String>> = pairs
                 .iter()
                 .map(|p| {
+                    let [a_wins, ties, b_wins] = rates(p);
                     vec![
                         p.a.clone(),
                         p.b.clone(),
@@ -428,9 +425,9 @@ pub async fn report(dir: &Path, evaluator: Option<&Evaluator>) -> Result<ReportF
                         p.a_wins.to_string(),
                         p.ties.to_string(),
                         p.b_wins.to_string(),
-                        rate(p, p.a_win_rate),
-                        rate(p, p.tie_rate),
-                        rate(p, p.b_win_rate),
+                        a_wins,
+                        ties,
+                        b_wins,
                         p.unusable.to_string(),
                     ]
                 })

@@ -49,10 +49,9 @@ pub async fn judge(command: JudgeCommand, model: &EvaluatorArgs) -> anyhow::Resu
     std::fs::write(&out, serde_json::to_vec_pretty(&results)?).with_context(|| format!("writing {}", out.display()))?;
     for p in &results.pairs {
         let setting = if p.setting.is_empty() { String::new() } else { format!("{}: ", p.setting) };
-        if p.comparisons == 0 {
-            eprintln!("judge: {setting}{} vs {}: no comparison made, so no rates", p.a, p.b);
-        } else {
-            eprintln!(
+        match p.rates() {
+            None => eprintln!("judge: {setting}{} vs {}: no comparison made, so no rates", p.a, p.b),
+            Some([a_wins, ties, b_wins]) => eprintln!(
                 "judge: {setting}{} vs {}: {} wins, {} ties, {} losses of {} ({:.0}% / {:.0}% / {:.0}%)",
                 p.a,
                 p.b,
@@ -60,10 +59,10 @@ pub async fn judge(command: JudgeCommand, model: &EvaluatorArgs) -> anyhow::Resu
                 p.ties,
                 p.b_wins,
                 p.comparisons,
-                p.a_win_rate * 100.0,
-                p.tie_rate * 100.0,
-                p.b_win_rate * 100.0
-            );
+                a_wins * 100.0,
+                ties * 100.0,
+                b_wins * 100.0
+            ),
         }
         if p.unusable > 0 {
             eprintln!(
