@@ -186,10 +186,13 @@ pub async fn run(config: AgentConfig, llm: LlmClient, shutdown: impl Future<Outp
                     if turn.step > known + 1 {
                         catch_up(&session, &keys, &name, &mut mind, known, turn.step).await;
                     }
-                    publish(&session, &keys.state(&name), &state(turn.step, AgentState::THINKING, &mind)).await?;
                 }
                 rejected_last = false;
+                // Said once the turn is confirmed: now, or as the GM's answer comes in.
                 let thinking = state(turn.step, AgentState::THINKING, &mind);
+                if confirmed {
+                    publish(&session, &keys.state(&name), &thinking).await?;
+                }
                 // A phase left unseen from an earlier turn (a dropped copy's) is not this turn's.
                 phase_rx.borrow_and_update();
                 let before = llm.usage();
