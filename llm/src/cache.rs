@@ -1,29 +1,64 @@
 //! A persistent completion cache keyed by content, so reruns are free and restarted processes re-derive
-//! the same decisions. One file per entry, written atomically, so several processes can share a directory.
+//! the same decisions.
+//!
+//! Each process appends its entries, one JSON line each, to a log file of its own in the cache directory
+//! (`entries-<pid>-<random>.jsonl`), so several processes share a directory without ever sharing a file.
+//! A process reads every log there when it first uses the cache, and answers from memory after that:
+//! entries another process writes later are not seen by it (each participant's calls are its own; a call
+//! two live processes both make is made twice and kept twice, harmlessly). Caches written before
+//! 2026-12-19, one file per entry under two-character directories, are still read.
 //!
 //! Entries are written before the answer is used, but not synced to the disk: a killed process loses none
 //! (the kernel has the file). A crash of the whole host can lose the entries of up to about the last half
-//! minute (the kernel's write-back delay); they read as misses, so the calls are made again (at a
-//! temperature above 0 they may answer otherwise, and `--replay` of that run fails on them). The cache is
-//! not the run's record: what a participant said and did is in its journal, synced before it is sent.
-//! Syncing each entry cost two disk syncs per call, on the step's critical path (half the orchestration
-//! time of an instant step, measured).
+//! minute (the kernel's write-back delay), and leave a log's last line cut; they read as misses, so the
+//! calls are made again (at a temperature above 0 they may answer otherwise, and `--replay` of that run
+//! fails on them). The cache is not the run's record: what a participant said and did is in its journal,
+//! synced before it is sent. Syncing each entry cost two disk syncs per call, on the step's critical path
+//! (half the orchestration time of an instant step, measured); a file created and renamed per entry cost
+//! 90-120 µs a call, an appended line a few.
 
 use crate::backend::RawCompletion;
 use crate::request::ChatRequest;
+use serde::{Deserialize, Serialize};
 use sha2::{Digest, Sha256};
+use std::collections::HashMap;
+use std::fs::File;
+use std::io::Write;
 use std::path::{Path, PathBuf};
+use std::sync::{Arc, Mutex};
 
-/// A directory of cached completions.
+/// A directory of cached completions. Clones share one view of it, and one log to write.
 #[derive(Debug, Clone)]
 pub struct CompletionCache {
     dir: PathBuf,
+    state: Arc<Mutex<Option<Loaded>>>,
 }
+
+/// What a process has read of the directory, and its own log once it has written one.
+#[derive(Debug)]
+struct Loaded {
+    entries: HashMap<String, RawCompletion>,
+    /// Whether the directory holds entries in the older one-file-per-entry layout, looked up on a miss.
+    legacy: bool,
+    /// This process's log, opened at its first entry.
+    log: Option<File>,
+}
+
+/// One line of a log.
+#[derive(Serialize, Deserialize)]
+struct Entry<'a> {
+    key: std::borrow::Cow<'a, str>,
+    completion: std::borrow::Cow<'a, RawCompletion>,
+}
+
+/// How a log's name starts and ends, so that nothing else in the directory is read as one.
+const LOG_PREFIX: &str = "entries-";
+const LOG_SUFFIX: &str = ".jsonl";
 
 impl CompletionCache {
     /// A cache rooted at `dir` (created on first write).
     pub fn new(dir: impl Into<PathBuf>) -> Self {
-        Self { dir: dir.into() }
+        Self { dir: dir.into(), state: Arc::default() }
     }
 
     /// The key of a request to a backend: backend id, messages, schema, sampling parameters and seed.
@@ -39,47 +74,162 @@ impl CompletionCache {
         hex::encode(Sha256::digest(material.to_string().as_bytes()))
     }
 
-    fn path(&self, key: &str) -> PathBuf {
-        self.dir.join(&key[..2]).join(format!("{key}.json"))
-    }
-
     /// The cached completion, if any. An unreadable entry counts as a miss (and is logged), never trusted.
     pub fn get(&self, key: &str) -> Option<RawCompletion> {
-        let path = self.path(key);
-        let bytes = std::fs::read(&path).ok()?;
-        match serde_json::from_slice(&bytes) {
-            Ok(c) => Some(c),
+        let mut state = self.state.lock().unwrap_or_else(|poisoned| poisoned.into_inner());
+        let loaded = state.get_or_insert_with(|| load(&self.dir));
+        if let Some(hit) = loaded.entries.get(key) {
+            return Some(hit.clone());
+        }
+        if !loaded.legacy {
+            return None;
+        }
+        let hit = legacy_entry(&self.dir, key)?;
+        loaded.entries.insert(key.to_owned(), hit.clone());
+        Some(hit)
+    }
+
+    /// Stores a completion; failure to write is logged, not fatal (the answer is still used, and this
+    /// process still finds it).
+    pub fn put(&self, key: &str, completion: &RawCompletion) {
+        let mut state = self.state.lock().unwrap_or_else(|poisoned| poisoned.into_inner());
+        let loaded = state.get_or_insert_with(|| load(&self.dir));
+        if let Err(e) = append(&self.dir, &mut loaded.log, key, completion) {
+            tracing::warn!(dir = %self.dir.display(), error = %e, "could not write to the completion cache");
+        }
+        loaded.entries.insert(key.to_owned(), completion.clone());
+    }
+}
+
+/// Reads every log in `dir` (none if it does not exist yet). A line that does not parse (a log cut by a
+/// crash of the host) is logged and skipped; the lines after it still count.
+fn load(dir: &Path) -> Loaded {
+    let mut loaded = Loaded { entries: HashMap::new(), legacy: false, log: None };
+    let Ok(listing) = std::fs::read_dir(dir) else { return loaded };
+    let mut logs = Vec::new();
+    for item in listing.flatten() {
+        let name = item.file_name();
+        let name = name.to_string_lossy();
+        let is_dir = item.file_type().is_ok_and(|t| t.is_dir());
+        if is_dir && name.len() == 2 && name.bytes().all(|b| b.is_ascii_hexdigit()) {
+            loaded.legacy = true;
+        } else if !is_dir && name.starts_with(LOG_PREFIX) && name.ends_with(LOG_SUFFIX) {
+            logs.push(item.path());
+        }
+    }
+    // In a fixed order, so that a key two logs hold answers the same way in every process.
+    logs.sort();
+    for path in logs {
+        let text = match std::fs::read(&path) {
+            Ok(bytes) => String::from_utf8_lossy(&bytes).into_owned(),
             Err(e) => {
-                tracing::warn!(path = %path.display(), error = %e, "ignoring a corrupt cache entry");
-                None
+                tracing::warn!(path = %path.display(), error = %e, "could not read a completion cache log");
+                continue;
+            }
+        };
+        for (number, line) in text.lines().enumerate().filter(|(_, l)| !l.trim().is_empty()) {
+            match serde_json::from_str::<Entry>(line) {
+                Ok(entry) => {
+                    loaded.entries.entry(entry.key.into_owned()).or_insert_with(|| entry.completion.into_owned());
+                }
+                Err(e) => tracing::warn!(path = %path.display(), line = number + 1, error = %e,
+                                         "ignoring an unreadable completion cache entry"),
             }
         }
     }
+    loaded
+}
 
-    /// Stores a completion; failure to write is logged, not fatal (the answer is still used).
-    pub fn put(&self, key: &str, completion: &RawCompletion) {
-        if let Err(e) = write_atomically(&self.path(key), &serde_json::to_vec(completion).unwrap_or_default()) {
-            tracing::warn!(dir = %self.dir.display(), error = %e, "could not write to the completion cache");
+/// Appends one entry to this process's log, creating the directory and the log at the first.
+fn append(dir: &Path, log: &mut Option<File>, key: &str, completion: &RawCompletion) -> std::io::Result<()> {
+    let file = match log {
+        Some(file) => file,
+        None => {
+            std::fs::create_dir_all(dir)?;
+            let name = format!("{LOG_PREFIX}{}-{:016x}{LOG_SUFFIX}", std::process::id(), rand::random::<u64>());
+            log.insert(std::fs::OpenOptions::new().append(true).create_new(true).open(dir.join(name))?)
+        }
+    };
+    let entry = Entry { key: key.into(), completion: std::borrow::Cow::Borrowed(completion) };
+    let mut line = serde_json::to_vec(&entry).map_err(std::io::Error::other)?;
+    line.push(b'\n');
+    // One write of the whole line (the log is opened for appending): a reader sees it whole or, after a
+    // crash of the host, cut, and skips it.
+    file.write_all(&line)
+}
+
+/// An entry in the one-file-per-entry layout of earlier versions.
+fn legacy_entry(dir: &Path, key: &str) -> Option<RawCompletion> {
+    let path = dir.join(key.get(..2)?).join(format!("{key}.json"));
+    let bytes = std::fs::read(&path).ok()?;
+    match serde_json::from_slice(&bytes) {
+        Ok(c) => Some(c),
+        Err(e) => {
+            tracing::warn!(path = %path.display(), error = %e, "ignoring a corrupt cache entry");
+            None
         }
     }
 }
 
-fn write_atomically(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
-    let dir = path.parent().expect("cache paths have a parent");
-    // Named by process and a random number, so writers sharing the directory never share a file. The
-    // directory is made only when missing: checking it before every write cost two system calls a call.
-    static PROCESS: std::sync::OnceLock<u32> = std::sync::OnceLock::new();
-    let tmp = dir.join(format!(".{}.{}.tmp", PROCESS.get_or_init(std::process::id), rand::random::<u64>()));
-    let mut file = match std::fs::File::create(&tmp) {
-        Err(e) if e.kind() == std::io::ErrorKind::NotFound => {
-            std::fs::create_dir_all(dir)?;
-            std::fs::File::create(&tmp)?
-        }
-        other => other?,
-    };
-    std::io::Write::write_all(&mut file, bytes)?;
-    drop(file);
-    // Readers see the whole entry or none; after a host crash an entry may be empty or cut, and reads as
-    // a miss (see the module's note on why entries are not synced).
-    std::fs::rename(&tmp, path)
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn completion(text: &str) -> RawCompletion {
+        RawCompletion { text: text.to_owned(), prompt_tokens: Some(3), completion_tokens: None }
+    }
+
+    #[test]
+    fn an_entry_is_found_by_the_process_that_wrote_it_and_by_a_later_one() {
+        let dir = tempfile::tempdir().unwrap();
+        let cache = CompletionCache::new(dir.path().join("cache"));
+        assert_eq!(cache.get("k1"), None, "an empty (missing) directory is all misses");
+        cache.put("k1", &completion("one\nwith a newline"));
+        assert_eq!(cache.get("k1"), Some(completion("one\nwith a newline")));
+        let later = CompletionCache::new(dir.path().join("cache"));
+        assert_eq!(later.get("k1"), Some(completion("one\nwith a newline")), "read back from the log");
+        assert_eq!(later.get("k2"), None);
+        later.put("k2", &completion("two"));
+        let logs = std::fs::read_dir(dir.path().join("cache")).unwrap().count();
+        assert_eq!(logs, 2, "each process writes a log of its own");
+        assert_eq!(CompletionCache::new(dir.path().join("cache")).get("k2"), Some(completion("two")));
+    }
+
+    #[test]
+    fn a_cut_or_foreign_line_is_skipped_and_the_rest_of_the_log_still_answers() {
+        let dir = tempfile::tempdir().unwrap();
+        let good =
+            serde_json::to_string(&Entry { key: "k1".into(), completion: std::borrow::Cow::Owned(completion("a")) })
+                .unwrap();
+        let log = format!("{good}\nnot json at all\n{{\"key\": \"k2\"}}\n{}", &good[..good.len() / 2]);
+        std::fs::write(dir.path().join("entries-1-0.jsonl"), log).unwrap();
+        std::fs::write(dir.path().join("notes.txt"), "{\"key\": \"k3\"}").unwrap();
+        let cache = CompletionCache::new(dir.path());
+        assert_eq!(cache.get("k1"), Some(completion("a")));
+        assert_eq!(cache.get("k2"), None, "an entry without its completion is a miss");
+        assert_eq!(cache.get("k3"), None, "only the logs are read");
+    }
+
+    #[test]
+    fn entries_in_the_earlier_one_file_per_entry_layout_still_answer() {
+        let dir = tempfile::tempdir().unwrap();
+        let key = "ab12";
+        std::fs::create_dir_all(dir.path().join("ab")).unwrap();
+        std::fs::write(dir.path().join("ab/ab12.json"), serde_json::to_vec(&completion("old")).unwrap()).unwrap();
+        std::fs::write(dir.path().join("ab/ab34.json"), "{cut").unwrap();
+        let cache = CompletionCache::new(dir.path());
+        assert_eq!(cache.get(key), Some(completion("old")));
+        assert_eq!(cache.get("ab34"), None, "a corrupt entry is a miss");
+        assert_eq!(cache.get("cd56"), None);
+    }
+
+    #[test]
+    fn a_cache_that_cannot_be_written_still_answers_this_process() {
+        let dir = tempfile::tempdir().unwrap();
+        let blocked = dir.path().join("a file, not a directory");
+        std::fs::write(&blocked, "x").unwrap();
+        let cache = CompletionCache::new(&blocked);
+        cache.put("k1", &completion("kept in memory"));
+        assert_eq!(cache.get("k1"), Some(completion("kept in memory")));
+    }
 }
