@@ -51,6 +51,31 @@ struct Entry<'a> {
     completion: std::borrow::Cow<'a, RawCompletion>,
 }
 
+/// What a key is the hash of, in the order earlier versions wrote it.
+#[derive(Serialize)]
+struct KeyMaterial<'a> {
+    backend: &'a str,
+    messages: &'a [crate::request::ChatMessage],
+    schema: &'a Option<crate::request::Schema>,
+    max_tokens: u32,
+    temperature: f64,
+    seed: Option<u64>,
+}
+
+/// Feeds serialized bytes into a hash.
+struct HashWriter(Sha256);
+
+impl Write for HashWriter {
+    fn write(&mut self, bytes: &[u8]) -> std::io::Result<usize> {
+        self.0.update(bytes);
+        Ok(bytes.len())
+    }
+
+    fn flush(&mut self) -> std::io::Result<()> {
+        Ok(())
+    }
+}
+
 /// How a log's name starts and ends, so that nothing else in the directory is read as one.
 const LOG_PREFIX: &str = "entries-";
 const LOG_SUFFIX: &str = ".jsonl";
@@ -62,16 +87,23 @@ impl CompletionCache {
     }
 
     /// The key of a request to a backend: backend id, messages, schema, sampling parameters and seed.
+    ///
+    /// The SHA-256 of their compact JSON, serialized straight into the hash: the same bytes as the JSON
+    /// object built in that order that earlier versions hashed (a unit test holds it to that), so their
+    /// caches still answer, without copying the prompt into a JSON value first.
     pub fn key(backend_id: &str, request: &ChatRequest) -> String {
-        let material = serde_json::json!({
-            "backend": backend_id,
-            "messages": request.messages,
-            "schema": request.schema,
-            "max_tokens": request.max_tokens,
-            "temperature": request.temperature,
-            "seed": request.seed,
-        });
-        hex::encode(Sha256::digest(material.to_string().as_bytes()))
+        let material = KeyMaterial {
+            backend: backend_id,
+            messages: &request.messages,
+            schema: &request.schema,
+            max_tokens: request.max_tokens,
+            // A JSON value keeps a float as f64: this is the number earlier keys hashed.
+            temperature: f64::from(request.temperature),
+            seed: request.seed,
+        };
+        let mut hash = HashWriter(Sha256::new());
+        serde_json::to_writer(&mut hash, &material).expect("a request serializes");
+        hex::encode(hash.0.finalize())
     }
 
     /// The cached completion, if any. An unreadable entry counts as a miss (and is logged), never trusted.
@@ -177,6 +209,39 @@ mod tests {
 
     fn completion(text: &str) -> RawCompletion {
         RawCompletion { text: text.to_owned(), prompt_tokens: Some(3), completion_tokens: None }
+    }
+
+    #[test]
+    fn keys_are_those_of_the_json_object_earlier_versions_hashed() {
+        use crate::request::{ChatMessage, Purpose, Schema};
+        let earlier = |backend: &str, r: &ChatRequest| {
+            let material = serde_json::json!({
+                "backend": backend,
+                "messages": r.messages,
+                "schema": r.schema,
+                "max_tokens": r.max_tokens,
+                "temperature": r.temperature,
+                "seed": r.seed,
+            });
+            hex::encode(Sha256::digest(material.to_string().as_bytes()))
+        };
+        let schema = Schema::new("check", serde_json::json!({"type": "object", "properties": {"b": {}, "a": {}}}));
+        for (temperature, seed, schema) in
+            [(0.0, None, None), (0.7, Some(3), Some(schema.clone())), (1.3, Some(u64::MAX), Some(schema))]
+        {
+            let request = ChatRequest {
+                purpose: Purpose::Check,
+                messages: vec![ChatMessage::system("You are \"Alice\"\n\u{e9}\u{1f600}"), ChatMessage::user("rate it")],
+                schema,
+                max_tokens: 16,
+                temperature,
+                seed,
+            };
+            assert_eq!(
+                CompletionCache::key("openai:m@http://h/v1", &request),
+                earlier("openai:m@http://h/v1", &request)
+            );
+        }
     }
 
     #[test]

@@ -2,7 +2,7 @@
 
 use crate::backend::{Backend, BackendError, RawCompletion};
 use crate::error::LlmError;
-use crate::openai::{http_client, post_json};
+use crate::openai::{http_client, parse_url, post_json};
 use crate::request::ChatRequest;
 use async_trait::async_trait;
 use serde_json::json;
@@ -13,16 +13,20 @@ use std::time::Duration;
 pub struct OllamaBackend {
     http: reqwest::Client,
     base_url: String,
+    /// `<base_url>/api/chat`, parsed once (not for every call).
+    chat_url: reqwest::Url,
     model: String,
 }
 
 impl OllamaBackend {
     /// A backend for the server at `base_url` (e.g. `http://127.0.0.1:11434`) and `model`.
     pub fn new(base_url: &str, model: &str, timeout: Duration) -> Result<Self, LlmError> {
-        reqwest::Url::parse(base_url).map_err(|e| LlmError::Setup(format!("--base-url {base_url:?}: {e}")))?;
+        parse_url(base_url, base_url)?;
+        let base_url = base_url.trim_end_matches('/').to_owned();
         Ok(Self {
             http: http_client(timeout)?,
-            base_url: base_url.trim_end_matches('/').to_owned(),
+            chat_url: parse_url(&format!("{base_url}/api/chat"), &base_url)?,
+            base_url,
             model: model.to_owned(),
         })
     }
@@ -44,8 +48,8 @@ impl Backend for OllamaBackend {
         if let Some(schema) = &request.schema {
             body["format"] = schema.schema.clone();
         }
-        let url = format!("{}/api/chat", self.base_url);
-        let answer = post_json(&self.http, &url, None, &body).await?;
+        let url = &self.chat_url;
+        let answer = post_json(&self.http, url, None, &body).await?;
         let text = answer["message"]["content"]
             .as_str()
             .ok_or_else(|| BackendError::Transient(format!("{url}: answer has no message.content")))?

@@ -12,6 +12,9 @@ use std::time::Duration;
 pub struct OpenAiBackend {
     http: reqwest::Client,
     base_url: String,
+    /// `<base_url>/chat/completions`, parsed once: parsing it for every call was a measurable part of a
+    /// call's cost to its caller.
+    chat_url: reqwest::Url,
     model: String,
     api_key: Option<String>,
     /// How this server takes a schema, learnt from its refusals (see [`StructuredFormat`]).
@@ -43,10 +46,12 @@ impl StructuredFormat {
 impl OpenAiBackend {
     /// A backend for `base_url` (ending in `/v1`) and `model`.
     pub fn new(base_url: &str, model: &str, api_key: Option<String>, timeout: Duration) -> Result<Self, LlmError> {
-        reqwest::Url::parse(base_url).map_err(|e| LlmError::Setup(format!("--base-url {base_url:?}: {e}")))?;
+        parse_url(base_url, base_url)?;
+        let base_url = base_url.trim_end_matches('/').to_owned();
         Ok(Self {
             http: http_client(timeout)?,
-            base_url: base_url.trim_end_matches('/').to_owned(),
+            chat_url: parse_url(&format!("{base_url}/chat/completions"), &base_url)?,
+            base_url,
             model: model.to_owned(),
             api_key,
             format: std::sync::atomic::AtomicU8::new(StructuredFormat::JsonSchema as u8),
@@ -57,6 +62,11 @@ impl OpenAiBackend {
     pub fn structured_format(&self) -> StructuredFormat {
         StructuredFormat::from_u8(self.format.load(std::sync::atomic::Ordering::Relaxed))
     }
+}
+
+/// A server's URL, or an error naming the `--base-url` it came from.
+pub(crate) fn parse_url(url: &str, base_url: &str) -> Result<reqwest::Url, LlmError> {
+    reqwest::Url::parse(url).map_err(|e| LlmError::Setup(format!("--base-url {base_url:?}: {e}")))
 }
 
 /// The HTTP client both server backends use: the whole-call timeout is the client's, this one is a backstop.
@@ -83,7 +93,7 @@ pub(crate) fn classify(status: reqwest::StatusCode, body: &str) -> BackendError 
 pub const MAX_BODY_BYTES: usize = 8 << 20;
 
 /// Reads a response body of at most [`MAX_BODY_BYTES`], chunk by chunk (never trusting Content-Length).
-async fn read_body(mut response: reqwest::Response, url: &str) -> Result<String, BackendError> {
+async fn read_body(mut response: reqwest::Response, url: &reqwest::Url) -> Result<String, BackendError> {
     let too_big = || BackendError::Permanent(format!("{url}: the answer is larger than {MAX_BODY_BYTES} bytes"));
     if response.content_length().is_some_and(|n| n > MAX_BODY_BYTES as u64) {
         return Err(too_big());
@@ -103,11 +113,11 @@ async fn read_body(mut response: reqwest::Response, url: &str) -> Result<String,
 /// Sends a JSON body and returns the parsed JSON answer, classifying every failure.
 pub(crate) async fn post_json(
     http: &reqwest::Client,
-    url: &str,
+    url: &reqwest::Url,
     api_key: Option<&str>,
     body: &serde_json::Value,
 ) -> Result<serde_json::Value, BackendError> {
-    let mut req = http.post(url).json(body);
+    let mut req = http.post(url.clone()).json(body);
     if let Some(key) = api_key {
         req = req.bearer_auth(key);
     }
@@ -137,7 +147,7 @@ impl Backend for OpenAiBackend {
         if let Some(seed) = request.seed {
             body["seed"] = json!(seed);
         }
-        let url = format!("{}/chat/completions", self.base_url);
+        let url = &self.chat_url;
         let answer = loop {
             let format = self.structured_format();
             if let Some(schema) = &request.schema {
@@ -156,7 +166,7 @@ impl Backend for OpenAiBackend {
                     }
                 }
             }
-            match post_json(&self.http, &url, self.api_key.as_deref(), &body).await {
+            match post_json(&self.http, url, self.api_key.as_deref(), &body).await {
                 // A refusal that names response_format is about the form, not the load: step down once.
                 Err(e)
                     if request.schema.is_some()
