@@ -1,12 +1,14 @@
 //! A persistent completion cache keyed by content, so reruns are free and restarted processes re-derive
 //! the same decisions.
 //!
-//! Each process appends its entries, one JSON line each, to a log file of its own in the cache directory
-//! (`entries-<pid>-<random>.jsonl`), so several processes share a directory without ever sharing a file.
-//! A process reads every log there when it first uses the cache, and answers from memory after that:
-//! entries another process writes later are not seen by it (each participant's calls are its own; a call
-//! two live processes both make is made twice and kept twice, harmlessly). Caches written before
-//! 2026-12-19, one file per entry under two-character directories, are still read.
+//! Each process appends its entries to a log file of its own in the cache directory
+//! (`entries-<pid>-<random>.log`, one line an entry: its key, a space, the completion as JSON), so several
+//! processes share a directory without ever sharing a file. When a process first uses the cache it reads
+//! where every entry of the logs there is (its key and place, not the completion: the default directory
+//! gathers every run's entries), and reads an entry's completion when a call asks for it. Entries another
+//! process writes later are not seen by it (each participant's calls are its own; a call two live processes
+//! both make is made twice and kept twice, harmlessly). What the process wrote or read it keeps in memory.
+//! Caches written before 2026-12-19, one file per entry under two-character directories, are still read.
 //!
 //! Entries are written before the answer is used, but not synced to the disk: a killed process loses none
 //! (the kernel has the file). A crash of the whole host can lose the entries of up to about the last half
@@ -15,15 +17,15 @@
 //! fails on them). The cache is not the run's record: what a participant said and did is in its journal,
 //! synced before it is sent. Syncing each entry cost two disk syncs per call, on the step's critical path
 //! (half the orchestration time of an instant step, measured); a file created and renamed per entry cost
-//! 90-120 µs a call, an appended line a few.
+//! 104-142 µs a call, an appended line 9-42 µs.
 
 use crate::backend::RawCompletion;
 use crate::request::ChatRequest;
-use serde::{Deserialize, Serialize};
+use serde::Serialize;
 use sha2::{Digest, Sha256};
 use std::collections::HashMap;
 use std::fs::File;
-use std::io::Write;
+use std::io::{Read, Seek, Write};
 use std::path::{Path, PathBuf};
 use std::sync::{Arc, Mutex};
 
@@ -31,24 +33,30 @@ use std::sync::{Arc, Mutex};
 #[derive(Debug, Clone)]
 pub struct CompletionCache {
     dir: PathBuf,
-    state: Arc<Mutex<Option<Loaded>>>,
+    state: Arc<Mutex<Option<View>>>,
 }
 
-/// What a process has read of the directory, and its own log once it has written one.
-#[derive(Debug)]
-struct Loaded {
-    entries: HashMap<String, RawCompletion>,
+/// What a process knows of the directory, and its own log once it has written one.
+#[derive(Debug, Default)]
+struct View {
+    /// The logs there when the process first used the cache.
+    logs: Vec<PathBuf>,
+    /// Where each of their entries is, by key (the first of two logs holding a key, in name order).
+    places: HashMap<[u8; 32], Place>,
+    /// Entries this process wrote or has read, whole.
+    known: HashMap<String, RawCompletion>,
     /// Whether the directory holds entries in the older one-file-per-entry layout, looked up on a miss.
     legacy: bool,
     /// This process's log, opened at its first entry.
     log: Option<File>,
 }
 
-/// One line of a log.
-#[derive(Serialize, Deserialize)]
-struct Entry<'a> {
-    key: std::borrow::Cow<'a, str>,
-    completion: std::borrow::Cow<'a, RawCompletion>,
+/// Where an entry's completion is: which log, and the byte range of its JSON.
+#[derive(Debug, Clone, Copy)]
+struct Place {
+    log: usize,
+    offset: u64,
+    len: usize,
 }
 
 /// What a key is the hash of, in the order earlier versions wrote it.
@@ -78,7 +86,7 @@ impl Write for HashWriter {
 
 /// How a log's name starts and ends, so that nothing else in the directory is read as one.
 const LOG_PREFIX: &str = "entries-";
-const LOG_SUFFIX: &str = ".jsonl";
+const LOG_SUFFIX: &str = ".log";
 
 impl CompletionCache {
     /// A cache rooted at `dir` (created on first write).
@@ -109,15 +117,17 @@ impl CompletionCache {
     /// The cached completion, if any. An unreadable entry counts as a miss (and is logged), never trusted.
     pub fn get(&self, key: &str) -> Option<RawCompletion> {
         let mut state = self.state.lock().unwrap_or_else(|poisoned| poisoned.into_inner());
-        let loaded = state.get_or_insert_with(|| load(&self.dir));
-        if let Some(hit) = loaded.entries.get(key) {
+        let view = state.get_or_insert_with(|| View::load(&self.dir));
+        if let Some(hit) = view.known.get(key) {
             return Some(hit.clone());
         }
-        if !loaded.legacy {
-            return None;
-        }
-        let hit = legacy_entry(&self.dir, key)?;
-        loaded.entries.insert(key.to_owned(), hit.clone());
+        let place = key_bytes(key.as_bytes()).and_then(|k| view.places.get(&k).copied());
+        let hit = match place {
+            Some(place) => read_entry(&view.logs[place.log], place)?,
+            None if view.legacy => legacy_entry(&self.dir, key)?,
+            None => return None,
+        };
+        view.known.insert(key.to_owned(), hit.clone());
         Some(hit)
     }
 
@@ -125,51 +135,86 @@ impl CompletionCache {
     /// process still finds it).
     pub fn put(&self, key: &str, completion: &RawCompletion) {
         let mut state = self.state.lock().unwrap_or_else(|poisoned| poisoned.into_inner());
-        let loaded = state.get_or_insert_with(|| load(&self.dir));
-        if let Err(e) = append(&self.dir, &mut loaded.log, key, completion) {
+        let view = state.get_or_insert_with(|| View::load(&self.dir));
+        if let Err(e) = append(&self.dir, &mut view.log, key, completion) {
             tracing::warn!(dir = %self.dir.display(), error = %e, "could not write to the completion cache");
         }
-        loaded.entries.insert(key.to_owned(), completion.clone());
+        view.known.insert(key.to_owned(), completion.clone());
     }
 }
 
-/// Reads every log in `dir` (none if it does not exist yet). A line that does not parse (a log cut by a
-/// crash of the host) is logged and skipped; the lines after it still count.
-fn load(dir: &Path) -> Loaded {
-    let mut loaded = Loaded { entries: HashMap::new(), legacy: false, log: None };
-    let Ok(listing) = std::fs::read_dir(dir) else { return loaded };
-    let mut logs = Vec::new();
-    for item in listing.flatten() {
-        let name = item.file_name();
-        let name = name.to_string_lossy();
-        let is_dir = item.file_type().is_ok_and(|t| t.is_dir());
-        if is_dir && name.len() == 2 && name.bytes().all(|b| b.is_ascii_hexdigit()) {
-            loaded.legacy = true;
-        } else if !is_dir && name.starts_with(LOG_PREFIX) && name.ends_with(LOG_SUFFIX) {
-            logs.push(item.path());
-        }
-    }
-    // In a fixed order, so that a key two logs hold answers the same way in every process.
-    logs.sort();
-    for path in logs {
-        let text = match std::fs::read(&path) {
-            Ok(bytes) => String::from_utf8_lossy(&bytes).into_owned(),
-            Err(e) => {
-                tracing::warn!(path = %path.display(), error = %e, "could not read a completion cache log");
-                continue;
+impl View {
+    /// Finds every entry of the logs in `dir` (none if it does not exist yet). A line without a key (a log
+    /// cut by a crash of the host, or not one of ours) is logged and skipped; the lines after it still count.
+    fn load(dir: &Path) -> Self {
+        let mut view = Self::default();
+        let Ok(listing) = std::fs::read_dir(dir) else { return view };
+        for item in listing.flatten() {
+            let name = item.file_name();
+            let name = name.to_string_lossy();
+            let is_dir = item.file_type().is_ok_and(|t| t.is_dir());
+            if is_dir && name.len() == 2 && name.bytes().all(|b| b.is_ascii_hexdigit()) {
+                view.legacy = true;
+            } else if !is_dir && name.starts_with(LOG_PREFIX) && name.ends_with(LOG_SUFFIX) {
+                view.logs.push(item.path());
             }
-        };
-        for (number, line) in text.lines().enumerate().filter(|(_, l)| !l.trim().is_empty()) {
-            match serde_json::from_str::<Entry>(line) {
-                Ok(entry) => {
-                    loaded.entries.entry(entry.key.into_owned()).or_insert_with(|| entry.completion.into_owned());
+        }
+        // In a fixed order, so that a key two logs hold answers the same way in every process.
+        view.logs.sort();
+        for (log, path) in view.logs.iter().enumerate() {
+            let bytes = match std::fs::read(path) {
+                Ok(bytes) => bytes,
+                Err(e) => {
+                    tracing::warn!(path = %path.display(), error = %e, "could not read a completion cache log");
+                    continue;
                 }
-                Err(e) => tracing::warn!(path = %path.display(), line = number + 1, error = %e,
-                                         "ignoring an unreadable completion cache entry"),
+            };
+            let mut start = 0;
+            for end in memchr::memchr_iter(b'\n', &bytes) {
+                let line = &bytes[start..end];
+                let key = memchr::memchr(b' ', line).and_then(|space| Some((key_bytes(&line[..space])?, space)));
+                match key {
+                    Some((key, space)) => {
+                        let place = Place { log, offset: (start + space + 1) as u64, len: line.len() - space - 1 };
+                        view.places.entry(key).or_insert(place);
+                    }
+                    None => tracing::warn!(path = %path.display(), offset = start,
+                                           "ignoring a completion cache line without a key"),
+                }
+                start = end + 1;
+            }
+            if start < bytes.len() {
+                tracing::warn!(path = %path.display(), offset = start, "ignoring a cut last line of a completion cache log");
             }
         }
+        view
     }
-    loaded
+}
+
+/// A key as the 32 bytes its 64 hex digits spell, or None for anything else.
+fn key_bytes(hex_digits: &[u8]) -> Option<[u8; 32]> {
+    let mut key = [0u8; 32];
+    hex::decode_to_slice(hex_digits, &mut key).ok()?;
+    Some(key)
+}
+
+/// Reads one entry's completion from its log.
+fn read_entry(path: &Path, place: Place) -> Option<RawCompletion> {
+    let read = || -> std::io::Result<Vec<u8>> {
+        let mut file = File::open(path)?;
+        file.seek(std::io::SeekFrom::Start(place.offset))?;
+        let mut bytes = vec![0; place.len];
+        file.read_exact(&mut bytes)?;
+        Ok(bytes)
+    };
+    let parsed = read().map_err(|e| e.to_string()).and_then(|b| serde_json::from_slice(&b).map_err(|e| e.to_string()));
+    match parsed {
+        Ok(completion) => Some(completion),
+        Err(error) => {
+            tracing::warn!(path = %path.display(), offset = place.offset, %error, "ignoring a corrupt cache entry");
+            None
+        }
+    }
 }
 
 /// Appends one entry to this process's log, creating the directory and the log at the first.
@@ -182,8 +227,11 @@ fn append(dir: &Path, log: &mut Option<File>, key: &str, completion: &RawComplet
             log.insert(std::fs::OpenOptions::new().append(true).create_new(true).open(dir.join(name))?)
         }
     };
-    let entry = Entry { key: key.into(), completion: std::borrow::Cow::Borrowed(completion) };
-    let mut line = serde_json::to_vec(&entry).map_err(std::io::Error::other)?;
+    // JSON escapes every newline, so an entry is one line.
+    let mut line = Vec::with_capacity(key.len() + 128 + completion.text.len());
+    line.extend_from_slice(key.as_bytes());
+    line.push(b' ');
+    serde_json::to_writer(&mut line, completion).map_err(std::io::Error::other)?;
     line.push(b'\n');
     // One write of the whole line (the log is opened for appending): a reader sees it whole or, after a
     // crash of the host, cut, and skips it.
@@ -244,48 +292,92 @@ mod tests {
         }
     }
 
+    /// A key as the client makes them: 64 hex digits.
+    fn key(n: u8) -> String {
+        hex::encode([n; 32])
+    }
+
     #[test]
     fn an_entry_is_found_by_the_process_that_wrote_it_and_by_a_later_one() {
         let dir = tempfile::tempdir().unwrap();
         let cache = CompletionCache::new(dir.path().join("cache"));
-        assert_eq!(cache.get("k1"), None, "an empty (missing) directory is all misses");
-        cache.put("k1", &completion("one\nwith a newline"));
-        assert_eq!(cache.get("k1"), Some(completion("one\nwith a newline")));
+        assert_eq!(cache.get(&key(1)), None, "an empty (missing) directory is all misses");
+        cache.put(&key(1), &completion("one\nwith a newline"));
+        assert_eq!(cache.get(&key(1)), Some(completion("one\nwith a newline")));
         let later = CompletionCache::new(dir.path().join("cache"));
-        assert_eq!(later.get("k1"), Some(completion("one\nwith a newline")), "read back from the log");
-        assert_eq!(later.get("k2"), None);
-        later.put("k2", &completion("two"));
+        assert_eq!(later.get(&key(1)), Some(completion("one\nwith a newline")), "read back from the log");
+        assert_eq!(later.get(&key(2)), None);
+        later.put(&key(2), &completion("two"));
+        later.put(&key(3), &completion("three"));
         let logs = std::fs::read_dir(dir.path().join("cache")).unwrap().count();
         assert_eq!(logs, 2, "each process writes a log of its own");
-        assert_eq!(CompletionCache::new(dir.path().join("cache")).get("k2"), Some(completion("two")));
+        let third = CompletionCache::new(dir.path().join("cache"));
+        for (n, text) in [(3, "three"), (1, "one\nwith a newline"), (2, "two"), (3, "three")] {
+            assert_eq!(third.get(&key(n)), Some(completion(text)), "entry {n} from the logs");
+        }
     }
 
     #[test]
     fn a_cut_or_foreign_line_is_skipped_and_the_rest_of_the_log_still_answers() {
         let dir = tempfile::tempdir().unwrap();
-        let good =
-            serde_json::to_string(&Entry { key: "k1".into(), completion: std::borrow::Cow::Owned(completion("a")) })
-                .unwrap();
-        let log = format!("{good}\nnot json at all\n{{\"key\": \"k2\"}}\n{}", &good[..good.len() / 2]);
-        std::fs::write(dir.path().join("entries-1-0.jsonl"), log).unwrap();
-        std::fs::write(dir.path().join("notes.txt"), "{\"key\": \"k3\"}").unwrap();
+        let line = |n: u8, json: &str| format!("{} {json}\n", key(n));
+        let good = serde_json::to_string(&completion("a")).unwrap();
+        let log = [
+            line(1, &good),
+            "not an entry at all\n".to_owned(),
+            line(2, "{\"text\": 3}"),
+            format!("{} {good}\n", &key(4)[..10]),
+            line(5, &good),
+            line(6, &good)[..70].to_owned(),
+        ]
+        .concat();
+        std::fs::write(dir.path().join("entries-1-0.log"), log).unwrap();
+        std::fs::write(dir.path().join("notes.txt"), line(7, &good)).unwrap();
         let cache = CompletionCache::new(dir.path());
-        assert_eq!(cache.get("k1"), Some(completion("a")));
-        assert_eq!(cache.get("k2"), None, "an entry without its completion is a miss");
-        assert_eq!(cache.get("k3"), None, "only the logs are read");
+        assert_eq!(cache.get(&key(1)), Some(completion("a")));
+        assert_eq!(cache.get(&key(2)), None, "an entry whose completion does not parse is a miss");
+        assert_eq!(cache.get(&key(4)), None, "a line whose key is cut");
+        assert_eq!(cache.get(&key(5)), Some(completion("a")), "the lines after bad ones still count");
+        assert_eq!(cache.get(&key(6)), None, "a last line cut by a crash");
+        assert_eq!(cache.get(&key(7)), None, "only the logs are read");
+    }
+
+    #[test]
+    fn only_the_entries_asked_for_are_read_whole() {
+        let dir = tempfile::tempdir().unwrap();
+        let writer = CompletionCache::new(dir.path());
+        for n in 0..50 {
+            writer.put(&key(n), &completion(&"x".repeat(1000)));
+        }
+        let reader = CompletionCache::new(dir.path());
+        assert!(reader.get(&key(7)).is_some());
+        let state = reader.state.lock().unwrap();
+        let view = state.as_ref().unwrap();
+        assert_eq!((view.places.len(), view.known.len()), (50, 1), "every entry placed, one read");
+    }
+
+    #[test]
+    fn a_key_in_two_logs_answers_from_the_first_by_name() {
+        let dir = tempfile::tempdir().unwrap();
+        for (name, text) in [("entries-2-0.log", "second"), ("entries-1-0.log", "first")] {
+            let json = serde_json::to_string(&completion(text)).unwrap();
+            std::fs::write(dir.path().join(name), format!("{} {json}\n", key(9))).unwrap();
+        }
+        assert_eq!(CompletionCache::new(dir.path()).get(&key(9)), Some(completion("first")));
     }
 
     #[test]
     fn entries_in_the_earlier_one_file_per_entry_layout_still_answer() {
         let dir = tempfile::tempdir().unwrap();
-        let key = "ab12";
+        let (old, corrupt) = (key(0xab), format!("ab{}", &key(0x34)[2..]));
         std::fs::create_dir_all(dir.path().join("ab")).unwrap();
-        std::fs::write(dir.path().join("ab/ab12.json"), serde_json::to_vec(&completion("old")).unwrap()).unwrap();
-        std::fs::write(dir.path().join("ab/ab34.json"), "{cut").unwrap();
+        std::fs::write(dir.path().join(format!("ab/{old}.json")), serde_json::to_vec(&completion("old")).unwrap())
+            .unwrap();
+        std::fs::write(dir.path().join(format!("ab/{corrupt}.json")), "{cut").unwrap();
         let cache = CompletionCache::new(dir.path());
-        assert_eq!(cache.get(key), Some(completion("old")));
-        assert_eq!(cache.get("ab34"), None, "a corrupt entry is a miss");
-        assert_eq!(cache.get("cd56"), None);
+        assert_eq!(cache.get(&old), Some(completion("old")));
+        assert_eq!(cache.get(&corrupt), None, "a corrupt entry is a miss");
+        assert_eq!(cache.get(&key(0xcd)), None);
     }
 
     #[test]
@@ -294,7 +386,7 @@ mod tests {
         let blocked = dir.path().join("a file, not a directory");
         std::fs::write(&blocked, "x").unwrap();
         let cache = CompletionCache::new(&blocked);
-        cache.put("k1", &completion("kept in memory"));
-        assert_eq!(cache.get("k1"), Some(completion("kept in memory")));
+        cache.put(&key(1), &completion("kept in memory"));
+        assert_eq!(cache.get(&key(1)), Some(completion("kept in memory")));
     }
 }
