@@ -70,20 +70,6 @@ struct KeyMaterial<'a> {
     seed: Option<u64>,
 }
 
-/// Feeds serialized bytes into a hash.
-struct HashWriter(Sha256);
-
-impl Write for HashWriter {
-    fn write(&mut self, bytes: &[u8]) -> std::io::Result<usize> {
-        self.0.update(bytes);
-        Ok(bytes.len())
-    }
-
-    fn flush(&mut self) -> std::io::Result<()> {
-        Ok(())
-    }
-}
-
 /// How a log's name starts and ends, so that nothing else in the directory is read as one.
 const LOG_PREFIX: &str = "entries-";
 const LOG_SUFFIX: &str = ".log";
@@ -109,9 +95,10 @@ impl CompletionCache {
             temperature: f64::from(request.temperature),
             seed: request.seed,
         };
-        let mut hash = HashWriter(Sha256::new());
+        // The hash is an `io::Write` (sha2's std feature): the JSON goes into it as it is written.
+        let mut hash = Sha256::new();
         serde_json::to_writer(&mut hash, &material).expect("a request serializes");
-        hex::encode(hash.0.finalize())
+        hex::encode(hash.finalize())
     }
 
     /// The cached completion, if any. An unreadable entry counts as a miss (and is logged), never trusted.
@@ -207,14 +194,20 @@ fn read_entry(path: &Path, place: Place) -> Option<RawCompletion> {
         file.read_exact(&mut bytes)?;
         Ok(bytes)
     };
-    let parsed = read().map_err(|e| e.to_string()).and_then(|b| serde_json::from_slice(&b).map_err(|e| e.to_string()));
-    match parsed {
-        Ok(completion) => Some(completion),
+    match read() {
+        Ok(bytes) => parse_entry(path, &bytes),
         Err(error) => {
-            tracing::warn!(path = %path.display(), offset = place.offset, %error, "ignoring a corrupt cache entry");
+            tracing::warn!(path = %path.display(), offset = place.offset, %error, "could not read a cache entry");
             None
         }
     }
+}
+
+/// An entry's completion from its JSON; a corrupt one is logged and counts as a miss, never trusted.
+fn parse_entry(path: &Path, bytes: &[u8]) -> Option<RawCompletion> {
+    serde_json::from_slice(bytes)
+        .map_err(|error| tracing::warn!(path = %path.display(), %error, "ignoring a corrupt cache entry"))
+        .ok()
 }
 
 /// Appends one entry to this process's log, creating the directory and the log at the first.
@@ -241,14 +234,7 @@ fn append(dir: &Path, log: &mut Option<File>, key: &str, completion: &RawComplet
 /// An entry in the one-file-per-entry layout of earlier versions.
 fn legacy_entry(dir: &Path, key: &str) -> Option<RawCompletion> {
     let path = dir.join(key.get(..2)?).join(format!("{key}.json"));
-    let bytes = std::fs::read(&path).ok()?;
-    match serde_json::from_slice(&bytes) {
-        Ok(c) => Some(c),
-        Err(e) => {
-            tracing::warn!(path = %path.display(), error = %e, "ignoring a corrupt cache entry");
-            None
-        }
-    }
+    parse_entry(&path, &std::fs::read(&path).ok()?)
 }
 
 #[cfg(test)]

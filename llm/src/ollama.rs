@@ -21,7 +21,6 @@ pub struct OllamaBackend {
 impl OllamaBackend {
     /// A backend for the server at `base_url` (e.g. `http://127.0.0.1:11434`) and `model`.
     pub fn new(base_url: &str, model: &str, timeout: Duration) -> Result<Self, LlmError> {
-        parse_url(base_url, base_url)?;
         let base_url = base_url.trim_end_matches('/').to_owned();
         Ok(Self {
             http: http_client(timeout)?,

@@ -46,7 +46,6 @@ impl StructuredFormat {
 impl OpenAiBackend {
     /// A backend for `base_url` (ending in `/v1`) and `model`.
     pub fn new(base_url: &str, model: &str, api_key: Option<String>, timeout: Duration) -> Result<Self, LlmError> {
-        parse_url(base_url, base_url)?;
         let base_url = base_url.trim_end_matches('/').to_owned();
         Ok(Self {
             http: http_client(timeout)?,
