@@ -75,6 +75,9 @@ fn json_response(status: StatusCode, body: &[u8]) -> Response {
 /// latency) or as the next injected fault says. Requests are served concurrently, as a model server
 /// serves them; only the bookkeeping is behind locks, never the waiting.
 async fn respond(state: Arc<State>, api: Api, request: Bytes) -> Response {
+    // The model's time starts once the request is in: reading it is the server's work, not the caller's
+    // (benchmarks count everything before this as the caller's overhead).
+    let received = state.started.elapsed();
     let raw: Value = serde_json::from_slice(&request).unwrap_or(Value::Null);
     let body = match api {
         Api::OpenAi => raw,
@@ -89,17 +92,21 @@ async fn respond(state: Arc<State>, api: Api, request: Bytes) -> Response {
         }
     }
     let mut held = state.held.subscribe();
+    let was_held = *held.borrow();
     // The sender lives in `state`, so the channel cannot close while a request is served.
     let _ = held.wait_for(|held| !*held).await;
-    let arrived = state.started.elapsed();
+    // A held request arrives, for its caller, when it is let go.
+    let arrived = if was_held { state.started.elapsed() } else { received };
     // The request is recorded and its fault taken under one lock, so the k-th request seen is the one that
     // got the k-th fault even when requests come in together.
     let (index, fault) = {
         let mut seen = state.seen.lock().unwrap();
-        seen.push(Seen { schema: schema.clone(), body: body.clone(), arrived, answered: None });
         let for_schema = state.schema_faults.lock().unwrap().get_mut(&schema).and_then(|q| q.pop_front());
+        // The body is kept moved, not copied: the answer reads it back from the record.
+        seen.push(Seen { schema, body, arrived, answered: None });
         (seen.len() - 1, for_schema.or_else(|| state.faults.lock().unwrap().pop_front()))
     };
+    let scripted = || answer(&state.seen.lock().unwrap()[index].body);
     *state.served.lock().unwrap() += 1;
     state.arrivals.notify_all();
     let wrap = |content: &str| match api {
@@ -110,15 +117,15 @@ async fn respond(state: Arc<State>, api: Api, request: Bytes) -> Response {
         }
     };
     let (delay, status, bytes) = match fault {
-        None => (state.latency, StatusCode::OK, wrap(&answer(&body)).to_string().into_bytes()),
+        None => (state.latency, StatusCode::OK, wrap(&scripted()).to_string().into_bytes()),
         Some(Fault::Status(code)) => (
             Duration::ZERO,
             StatusCode::from_u16(code).unwrap_or(StatusCode::INTERNAL_SERVER_ERROR),
             json!({"error": {"message": "scripted failure"}}).to_string().into_bytes(),
         ),
-        Some(Fault::Hang(d)) => (d, StatusCode::OK, wrap(&answer(&body)).to_string().into_bytes()),
+        Some(Fault::Hang(d)) => (d, StatusCode::OK, wrap(&scripted()).to_string().into_bytes()),
         Some(Fault::Truncated) => {
-            let full = wrap(&answer(&body)).to_string().into_bytes();
+            let full = wrap(&scripted()).to_string().into_bytes();
             (Duration::ZERO, StatusCode::OK, full[..full.len() / 2].to_vec())
         }
         Some(Fault::BadContent) => {
