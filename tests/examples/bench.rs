@@ -5,6 +5,10 @@
 //! chain of calls (each sent after the one before was answered) with the most time inside the stand-in.
 //! A step runs from the end of the step before's resolutions (the GM's `resolve` calls answered) to the end
 //! of its own, on the stand-in's clock; step 1 from its first call.
+//! With a latency (200 ms by default), also the step's instant floor (see [`instant_floor`]): the step's
+//! own calls, with the dependencies they had, replayed by a bare HTTP client against an instant double,
+//! and from it the least orchestration overhead any implementation making these calls over HTTP on this
+//! machine could have with an instant backend.
 //!
 //! With `--embedded` it runs the party on the embedded model instead and reports per step the wall time
 //! and the participants' calls, tokens and model time per purpose from the trace; `--d2a PATH` runs another
@@ -94,25 +98,93 @@ fn calls_by_step(seen: &[Seen]) -> Vec<Vec<&Seen>> {
 
 /// The step's critical path through its calls: the chain of calls, each starting after the one before it
 /// was answered, with the most model time (the double's time from a call's arrival to its answer). Returns
-/// that chain's length in calls and its model time; the rest of the step's wall time is ours. Calls are
+/// that chain's calls in order and its model time; the rest of the step's wall time is ours. Calls are
 /// linked by their times alone (even across processes), so this is at most the model time of the real
 /// chain of dependent calls, and the overhead at least what it says.
-fn critical_path(calls: &[&Seen]) -> (usize, Duration) {
-    let mut sorted: Vec<&&Seen> = calls.iter().collect();
+fn critical_path<'a>(calls: &[&'a Seen]) -> (Vec<&'a Seen>, Duration) {
+    let mut sorted: Vec<&'a Seen> = calls.to_vec();
     sorted.sort_by_key(|s| s.arrived);
-    // For each call, the best chain ending with it: (model time, calls).
-    let mut best: Vec<(Duration, usize)> = Vec::with_capacity(sorted.len());
+    // For each call, the best chain ending with it: (model time, calls, the call before it).
+    let mut best: Vec<(Duration, usize, Option<usize>)> = Vec::with_capacity(sorted.len());
     for (j, call) in sorted.iter().enumerate() {
         // A call never answered (its caller gave up) has no model time and nothing waited on it.
         let own = call.answered.map_or(Duration::ZERO, |a| a.saturating_sub(call.arrived));
         let before = (0..j)
             .filter(|&i| sorted[i].answered.is_some_and(|a| a <= call.arrived))
-            .map(|i| best[i])
-            .max()
-            .unwrap_or((Duration::ZERO, 0));
-        best.push((before.0 + own, before.1 + 1));
+            .max_by_key(|&i| (best[i].0, best[i].1));
+        let (time, n) = before.map_or((Duration::ZERO, 0), |i| (best[i].0, best[i].1));
+        best.push((time + own, n + 1, before));
     }
-    best.into_iter().max().map_or((0, Duration::ZERO), |(time, n)| (n, time))
+    let Some(mut at) = (0..best.len()).max_by_key(|&j| (best[j].0, best[j].1)) else {
+        return (Vec::new(), Duration::ZERO);
+    };
+    let time = best[at].0;
+    let mut chain = vec![sorted[at]];
+    while let Some(before) = best[at].2 {
+        chain.push(sorted[before]);
+        at = before;
+    }
+    chain.reverse();
+    (chain, time)
+}
+
+/// Which of a step's calls each call waited on, read off the run's times: a participant's call waited on
+/// its own calls answered before it arrived, and the GM's also on every agent's calls answered before
+/// (it resolves the actions those calls decided). Exact when the latency dwarfs the party's own work (at
+/// 200 ms a call, calls fall in levels 200 ms apart); at 0 ms, calls that merely queued behind others
+/// would look dependent, so the bench reads them only from a run with latency.
+fn waited_on(sorted: &[&Seen]) -> Vec<Vec<usize>> {
+    let callers: Vec<String> = sorted.iter().map(|c| caller(c)).collect();
+    (0..sorted.len())
+        .map(|j| {
+            (0..j)
+                .filter(|&i| sorted[i].answered.is_some_and(|a| a <= sorted[j].arrived))
+                .filter(|&i| callers[i] == callers[j] || callers[j] == "gm")
+                .collect()
+        })
+        .collect()
+}
+
+/// The step's instant floor: the least time this machine takes to make the step's calls, with the
+/// dependencies they had in the run ([`waited_on`]), over HTTP to an instant double with nothing of ours
+/// around them (no prompts built, no bus, no journal, no parsing): a bare HTTP client posts the bodies
+/// the run's double saw to `instant` (a second double, answering at once), each as soon as the calls it
+/// waited on are answered; after the run, on an otherwise idle machine, the best of five tries. Returns
+/// the floor's wall time and its model time on the critical path (the instant double's own time): the
+/// difference is the least orchestration overhead any implementation making these calls over HTTP here
+/// could have with an instant backend.
+async fn instant_floor(http: &reqwest::Client, instant: &ScriptedLlm, calls: &[&Seen]) -> (Duration, Duration) {
+    use futures::future::BoxFuture;
+    use futures::future::{join_all, FutureExt, Shared};
+    let mut sorted: Vec<&Seen> = calls.to_vec();
+    sorted.sort_by_key(|s| s.arrived);
+    let deps = waited_on(&sorted);
+    let url = format!("{}/chat/completions", instant.url().trim_end_matches('/'));
+    let mut best: Option<(Duration, Duration)> = None;
+    for _ in 0..5 {
+        let before = instant.seen().len();
+        let started = std::time::Instant::now();
+        let mut posts: Vec<Shared<BoxFuture<'_, ()>>> = Vec::with_capacity(sorted.len());
+        for (call, deps) in sorted.iter().zip(&deps) {
+            let waits: Vec<_> = deps.iter().map(|&d| posts[d].clone()).collect();
+            let request = http.post(&url).json(&call.body);
+            let post = async move {
+                join_all(waits).await;
+                let response = request.send().await.expect("the instant double answers");
+                response.bytes().await.expect("an answer body");
+            };
+            posts.push(post.boxed().shared());
+        }
+        join_all(posts).await;
+        let wall = started.elapsed();
+        let replayed = instant.seen();
+        let replayed: Vec<&Seen> = replayed[before..].iter().collect();
+        let (_, model) = critical_path(&replayed);
+        if best.is_none_or(|(w, m)| wall.saturating_sub(model) < w.saturating_sub(m)) {
+            best = Some((wall, model));
+        }
+    }
+    best.unwrap_or_default()
 }
 
 /// Who made a call, read off its system message (each participant kind opens its own way).
@@ -130,6 +202,11 @@ fn caller(call: &Seen) -> String {
 
 fn prompt_chars(call: &Seen) -> usize {
     call.body["messages"].as_array().map_or(0, |ms| ms.iter().map(|m| m["content"].as_str().map_or(0, str::len)).sum())
+}
+
+/// Seconds as milliseconds for the table, or "-" where the bench did not measure it.
+fn ms(seconds: &serde_json::Value) -> String {
+    seconds.as_f64().map_or_else(|| "-".to_owned(), |s| format!("{:.2}", s * 1e3))
 }
 
 fn median(mut v: Vec<f64>) -> f64 {
@@ -312,6 +389,8 @@ async fn main() {
         by_step.len()
     );
     let first = seen.iter().map(|s| s.arrived).min().unwrap_or(Duration::ZERO);
+    let http = reqwest::Client::new();
+    let instant = (a.latency_ms > 0).then(ScriptedLlm::start);
     let mut rows = Vec::new();
     let mut from = first;
     for (step, calls) in resolved.keys().zip(by_step) {
@@ -329,33 +408,51 @@ async fn main() {
             purposes.into_iter().map(|(k, (n, chars))| (k, json!({"calls": n, "prompt_chars": chars}))).collect();
         let chars: usize = calls.iter().map(|c| prompt_chars(c)).sum();
         let (chain, model_time) = critical_path(&calls);
+        let floor = match &instant {
+            Some(instant) => Some(instant_floor(&http, instant, &calls).await),
+            None => None,
+        };
         let wall = until.saturating_sub(from);
         let overhead = wall.as_secs_f64() - model_time.as_secs_f64();
         rows.push(json!({"step": step, "wall_s": wall.as_secs_f64(), "calls": calls.len(), "by_purpose": purposes,
-                         "chain": chain, "model_s": model_time.as_secs_f64(), "prompt_chars": chars,
-                         "overhead_s": overhead}));
+                         "chain": chain.len(), "model_s": model_time.as_secs_f64(), "prompt_chars": chars,
+                         "overhead_s": overhead,
+                         "instant_floor_s": floor.map(|(w, _)| w.as_secs_f64()),
+                         "least_overhead_s": floor.map(|(w, m)| w.as_secs_f64() - m.as_secs_f64())}));
         from = until;
     }
     println!("latency {} ms, {} steps ({})", a.latency_ms, a.steps, a.scenario);
     println!(
-        "{:>4} {:>8} {:>6} {:>6} {:>9} {:>12} {:>11}",
-        "step", "wall s", "calls", "chain", "model s", "prompt chars", "overhead ms"
+        "{:>4} {:>8} {:>6} {:>6} {:>9} {:>12} {:>11} {:>16} {:>17}",
+        "step",
+        "wall s",
+        "calls",
+        "chain",
+        "model s",
+        "prompt chars",
+        "overhead ms",
+        "instant floor ms",
+        "least overhead ms"
     );
     for r in &rows {
         println!(
-            "{:>4} {:>8.3} {:>6} {:>6} {:>9.4} {:>12} {:>11.2}",
+            "{:>4} {:>8.3} {:>6} {:>6} {:>9.4} {:>12} {:>11.2} {:>16} {:>17}",
             r["step"],
             r["wall_s"].as_f64().unwrap(),
             r["calls"],
             r["chain"],
             r["model_s"].as_f64().unwrap(),
             r["prompt_chars"],
-            r["overhead_s"].as_f64().unwrap() * 1e3
+            r["overhead_s"].as_f64().unwrap() * 1e3,
+            ms(&r["instant_floor_s"]),
+            ms(&r["least_overhead_s"])
         );
     }
     let col = |k: &str| rows.iter().map(|r| r[k].as_f64().unwrap()).collect::<Vec<_>>();
     let medians = json!({"wall_s": median(col("wall_s")), "calls": median(col("calls")), "chain": median(col("chain")),
-                         "model_s": median(col("model_s")), "prompt_chars": median(col("prompt_chars")), "overhead_s": median(col("overhead_s"))});
+                         "model_s": median(col("model_s")), "prompt_chars": median(col("prompt_chars")), "overhead_s": median(col("overhead_s")),
+                         "instant_floor_s": instant.as_ref().map(|_| median(col("instant_floor_s"))),
+                         "least_overhead_s": instant.as_ref().map(|_| median(col("least_overhead_s")))});
     println!("median: {medians}");
     // The reference implementation at 200 ms a call (figures from the issue that asked for this bench:
     // 14-15 s a step, about 108 calls of which 72 in sequence, 310k prompt characters).
