@@ -18,7 +18,7 @@
 //!   cargo build && cargo run -p d2a-tests --example bench -- --latency-ms 200 --steps 6
 //!   cargo build && cargo run -p d2a-tests --example bench -- --embedded --steps 5
 //! It prints a table and writes the figures as JSON (`--json FILE`, default bench.json); `--calls FILE`
-//! also writes every call the stand-in saw (arrival in ms, caller, schema), to see where a step waits;
+//! also writes every call the stand-in saw (arrival and answer in ms, caller, schema), to see where a step waits;
 //! `--out DIR` keeps the run's directory (logs, journals, trace) instead of a temporary one.
 
 use bus_schema::{decode_sample, RunId, RunKeys, StepEvents};
@@ -37,7 +37,7 @@ struct Args {
     steps: u32,
     scenario: String,
     json: String,
-    /// Where to write every call the stand-in saw (arrival, caller, schema), one JSON line each.
+    /// Where to write every call the stand-in saw (arrival, answer, caller, schema), one JSON line each.
     calls: Option<String>,
     /// Where to keep the run's directory (logs, journals, trace); a temporary one otherwise.
     out: Option<std::path::PathBuf>,
@@ -374,8 +374,9 @@ async fn main() {
         let lines: String = seen
             .iter()
             .map(|c| {
-                let line =
-                    json!({"arrived_ms": c.arrived.as_secs_f64() * 1e3, "caller": caller(c), "schema": c.schema});
+                let line = json!({"arrived_ms": c.arrived.as_secs_f64() * 1e3,
+                           "answered_ms": c.answered.map(|a| a.as_secs_f64() * 1e3),
+                           "caller": caller(c), "schema": c.schema});
                 format!("{line}\n")
             })
             .collect();
