@@ -1,6 +1,7 @@
 //! BENCHMARK HARNESS: what one model call costs the caller beyond the model, against the instant scripted
 //! TEST DOUBLE: `LlmClient::json_checked` calls one after another (a check prompt of about 3,000
-//! characters), with and without the completion cache, and the double's own time per call; and, as the
+//! characters), with and without the completion cache, and the double's own time per call, and a call the
+//! cache answers (no HTTP at all: only our own work); and, as the
 //! floor under them, the same request body posted with a bare HTTP client (no client logic of ours).
 //!
 //! Run by hand (no timing is asserted anywhere):
@@ -112,6 +113,19 @@ async fn main() {
             inside.as_secs_f64() * 1e6
         );
     }
+    // A call the cache answers: the same call again, so nothing but our own work (the prompt's key, the
+    // lookup, the answer's parse and check) is left of it.
+    check_call(&cached, "hit").await;
+    let before = llm.seen().len();
+    let started = Instant::now();
+    for _ in 0..calls {
+        check_call(&cached, "hit").await;
+    }
+    assert_eq!(llm.seen().len(), before, "every call again was answered by the cache");
+    println!(
+        "cache hit:  {:>7.1} us a call (the same call again, no HTTP)",
+        (started.elapsed() / calls as u32).as_secs_f64() * 1e6
+    );
     for width in [1, 3, 6, 10] {
         let plain_t = measure_together(&plain, width, 50, &format!("together plain {width}")).await;
         let cached_t = measure_together(&cached, width, 50, &format!("together cached {width}")).await;
