@@ -73,10 +73,10 @@ fn json_response(status: StatusCode, body: &[u8]) -> Response {
 
 /// Answers one request: waits while the double is held, records it, then answers as scripted (after the
 /// latency) or as the next injected fault says. Requests are served concurrently, as a model server
-/// serves them; only the bookkeeping is behind locks, never the waiting.
+/// serves them; only the bookkeeping is behind locks, never the waiting nor the working out of answers.
 async fn respond(state: Arc<State>, api: Api, request: Bytes) -> Response {
-    // The model's time starts once the request is in: reading it is the server's work, not the caller's
-    // (benchmarks count everything before this as the caller's overhead).
+    // The model's time starts once the request's body has been received: parsing it is the server's work,
+    // not the caller's (benchmarks count everything before this, receiving the body too, as the caller's).
     let received = state.started.elapsed();
     let raw: Value = serde_json::from_slice(&request).unwrap_or(Value::Null);
     let body = match api {
@@ -97,16 +97,17 @@ async fn respond(state: Arc<State>, api: Api, request: Bytes) -> Response {
     let _ = held.wait_for(|held| !*held).await;
     // A held request arrives, for its caller, when it is let go.
     let arrived = if was_held { state.started.elapsed() } else { received };
+    // Worked out before the body is kept (moved, not copied) and outside every lock; unused when a fault
+    // answers instead.
+    let scripted = answer(&body);
     // The request is recorded and its fault taken under one lock, so the k-th request seen is the one that
     // got the k-th fault even when requests come in together.
     let (index, fault) = {
         let mut seen = state.seen.lock().unwrap();
         let for_schema = state.schema_faults.lock().unwrap().get_mut(&schema).and_then(|q| q.pop_front());
-        // The body is kept moved, not copied: the answer reads it back from the record.
         seen.push(Seen { schema, body, arrived, answered: None });
         (seen.len() - 1, for_schema.or_else(|| state.faults.lock().unwrap().pop_front()))
     };
-    let scripted = || answer(&state.seen.lock().unwrap()[index].body);
     *state.served.lock().unwrap() += 1;
     state.arrivals.notify_all();
     let wrap = |content: &str| match api {
@@ -117,15 +118,15 @@ async fn respond(state: Arc<State>, api: Api, request: Bytes) -> Response {
         }
     };
     let (delay, status, bytes) = match fault {
-        None => (state.latency, StatusCode::OK, wrap(&scripted()).to_string().into_bytes()),
+        None => (state.latency, StatusCode::OK, wrap(&scripted).to_string().into_bytes()),
         Some(Fault::Status(code)) => (
             Duration::ZERO,
             StatusCode::from_u16(code).unwrap_or(StatusCode::INTERNAL_SERVER_ERROR),
             json!({"error": {"message": "scripted failure"}}).to_string().into_bytes(),
         ),
-        Some(Fault::Hang(d)) => (d, StatusCode::OK, wrap(&scripted()).to_string().into_bytes()),
+        Some(Fault::Hang(d)) => (d, StatusCode::OK, wrap(&scripted).to_string().into_bytes()),
         Some(Fault::Truncated) => {
-            let full = wrap(&scripted()).to_string().into_bytes();
+            let full = wrap(&scripted).to_string().into_bytes();
             (Duration::ZERO, StatusCode::OK, full[..full.len() / 2].to_vec())
         }
         Some(Fault::BadContent) => {
@@ -268,6 +269,11 @@ impl ScriptedLlm {
     /// Every request seen so far.
     pub fn seen(&self) -> Vec<Seen> {
         self.state.seen.lock().unwrap().clone()
+    }
+
+    /// The requests seen after the first `from` (see [`Self::served`]), without copying the earlier ones.
+    pub fn seen_since(&self, from: usize) -> Vec<Seen> {
+        self.state.seen.lock().unwrap().get(from..).map_or_else(Vec::new, <[Seen]>::to_vec)
     }
 
     /// Time since the double started: the clock of [`Seen::arrived`].
