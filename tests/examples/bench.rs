@@ -99,8 +99,9 @@ fn calls_by_step(seen: &[Seen]) -> Vec<Vec<&Seen>> {
 /// The step's critical path through its calls: the chain of calls, each starting after the one before it
 /// was answered, with the most model time (the double's time from a call's arrival to its answer). Returns
 /// that chain's calls in order and its model time; the rest of the step's wall time is ours. Calls are
-/// linked by their times alone (even across processes), so this is at most the model time of the real
-/// chain of dependent calls, and the overhead at least what it says.
+/// linked by their times alone (even across processes), which finds every real chain of dependent calls
+/// and chains of calls that merely followed each other too: this is at least the model time of the real
+/// chain, and the overhead at most what it says.
 fn critical_path<'a>(calls: &[&'a Seen]) -> (Vec<&'a Seen>, Duration) {
     let mut sorted: Vec<&'a Seen> = calls.to_vec();
     sorted.sort_by_key(|s| s.arrived);
@@ -128,11 +129,14 @@ fn critical_path<'a>(calls: &[&'a Seen]) -> (Vec<&'a Seen>, Duration) {
     (chain, time)
 }
 
-/// Which of a step's calls each call waited on, read off the run's times: a participant's call waited on
-/// its own calls answered before it arrived, and the GM's also on every agent's calls answered before
-/// (it resolves the actions those calls decided). Exact when the latency dwarfs the party's own work (at
-/// 200 ms a call, calls fall in levels 200 ms apart); at 0 ms, calls that merely queued behind others
-/// would look dependent, so the bench reads them only from a run with latency.
+/// Which of a step's calls each call waited on, read off the run's times (a heuristic): a participant's
+/// call waited on its own calls answered before it arrived, and the GM's also on every agent's calls
+/// answered before (it resolves the actions those calls decided). At 200 ms a call, calls fall in levels
+/// 200 ms apart, so the levels come out right, but a call also seems to wait on its caller's other calls of
+/// the level before (a re-rating on every check, not only its own), which can only lengthen the replay;
+/// waits between agents over the bus, which would only shorten it, do not occur within a step of the
+/// party. At 0 ms, calls that merely queued behind others would look dependent, so the bench reads
+/// dependencies only from a run with latency.
 fn waited_on(sorted: &[&Seen]) -> Vec<Vec<usize>> {
     let callers: Vec<String> = sorted.iter().map(|c| caller(c)).collect();
     (0..sorted.len())
@@ -148,37 +152,41 @@ fn waited_on(sorted: &[&Seen]) -> Vec<Vec<usize>> {
 /// The step's instant floor: the least time this machine takes to make the step's calls, with the
 /// dependencies they had in the run ([`waited_on`]), over HTTP to an instant double with nothing of ours
 /// around them (no prompts built, no bus, no journal, no parsing): a bare HTTP client posts the bodies
-/// the run's double saw to `instant` (a second double, answering at once), each as soon as the calls it
-/// waited on are answered; after the run, on an otherwise idle machine, the best of five tries. Returns
-/// the floor's wall time and its model time on the critical path (the instant double's own time): the
-/// difference is the least orchestration overhead any implementation making these calls over HTTP here
-/// could have with an instant backend.
+/// the run's double saw to `instant` (a second double, answering at once, on the same two cores as the
+/// party's), each call from a task of its own as soon as the calls it waited on are answered; after the
+/// run, on an otherwise idle machine, the best of five tries. Returns the floor's wall time and its model
+/// time on the critical path (the instant double's own time): the difference is the least orchestration
+/// overhead a build making these calls, so ordered, over HTTP to this double here could have.
 async fn instant_floor(http: &reqwest::Client, instant: &ScriptedLlm, calls: &[&Seen]) -> (Duration, Duration) {
-    use futures::future::BoxFuture;
-    use futures::future::{join_all, FutureExt, Shared};
+    use futures::future::{join_all, BoxFuture, FutureExt, Shared};
+    use std::sync::Arc;
     let mut sorted: Vec<&Seen> = calls.to_vec();
     sorted.sort_by_key(|s| s.arrived);
     let deps = waited_on(&sorted);
     let url = format!("{}/chat/completions", instant.url().trim_end_matches('/'));
+    // The bodies are the run's; each task gets its own (serialized by the client once its turn comes).
+    let bodies: Vec<Arc<serde_json::Value>> = sorted.iter().map(|c| Arc::new(c.body.clone())).collect();
     let mut best: Option<(Duration, Duration)> = None;
     for _ in 0..5 {
-        let before = instant.seen().len();
+        let before = instant.served();
         let started = std::time::Instant::now();
-        let mut posts: Vec<Shared<BoxFuture<'_, ()>>> = Vec::with_capacity(sorted.len());
-        for (call, deps) in sorted.iter().zip(&deps) {
+        let mut posts: Vec<Shared<BoxFuture<'static, ()>>> = Vec::with_capacity(sorted.len());
+        for (body, deps) in bodies.iter().zip(&deps) {
             let waits: Vec<_> = deps.iter().map(|&d| posts[d].clone()).collect();
-            let request = http.post(&url).json(&call.body);
-            let post = async move {
+            let (http, url, body) = (http.clone(), url.clone(), body.clone());
+            // A task of its own, so that the client's work on a fan-out spreads over both cores as the
+            // party's processes spread theirs.
+            let post = tokio::spawn(async move {
                 join_all(waits).await;
-                let response = request.send().await.expect("the instant double answers");
+                let response = http.post(&url).json(&*body).send().await.expect("the instant double answers");
                 response.bytes().await.expect("an answer body");
-            };
-            posts.push(post.boxed().shared());
+            });
+            posts.push(async move { post.await.expect("a replayed call does not panic") }.boxed().shared());
         }
         join_all(posts).await;
         let wall = started.elapsed();
-        let replayed = instant.seen();
-        let replayed: Vec<&Seen> = replayed[before..].iter().collect();
+        let replayed = instant.seen_since(before);
+        let replayed: Vec<&Seen> = replayed.iter().collect();
         let (_, model) = critical_path(&replayed);
         if best.is_none_or(|(w, m)| wall.saturating_sub(model) < w.saturating_sub(m)) {
             best = Some((wall, model));
