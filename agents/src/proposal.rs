@@ -117,11 +117,21 @@ fn without_own_label<'a>(activity: &'a str, key: &str) -> &'a str {
 }
 
 /// Why an activity is not one, when it weaves in the proposal's slot labels ("Dance 2. with Bob 3. alone:"):
-/// a small model runs on from its activity into the next slots of the example answer.
+/// a small model runs on from its activity into the next slots of the example answer; or when it is
+/// nothing but a label under another number ("4. with Bob" in a proposal of three), which the embedded
+/// model answered and Alice then did.
 fn copied_label(what: &str, activity: &str, slots: &[Slot]) -> Option<String> {
     let lower = activity.to_lowercase();
-    let label = slots.iter().find(|s| lower.contains(&s.key.to_lowercase()))?;
-    Some(format!("{what} copies the slot label {:?} instead of saying what to do", label.key))
+    if let Some(label) = slots.iter().find(|s| lower.contains(&s.key.to_lowercase())) {
+        return Some(format!("{what} copies the slot label {:?} instead of saying what to do", label.key));
+    }
+    let numbered = lower.trim_end_matches(|c: char| c.is_ascii_punctuation() || c.is_whitespace());
+    let (number, rest) = numbered.split_once('.')?;
+    let bare = rest.trim();
+    let is_label = !number.is_empty()
+        && number.trim().bytes().all(|b| b.is_ascii_digit())
+        && slots.iter().any(|s| s.key.split_once(". ").is_some_and(|(_, label)| label.to_lowercase() == bare));
+    is_label.then(|| format!("{what} is a slot label ({activity:?}), not something to do"))
 }
 
 /// What a proposal offers to choose from.
@@ -247,6 +257,29 @@ mod tests {
             "{:?}",
             got.problems
         );
+    }
+
+    #[test]
+    fn a_label_under_another_number_is_not_an_activity() {
+        let s = slots(3, &["Charlie", "Bob"], 1);
+        let p = Proposal {
+            activities: [
+                (s[0].key.clone(), "4. with Bob".to_owned()),
+                (s[1].key.clone(), "5. Alone.".to_owned()),
+                (s[2].key.clone(), "Find Bob by the stage".to_owned()),
+            ]
+            .into_iter()
+            .collect(),
+        };
+        let got = p.candidates(&s);
+        assert_eq!(got.usable, ["Find Bob by the stage"]);
+        assert_eq!(got.problems.len(), 2, "{:?}", got.problems);
+        assert!(got.problems[0].contains("is a slot label (\"4. with Bob\")"), "{:?}", got.problems);
+        // A numbered activity that is more than a label is still one.
+        let more = Proposal {
+            activities: [(s[0].key.clone(), "4. with Bob, dance by the stage".to_owned())].into_iter().collect(),
+        };
+        assert_eq!(more.candidates(&s).usable.len(), 1);
     }
 
     #[test]
