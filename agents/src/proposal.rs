@@ -173,6 +173,11 @@ mod tests {
         slots.iter().map(|s| s.key.as_str()).collect()
     }
 
+    /// A proposal answering the first slots with `texts`, in order.
+    fn answered(slots: &[Slot], texts: &[&str]) -> Proposal {
+        Proposal { activities: slots.iter().zip(texts).map(|(s, t)| (s.key.clone(), (*t).to_owned())).collect() }
+    }
+
     #[test]
     fn candidates_cover_every_company_before_repeating_one() {
         let three = slots(3, &["Charlie", "Bob"], 1);
@@ -228,28 +233,20 @@ mod tests {
     #[test]
     fn an_activity_that_weaves_in_the_slot_labels_is_left_out() {
         let s = slots(3, &["Bob", "Charlie"], 2);
-        let p = Proposal {
-            activities: [
-                (s[0].key.clone(), "Dance by the stage 2. with Charlie 3. alone:".to_owned()),
-                (s[1].key.clone(), "Share a juice with Charlie".to_owned()),
-                (s[2].key.clone(), "Rest on a bean bag, alone and content".to_owned()),
-            ]
-            .into_iter()
-            .collect(),
-        };
+        let p = answered(
+            &s,
+            &[
+                "Dance by the stage 2. with Charlie 3. alone:",
+                "Share a juice with Charlie",
+                "Rest on a bean bag, alone and content",
+            ],
+        );
         let got = p.candidates(&s);
         assert_eq!(got.usable, ["Share a juice with Charlie", "Rest on a bean bag, alone and content"]);
         assert_eq!(got.problems.len(), 1);
         assert!(got.problems[0].contains("copies the slot label \"2. with Charlie\""), "{:?}", got.problems);
         // Its own label before it is dropped: what follows is still the activity.
-        let own = Proposal {
-            activities: [
-                (s[0].key.clone(), "1. With Bob: find Bob by the stage".to_owned()),
-                (s[1].key.clone(), "2. with Charlie".to_owned()),
-            ]
-            .into_iter()
-            .collect(),
-        };
+        let own = answered(&s, &["1. With Bob: find Bob by the stage", "2. with Charlie"]);
         let got = own.candidates(&s);
         assert_eq!(got.usable, ["find Bob by the stage"]);
         assert!(
@@ -262,23 +259,13 @@ mod tests {
     #[test]
     fn a_label_under_another_number_is_not_an_activity() {
         let s = slots(3, &["Charlie", "Bob"], 1);
-        let p = Proposal {
-            activities: [
-                (s[0].key.clone(), "4. with Bob".to_owned()),
-                (s[1].key.clone(), "5. Alone.".to_owned()),
-                (s[2].key.clone(), "Find Bob by the stage".to_owned()),
-            ]
-            .into_iter()
-            .collect(),
-        };
+        let p = answered(&s, &["4. with Bob", "5. Alone.", "Find Bob by the stage"]);
         let got = p.candidates(&s);
         assert_eq!(got.usable, ["Find Bob by the stage"]);
         assert_eq!(got.problems.len(), 2, "{:?}", got.problems);
         assert!(got.problems[0].contains("is a slot label (\"4. with Bob\")"), "{:?}", got.problems);
         // A numbered activity that is more than a label is still one.
-        let more = Proposal {
-            activities: [(s[0].key.clone(), "4. with Bob, dance by the stage".to_owned())].into_iter().collect(),
-        };
+        let more = answered(&s, &["4. with Bob, dance by the stage"]);
         assert_eq!(more.candidates(&s).usable.len(), 1);
     }
 
