@@ -127,9 +127,9 @@ fn copied_label(what: &str, activity: &str, slots: &[Slot]) -> Option<String> {
     }
     let numbered = lower.trim_end_matches(|c: char| c.is_ascii_punctuation() || c.is_whitespace());
     let (number, rest) = numbered.split_once('.')?;
-    let bare = rest.trim();
+    let (number, bare) = (number.trim(), rest.trim());
     let is_label = !number.is_empty()
-        && number.trim().bytes().all(|b| b.is_ascii_digit())
+        && number.bytes().all(|b| b.is_ascii_digit())
         && slots.iter().any(|s| s.key.split_once(". ").is_some_and(|(_, label)| label.to_lowercase() == bare));
     is_label.then(|| format!("{what} is a slot label ({activity:?}), not something to do"))
 }

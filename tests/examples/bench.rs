@@ -98,35 +98,26 @@ fn calls_by_step(seen: &[Seen]) -> Vec<Vec<&Seen>> {
 
 /// The step's critical path through its calls: the chain of calls, each starting after the one before it
 /// was answered, with the most model time (the double's time from a call's arrival to its answer). Returns
-/// that chain's calls in order and its model time; the rest of the step's wall time is ours. Calls are
+/// that chain's length in calls and its model time; the rest of the step's wall time is ours. Calls are
 /// linked by their times alone (even across processes), which finds every real chain of dependent calls
 /// and chains of calls that merely followed each other too: this is at least the model time of the real
 /// chain, and the overhead at most what it says.
-fn critical_path<'a>(calls: &[&'a Seen]) -> (Vec<&'a Seen>, Duration) {
-    let mut sorted: Vec<&'a Seen> = calls.to_vec();
+fn critical_path(calls: &[&Seen]) -> (usize, Duration) {
+    let mut sorted: Vec<&&Seen> = calls.iter().collect();
     sorted.sort_by_key(|s| s.arrived);
-    // For each call, the best chain ending with it: (model time, calls, the call before it).
-    let mut best: Vec<(Duration, usize, Option<usize>)> = Vec::with_capacity(sorted.len());
+    // For each call, the best chain ending with it: (model time, calls).
+    let mut best: Vec<(Duration, usize)> = Vec::with_capacity(sorted.len());
     for (j, call) in sorted.iter().enumerate() {
         // A call never answered (its caller gave up) has no model time and nothing waited on it.
         let own = call.answered.map_or(Duration::ZERO, |a| a.saturating_sub(call.arrived));
         let before = (0..j)
             .filter(|&i| sorted[i].answered.is_some_and(|a| a <= call.arrived))
-            .max_by_key(|&i| (best[i].0, best[i].1));
-        let (time, n) = before.map_or((Duration::ZERO, 0), |i| (best[i].0, best[i].1));
-        best.push((time + own, n + 1, before));
+            .map(|i| best[i])
+            .max()
+            .unwrap_or((Duration::ZERO, 0));
+        best.push((before.0 + own, before.1 + 1));
     }
-    let Some(mut at) = (0..best.len()).max_by_key(|&j| (best[j].0, best[j].1)) else {
-        return (Vec::new(), Duration::ZERO);
-    };
-    let time = best[at].0;
-    let mut chain = vec![sorted[at]];
-    while let Some(before) = best[at].2 {
-        chain.push(sorted[before]);
-        at = before;
-    }
-    chain.reverse();
-    (chain, time)
+    best.into_iter().max().map_or((0, Duration::ZERO), |(time, n)| (n, time))
 }
 
 /// Which of a step's calls each call waited on, read off the run's times (a heuristic): a participant's
@@ -424,7 +415,7 @@ async fn main() {
         let wall = until.saturating_sub(from);
         let overhead = wall.as_secs_f64() - model_time.as_secs_f64();
         rows.push(json!({"step": step, "wall_s": wall.as_secs_f64(), "calls": calls.len(), "by_purpose": purposes,
-                         "chain": chain.len(), "model_s": model_time.as_secs_f64(), "prompt_chars": chars,
+                         "chain": chain, "model_s": model_time.as_secs_f64(), "prompt_chars": chars,
                          "overhead_s": overhead,
                          "instant_floor_s": floor.map(|(w, _)| w.as_secs_f64()),
                          "least_overhead_s": floor.map(|(w, m)| w.as_secs_f64() - m.as_secs_f64())}));
