@@ -61,14 +61,14 @@ async fn measure_bare(llm: &ScriptedLlm, calls: usize, salt: &str) -> Duration {
 
 /// Mean time of `calls` calls made one after another, and the double's mean time for them.
 async fn measure(llm: &ScriptedLlm, client: &LlmClient, calls: usize, salt: &str) -> (Duration, Duration) {
-    let before = llm.seen().len();
+    let before = llm.served();
     let started = Instant::now();
     for i in 0..calls {
         check_call(client, &format!("{salt} call {i}")).await;
     }
     let wall = started.elapsed() / calls as u32;
-    let seen = llm.seen();
-    let inside: Duration = seen[before..].iter().filter_map(|s| s.answered.map(|a| a.saturating_sub(s.arrived))).sum();
+    let inside: Duration =
+        llm.seen_since(before).iter().filter_map(|s| s.answered.map(|a| a.saturating_sub(s.arrived))).sum();
     (wall, inside / calls as u32)
 }
 
@@ -116,12 +116,12 @@ async fn main() {
     // A call the cache answers: the same call again, so nothing but our own work (the prompt's key, the
     // lookup, the answer's parse and check) is left of it.
     check_call(&cached, "hit").await;
-    let before = llm.seen().len();
+    let before = llm.served();
     let started = Instant::now();
     for _ in 0..calls {
         check_call(&cached, "hit").await;
     }
-    assert_eq!(llm.seen().len(), before, "every call again was answered by the cache");
+    assert_eq!(llm.served(), before, "every call again was answered by the cache");
     println!(
         "cache hit:  {:>7.1} us a call (the same call again, no HTTP)",
         (started.elapsed() / calls as u32).as_secs_f64() * 1e6
