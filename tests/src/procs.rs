@@ -85,6 +85,55 @@ pub async fn exit_within(mut process: KillOnDrop, limit: std::time::Duration, lo
     }
 }
 
+/// Waits for `wait` (an event: a sample, a token, a held request), for at most `limit`, and fails the test
+/// naming `what` it waited for otherwise: a guard that turns a stall into a failure instead of a hang (which
+/// would hold CI until its own limit and say nothing), never a timing check.
+pub async fn within<F: std::future::Future>(limit: std::time::Duration, what: &str, wait: F) -> F::Output {
+    match tokio::time::timeout(limit, wait).await {
+        Ok(out) => out,
+        Err(_) => panic!("stalled: no {what} within {limit:?}"),
+    }
+}
+
+/// As [`within`], and fails soon after `process` (the run's launcher or GM, whose end means the event
+/// will never come) exits first, with its status and `log`: a run that fails mid-way would otherwise leave
+/// the wait blocked on a bus nobody publishes to any more. What the process sent just before it exited
+/// (its last events) still has [`LINGER`] to arrive.
+pub async fn within_while<F: std::future::Future>(
+    limit: std::time::Duration,
+    what: &str,
+    process: &mut KillOnDrop,
+    log: &std::path::Path,
+    wait: F,
+) -> F::Output {
+    let wait = within(limit, what, wait);
+    tokio::pin!(wait);
+    let exited = async {
+        loop {
+            if let Some(status) = process.0.try_wait().expect("the child's status") {
+                return status;
+            }
+            tokio::time::sleep(std::time::Duration::from_millis(50)).await;
+        }
+    };
+    let status = tokio::select! {
+        out = &mut wait => return out,
+        status = exited => status,
+    };
+    match tokio::time::timeout(LINGER, wait).await {
+        Ok(out) => out,
+        Err(_) => panic!(
+            "{} exited ({status}) while the test waited for {what}; its log:\n{}",
+            log.display(),
+            std::fs::read_to_string(log).unwrap_or_default()
+        ),
+    }
+}
+
+/// How long a wait goes on after the process it watches exited: long enough for what it published last to
+/// arrive, short enough that a failed run fails the test at once rather than after the whole stall guard.
+pub const LINGER: std::time::Duration = std::time::Duration::from_secs(10);
+
 /// Waits until `file` (a participant's log) says `needle`, for at most `limit` (a guard, never a timing
 /// check): how a test waits for what a process did that nothing on the bus shows.
 pub async fn log_says(file: &std::path::Path, needle: &str, limit: std::time::Duration) {

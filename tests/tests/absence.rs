@@ -4,7 +4,8 @@
 
 use bus_schema::{decode, decode_sample, Action, RunKeys, StatusReply, StepEvents};
 use std::time::{Duration, Instant};
-use test_support::party::{HandMadeParty, OUTDOOR};
+use test_support::party::{HandMadeParty, OUTDOOR, STALL};
+use test_support::procs::within_while;
 use test_support::scripted_llm::ScriptedLlm;
 
 async fn status(session: &zenoh::Session, keys: &RunKeys) -> StatusReply {
@@ -21,45 +22,58 @@ async fn a_dead_member_is_absent_after_the_grace_period_and_taken_back_when_it_r
     let keys = party.keys();
     let events = session.declare_subscriber(keys.event()).await.unwrap();
     let bob_acts = session.declare_subscriber(keys.act(&"Bob".parse().unwrap())).await.unwrap();
-    let gm = party.gm("gm", 5, &["--resend-ms", "200", "--grace-ms", "800"]);
+    let mut gm = party.gm("gm", 5, &["--resend-ms", "200", "--grace-ms", "800"]);
+    let gm_log = party.log("gm");
     let _alice = party.agent("Alice", "Alice", &[]);
     let _charlie = party.agent("Charlie", "Charlie", &[]);
     let mut bob = party.agent("Bob", "bob-1", &[]);
 
     // Bob answered step 1; kill him and keep him down.
-    loop {
-        let a: Action = decode_sample(&bob_acts.recv_async().await.unwrap()).unwrap();
-        if a.id.step == 1 {
-            break;
+    within_while(STALL, "Bob's step-1 action", &mut gm, &gm_log, async {
+        loop {
+            let a: Action = decode_sample(&bob_acts.recv_async().await.unwrap()).unwrap();
+            if a.id.step == 1 {
+                break;
+            }
         }
-    }
+    })
+    .await;
     bob.0.kill().unwrap();
     bob.0.wait().unwrap();
     let killed = Instant::now();
     // Ask the GM until it reports him gone (each query is a round trip to the GM, not a sleep).
-    loop {
-        let s = status(&session, &keys).await;
-        if s.members.iter().any(|m| m.name.as_str() == "Bob" && !m.alive) {
-            break;
+    within_while(STALL, "a GM status with Bob gone", &mut gm, &gm_log, async {
+        loop {
+            let s = status(&session, &keys).await;
+            if s.members.iter().any(|m| m.name.as_str() == "Bob" && !m.alive) {
+                break;
+            }
         }
-    }
+    })
+    .await;
     let noticed = killed.elapsed();
 
     // A step goes by with Bob absent; then he comes back.
-    let absent_step = loop {
-        let ev: StepEvents = decode_sample(&events.recv_async().await.unwrap()).unwrap();
-        if ev.entries.iter().any(|e| e.agent.as_str() == "Bob" && e.absent) {
-            break ev.step;
+    let absent_step = within_while(STALL, "a step's events with Bob absent", &mut gm, &gm_log, async {
+        loop {
+            let ev: StepEvents = decode_sample(&events.recv_async().await.unwrap()).unwrap();
+            if ev.entries.iter().any(|e| e.agent.as_str() == "Bob" && e.absent) {
+                break ev.step;
+            }
         }
-    };
+    })
+    .await;
     let _bob2 = party.agent("Bob", "bob-2", &[]);
-    let back_step = loop {
-        let ev: StepEvents = decode_sample(&events.recv_async().await.unwrap()).unwrap();
-        if ev.entries.iter().any(|e| e.agent.as_str() == "Bob" && !e.absent) {
-            break ev.step;
+    let back_step = within_while(STALL, "a step's events with Bob back", &mut gm, &gm_log, async {
+        loop {
+            let ev: StepEvents = decode_sample(&events.recv_async().await.unwrap()).unwrap();
+            if ev.entries.iter().any(|e| e.agent.as_str() == "Bob" && !e.absent) {
+                break ev.step;
+            }
+            assert!(!ev.finished, "Bob never came back");
         }
-        assert!(!ev.finished, "Bob never came back");
-    };
+    })
+    .await;
     assert!(back_step > absent_step);
 
     let status = party.exit_of(gm, "gm").await;

@@ -12,7 +12,7 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 use test_support::party::STALL;
-use test_support::procs::{d2a, exit_within, free_endpoint, KillOnDrop};
+use test_support::procs::{d2a, exit_within, free_endpoint, within_while, KillOnDrop};
 use test_support::scripted_llm::ScriptedLlm;
 use test_support::trace::essentials;
 use zenoh::sample::SampleKind;
@@ -79,7 +79,7 @@ async fn every_participant_and_the_gm_killed_mid_step_leave_the_trace_unchanged(
     let out = tempfile::tempdir().unwrap();
     let endpoint = free_endpoint();
     let run = "faulty";
-    let launcher = KillOnDrop(logged(party(&llm, out.path(), run, &endpoint), out.path()).spawn().unwrap());
+    let mut launcher = KillOnDrop(logged(party(&llm, out.path(), run, &endpoint), out.path()).spawn().unwrap());
     let session = bus_schema::open_client(std::slice::from_ref(&endpoint)).await.unwrap();
     let keys = RunKeys::new(RunId::new(run).unwrap());
     let bus = session.declare_subscriber(keys.all()).await.unwrap();
@@ -100,6 +100,8 @@ async fn every_participant_and_the_gm_killed_mid_step_leave_the_trace_unchanged(
     let mut gm_back = false;
     let mut recovered: Vec<(String, Duration)> = Vec::new();
     let mut finished = false;
+    let launcher_log = out.path().join("launcher.log");
+    within_while(STALL, "the end of the run with every planned kill", &mut launcher, &launcher_log, async {
     while !finished {
         tokio::select! {
             token = gm_alive.recv_async() => {
@@ -153,6 +155,8 @@ async fn every_participant_and_the_gm_killed_mid_step_leave_the_trace_unchanged(
             }
         }
     }
+    })
+    .await;
     assert_eq!(next, plan.len(), "every planned kill happened");
     let status = exit_within(launcher, STALL, &out.path().join("launcher.log")).await;
     assert!(status.success(), "d2a run failed after the kills");
@@ -183,15 +187,18 @@ async fn an_interrupted_run_resumes_under_its_run_id_with_the_same_trace() {
 
     let out = tempfile::tempdir().unwrap();
     let endpoint = free_endpoint();
-    let first = KillOnDrop(logged(party(&llm, out.path(), "cut", &endpoint), out.path()).spawn().unwrap());
+    let mut first = KillOnDrop(logged(party(&llm, out.path(), "cut", &endpoint), out.path()).spawn().unwrap());
     let session = bus_schema::open_client(std::slice::from_ref(&endpoint)).await.unwrap();
     let events = session.declare_subscriber(RunKeys::new(RunId::new("cut").unwrap()).event()).await.unwrap();
-    loop {
-        let ev: StepEvents = decode_sample(&events.recv_async().await.unwrap()).unwrap();
-        if ev.step == 3 {
-            break;
+    within_while(STALL, "step 3's events", &mut first, &out.path().join("launcher.log"), async {
+        loop {
+            let ev: StepEvents = decode_sample(&events.recv_async().await.unwrap()).unwrap();
+            if ev.step == 3 {
+                break;
+            }
         }
-    }
+    })
+    .await;
     // Ctrl-C on the launcher: every process stops, the journals stay.
     // SAFETY: kill(2) on a pid this test spawned, with a valid signal number.
     assert_eq!(unsafe { libc::kill(first.0.id() as i32, libc::SIGINT) }, 0);

@@ -7,7 +7,7 @@ use serde_json::Value;
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 use test_support::party::STALL;
-use test_support::procs::{d2a, exit_within, free_endpoint, start_router, KillOnDrop};
+use test_support::procs::{d2a, exit_within, free_endpoint, start_router, within_while, KillOnDrop};
 use test_support::scripted_llm::ScriptedLlm;
 
 fn repo(path: &str) -> PathBuf {
@@ -34,15 +34,19 @@ async fn an_npc_from_its_own_file_joins_a_running_party_and_leaves_on_ctrl_c() {
     party.arg("run").arg(&scenario).args(["--steps", "5", "--seed", "3", "--run-id", run, "--connect", &endpoint]);
     party.arg("--out").arg(out.path()).args(model);
     party.stdout(std::process::Stdio::null()).stderr(std::fs::File::create(out.path().join("run.log")).unwrap());
-    let party = KillOnDrop(party.spawn().unwrap());
+    let mut party = KillOnDrop(party.spawn().unwrap());
+    let run_log = out.path().join("run.log");
 
     // Step 1 resolved: step 2 is under way. Dave joins now.
-    loop {
-        let ev: StepEvents = decode_sample(&events.recv_async().await.unwrap()).unwrap();
-        if ev.step == 1 {
-            break;
+    within_while(STALL, "step 1's events", &mut party, &run_log, async {
+        loop {
+            let ev: StepEvents = decode_sample(&events.recv_async().await.unwrap()).unwrap();
+            if ev.step == 1 {
+                break;
+            }
         }
-    }
+    })
+    .await;
     let joined_at = Instant::now();
     let mut join = d2a();
     join.arg("join").arg(repo("scenarios/npcs/dave.toml")).args(["--run", run, "--connect", &endpoint]);
@@ -50,18 +54,24 @@ async fn an_npc_from_its_own_file_joins_a_running_party_and_leaves_on_ctrl_c() {
     join.stderr(std::fs::File::create(out.path().join("join.log")).unwrap());
     let join = KillOnDrop(join.spawn().unwrap());
 
-    let first: Action = decode_sample(&dave_acts.recv_async().await.unwrap()).unwrap();
+    let first: Action = within_while(STALL, "Dave's first action", &mut party, &run_log, async {
+        decode_sample(&dave_acts.recv_async().await.unwrap()).unwrap()
+    })
+    .await;
     let join_to_action = joined_at.elapsed();
     assert_eq!(first.id.step, 3, "Dave joined during step 2 and takes part from step 3");
 
     // After step 3, Dave leaves with Ctrl-C.
-    loop {
-        let ev: StepEvents = decode_sample(&events.recv_async().await.unwrap()).unwrap();
-        if ev.step == 3 {
-            assert!(ev.entries.iter().any(|e| e.agent.as_str() == "Dave"), "Dave is in step 3's events");
-            break;
+    within_while(STALL, "step 3's events", &mut party, &run_log, async {
+        loop {
+            let ev: StepEvents = decode_sample(&events.recv_async().await.unwrap()).unwrap();
+            if ev.step == 3 {
+                assert!(ev.entries.iter().any(|e| e.agent.as_str() == "Dave"), "Dave is in step 3's events");
+                break;
+            }
         }
-    }
+    })
+    .await;
     // SAFETY: kill(2) on a pid this test spawned, with a valid signal number.
     assert_eq!(unsafe { libc::kill(join.0.id() as i32, libc::SIGINT) }, 0);
     let join_status = exit_within(join, STALL, &out.path().join("join.log")).await;
@@ -69,8 +79,8 @@ async fn an_npc_from_its_own_file_joins_a_running_party_and_leaves_on_ctrl_c() {
     assert!(join_status.success(), "d2a join exits cleanly on Ctrl-C: {join_log}");
     assert!(join_log.contains("leaving the party"), "{join_log}");
 
-    let status = exit_within(party, STALL, &out.path().join("run.log")).await;
-    assert!(status.success(), "{}", std::fs::read_to_string(out.path().join("run.log")).unwrap());
+    let status = exit_within(party, STALL, &run_log).await;
+    assert!(status.success(), "{}", std::fs::read_to_string(&run_log).unwrap());
 
     let trace: Vec<Value> = std::fs::read_to_string(out.path().join(run).join("trace.jsonl"))
         .unwrap()

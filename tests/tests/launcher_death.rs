@@ -6,7 +6,7 @@ use bus_schema::{decode_sample, Action, RunId, RunKeys};
 use serde_json::Value;
 use std::collections::BTreeSet;
 use std::time::Duration;
-use test_support::procs::{d2a, free_endpoint, start_router, KillOnDrop};
+use test_support::procs::{d2a, free_endpoint, start_router, within_while, KillOnDrop};
 use test_support::scripted_llm::ScriptedLlm;
 
 /// Only a guard: children that outlive their launcher would go on with the 10080-step run far longer.
@@ -36,16 +36,19 @@ async fn sigkill_of_the_launcher_leaves_no_participant_behind() {
     cmd.arg("run").arg(concat!(env!("CARGO_MANIFEST_DIR"), "/../scenarios/outdoor-party.toml"));
     cmd.args(["--steps", "10080", "--seed", "1", "--run-id", run, "--connect", &endpoint, "--out"]).arg(out.path());
     cmd.args(["--llm", "openai", "--base-url", llm.url(), "--model", "scripted"]);
-    cmd.stdout(std::process::Stdio::null()).stderr(std::process::Stdio::null());
+    cmd.stdout(std::process::Stdio::null()).stderr(std::fs::File::create(out.path().join("launcher.log")).unwrap());
     let mut launcher = KillOnDrop(cmd.spawn().unwrap());
 
     // Every agent acted once: all four children are up.
     let mut acted = BTreeSet::new();
-    while acted.len() < 3 {
-        if let Ok(a) = decode_sample::<Action>(&acts.recv_async().await.unwrap()) {
-            acted.insert(a.id.agent.to_string());
+    within_while(GUARD, "an action of every agent", &mut launcher, &out.path().join("launcher.log"), async {
+        while acted.len() < 3 {
+            if let Ok(a) = decode_sample::<Action>(&acts.recv_async().await.unwrap()) {
+                acted.insert(a.id.agent.to_string());
+            }
         }
-    }
+    })
+    .await;
     let meta: Value = serde_json::from_slice(&std::fs::read(out.path().join(run).join("meta.json")).unwrap()).unwrap();
     let pidfds: Vec<(String, i32)> = ["gm", "Alice", "Bob", "Charlie"]
         .iter()
@@ -92,15 +95,21 @@ async fn sigkill_of_d2a_join_leaves_no_npc_behind() {
     let mut party = d2a();
     party.arg("run").arg(concat!(env!("CARGO_MANIFEST_DIR"), "/../scenarios/outdoor-party.toml"));
     party.args(["--steps", "10080", "--seed", "1", "--run-id", run, "--connect", &endpoint, "--out"]).arg(out.path());
-    party.args(model).stdout(std::process::Stdio::null()).stderr(std::process::Stdio::null());
-    let _party = KillOnDrop(party.spawn().unwrap());
+    party.args(model).stdout(std::process::Stdio::null()).stderr(std::fs::File::create(out.path().join("run.log")).unwrap());
+    let mut party = KillOnDrop(party.spawn().unwrap());
 
     let mut join = d2a();
     join.arg("join").arg(concat!(env!("CARGO_MANIFEST_DIR"), "/../scenarios/npcs/dave.toml"));
     join.args(["--run", run, "--connect", &endpoint]).args(model).arg("--cache-dir").arg(out.path().join("cache"));
-    join.stdout(std::process::Stdio::null()).stderr(std::process::Stdio::null());
+    join.stdout(std::process::Stdio::null()).stderr(std::fs::File::create(out.path().join("join.log")).unwrap());
     let mut join = KillOnDrop(join.spawn().unwrap());
-    decode_sample::<Action>(&dave_acts.recv_async().await.unwrap()).unwrap();
+    within_while(GUARD, "Dave's first action", &mut join, &out.path().join("join.log"), async {
+        within_while(GUARD, "Dave's first action", &mut party, &out.path().join("run.log"), async {
+            decode_sample::<Action>(&dave_acts.recv_async().await.unwrap()).unwrap()
+        })
+        .await
+    })
+    .await;
 
     let npcs = children_of(join.0.id());
     assert_eq!(npcs.len(), 1, "d2a join runs one d2a-agent: {npcs:?}");

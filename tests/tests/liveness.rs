@@ -20,7 +20,7 @@ use std::collections::BTreeSet;
 use std::path::Path;
 use std::time::Duration;
 use test_support::party::{scripted_participant, HandMadeParty, OUTDOOR};
-use test_support::procs::{log_says, KillOnDrop};
+use test_support::procs::{log_says, within, KillOnDrop};
 use test_support::scripted_llm::{Fault, ScriptedLlm};
 use zenoh::sample::SampleKind;
 
@@ -38,13 +38,16 @@ async fn all_acted(
     step: u32,
 ) {
     let mut acted = BTreeSet::new();
-    while acted.len() < 3 {
-        if let Ok(a) = decode_sample::<Action>(&acts.recv_async().await.unwrap()) {
-            if a.id.step == step {
-                acted.insert(a.id.agent.to_string());
+    within(GUARD, &format!("every agent's action of step {step}"), async {
+        while acted.len() < 3 {
+            if let Ok(a) = decode_sample::<Action>(&acts.recv_async().await.unwrap()) {
+                if a.id.step == step {
+                    acted.insert(a.id.agent.to_string());
+                }
             }
         }
-    }
+    })
+    .await;
 }
 
 /// Waits for a process to exit, failing the test if it never does (its log in the message).
@@ -90,11 +93,14 @@ async fn a_gm_stopped_past_the_lease_and_continued_finishes_the_run_with_everyon
     all_acted(&acts, 1).await;
     signal(&gm, libc::SIGSTOP);
     // The router drops the stopped GM's session once its lease runs out: its token goes.
-    loop {
-        if gm_alive.recv_async().await.unwrap().kind() == SampleKind::Delete {
-            break;
+    within(GUARD, "the stopped GM's token going", async {
+        loop {
+            if gm_alive.recv_async().await.unwrap().kind() == SampleKind::Delete {
+                break;
+            }
         }
-    }
+    })
+    .await;
     signal(&gm, libc::SIGCONT);
 
     assert!(gm_exit(gm, &party.log("gm")).await, "{}", std::fs::read_to_string(party.log("gm")).unwrap());
@@ -261,19 +267,25 @@ async fn a_participant_stopped_past_the_lease_is_absent_meanwhile_and_takes_part
     all_acted(&acts, 1).await;
     signal(&bob, libc::SIGSTOP);
     // Stopped past the lease: his token goes, and a step goes by with him absent.
-    loop {
-        let s = agents_alive.recv_async().await.unwrap();
-        if s.kind() == SampleKind::Delete && s.key_expr().as_str().contains("/Bob/") {
-            break;
+    within(GUARD, "the stopped Bob's token going", async {
+        loop {
+            let s = agents_alive.recv_async().await.unwrap();
+            if s.kind() == SampleKind::Delete && s.key_expr().as_str().contains("/Bob/") {
+                break;
+            }
         }
-    }
-    loop {
-        let ev: StepEvents = decode_sample(&events.recv_async().await.unwrap()).unwrap();
-        if ev.entries.iter().any(|e| e.agent.as_str() == "Bob" && e.absent) {
-            break;
+    })
+    .await;
+    within(GUARD, "a step's events with Bob absent", async {
+        loop {
+            let ev: StepEvents = decode_sample(&events.recv_async().await.unwrap()).unwrap();
+            if ev.entries.iter().any(|e| e.agent.as_str() == "Bob" && e.absent) {
+                break;
+            }
+            assert!(!ev.finished, "Bob was never marked absent");
         }
-        assert!(!ev.finished, "Bob was never marked absent");
-    }
+    })
+    .await;
     signal(&bob, libc::SIGCONT);
 
     assert!(gm_exit(gm, &party.log("gm")).await, "{}", std::fs::read_to_string(party.log("gm")).unwrap());
@@ -300,12 +312,15 @@ async fn answer_step_one(endpoint: &str, keys: &RunKeys, name: &str) -> zenoh::S
     let instance = new_instance_id();
     let token = session.liveliness().declare_token(keys.alive(Role::Agent, name, &instance)).await.unwrap();
     std::mem::forget(token); // lives as long as the session
-    loop {
-        let turn: Turn = decode_sample(&turns.recv_async().await.unwrap()).unwrap();
-        if turn.step == 1 {
-            break;
+    within(GUARD, &format!("{name}'s turn of step 1"), async {
+        loop {
+            let turn: Turn = decode_sample(&turns.recv_async().await.unwrap()).unwrap();
+            if turn.step == 1 {
+                break;
+            }
         }
-    }
+    })
+    .await;
     let action = Action {
         id: ActionId { run: keys.run().clone(), agent: me, step: 1 },
         instance,

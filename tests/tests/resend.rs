@@ -6,7 +6,8 @@
 use bus_schema::{decode_sample, AgentState, RunKeys, StepEvents, Turn};
 use std::collections::BTreeMap;
 use std::time::Duration;
-use test_support::party::{HandMadeParty, OUTDOOR};
+use test_support::party::{HandMadeParty, OUTDOOR, STALL};
+use test_support::procs::{within, within_while};
 use test_support::scripted_llm::ScriptedLlm;
 
 #[tokio::test(flavor = "multi_thread")]
@@ -18,12 +19,13 @@ async fn a_member_thinking_about_its_turn_is_not_sent_it_again() {
     let keys = party.keys();
     // One subscriber for both kinds, so they arrive in the order the router forwards them.
     let everything = session.declare_subscriber(keys.all()).await.unwrap();
-    let gm = party.gm("gm", 2, &["--resend-ms", "100"]);
+    let mut gm = party.gm("gm", 2, &["--resend-ms", "100"]);
     let _agents: Vec<_> = ["Alice", "Bob", "Charlie"].iter().map(|n| party.agent(n, n, &[])).collect();
 
     // Per (agent, step): turns seen in all, and turns seen after the agent said it was thinking about it.
     let mut turns: BTreeMap<(String, u32), (usize, usize)> = BTreeMap::new();
     let mut thinking: BTreeMap<String, u32> = BTreeMap::new();
+    within_while(STALL, "the end of the run", &mut gm, &party.log("gm"), async {
     while let Ok(sample) = everything.recv_async().await {
         // d2a/<run>/<kind>/<agent>
         let key = sample.key_expr().as_str().to_owned();
@@ -47,6 +49,8 @@ async fn a_member_thinking_about_its_turn_is_not_sent_it_again() {
             _ => {}
         }
     }
+    })
+    .await;
     let status = party.exit_of(gm, "gm").await;
     assert!(status.success(), "{}", std::fs::read_to_string(party.log("gm")).unwrap());
 
@@ -71,13 +75,17 @@ async fn members_there_before_the_gm_get_each_turn_once() {
     let tokens = session.liveliness().declare_subscriber(keys.alive_role(bus_schema::Role::Agent)).await.unwrap();
     let _agents: Vec<_> = ["Alice", "Bob", "Charlie"].iter().map(|n| party.agent(n, n, &[])).collect();
     // Every member is up (subscribed, since its token comes last) before the GM starts.
-    for _ in 0..3 {
-        tokens.recv_async().await.unwrap();
-    }
+    within(STALL, "the three members' tokens", async {
+        for _ in 0..3 {
+            tokens.recv_async().await.unwrap();
+        }
+    })
+    .await;
     // No timed re-sends: any second copy would come from the GM taking a member's token for news.
-    let gm = party.gm("gm", 2, &["--resend-ms", "600000"]);
+    let mut gm = party.gm("gm", 2, &["--resend-ms", "600000"]);
 
     let mut turns: BTreeMap<(String, u32), usize> = BTreeMap::new();
+    within_while(STALL, "the end of the run", &mut gm, &party.log("gm"), async {
     while let Ok(sample) = everything.recv_async().await {
         let key = sample.key_expr().as_str().to_owned();
         match key.split('/').nth(2) {
@@ -89,6 +97,8 @@ async fn members_there_before_the_gm_get_each_turn_once() {
             _ => {}
         }
     }
+    })
+    .await;
     let status = party.exit_of(gm, "gm").await;
     assert!(status.success(), "{}", std::fs::read_to_string(party.log("gm")).unwrap());
     // Two steps and the closing turn, each once to each of the three.

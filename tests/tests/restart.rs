@@ -5,7 +5,8 @@
 //! The GM and agents are started by hand here, one process each, as a user would on separate hosts.
 
 use bus_schema::{decode_sample, Action, StatusReply, Turn};
-use test_support::party::{HandMadeParty, OUTDOOR};
+use test_support::party::{HandMadeParty, OUTDOOR, STALL};
+use test_support::procs::within_while;
 use test_support::scripted_llm::ScriptedLlm;
 
 #[tokio::test(flavor = "multi_thread")]
@@ -24,18 +25,22 @@ async fn killed_alice_resumes(keep_journal: bool) {
     let session = party.session().await;
     let keys = party.keys();
     let alice_acts = session.declare_subscriber(keys.act(&"Alice".parse().unwrap())).await.unwrap();
-    let gm = party.gm("gm", 3, &["--resend-ms", "200"]);
+    let mut gm = party.gm("gm", 3, &["--resend-ms", "200"]);
+    let gm_log = party.log("gm");
     let _bob = party.agent("Bob", "bob", &[]);
     let _charlie = party.agent("Charlie", "charlie", &[]);
     let mut alice = party.agent("Alice", "alice-1", &[]);
 
     // Alice's first answer is on the bus: kill her (SIGKILL), then start her again.
-    loop {
-        let sample = alice_acts.recv_async().await.unwrap();
-        if decode_sample::<Action>(&sample).unwrap().id.step == 1 {
-            break;
+    within_while(STALL, "Alice's step-1 action", &mut gm, &gm_log, async {
+        loop {
+            let sample = alice_acts.recv_async().await.unwrap();
+            if decode_sample::<Action>(&sample).unwrap().id.step == 1 {
+                break;
+            }
         }
-    }
+    })
+    .await;
     alice.0.kill().unwrap();
     alice.0.wait().unwrap();
 
@@ -48,6 +53,8 @@ async fn killed_alice_resumes(keep_journal: bool) {
     assert!((1..=2).contains(&status.step), "{status:?}");
     // Without her journal (started where it is not, as on another host) all she has is the GM's history.
     let state_dir = if keep_journal { party.state_dir() } else { party.dir.path().join("another-host") };
+    // What the double served before the restart is alice-1's: her step-2 proposal may be among it.
+    let before_restart = llm.served();
     let _alice2 = party.agent_in("Alice", "alice-2", &state_dir, &[]);
 
     let status = party.exit_of(gm, "gm").await;
@@ -66,7 +73,11 @@ async fn killed_alice_resumes(keep_journal: bool) {
     let proposals =
         |at: &str| seen.iter().filter(|s| s.schema == "proposal" && s.body.to_string().contains(at)).count();
     assert_eq!(proposals("It is 09:00 AM"), 1, "step 1 was not re-thought after the restart");
-    let step2 = seen.iter().find(|s| s.schema == "proposal" && s.body.to_string().contains("It is 09:20 AM")).unwrap();
+    let step2 = llm
+        .seen_since(before_restart)
+        .into_iter()
+        .find(|s| s.schema == "proposal" && s.body.to_string().contains("It is 09:20 AM"))
+        .expect("the restarted Alice's step-2 proposal");
     assert!(
         step2.body.to_string().contains("Alice chose to: Walk over to Charlie"),
         "the restarted Alice remembers her step-1 activity"
@@ -98,12 +109,15 @@ async fn the_gm_killed_while_the_agents_wait_is_restarted_and_the_run_completes(
 
     // Every step-1 action is in: the agents now wait while the GM resolves. Kill the GM.
     let mut step1 = std::collections::BTreeSet::new();
-    while step1.len() < 3 {
-        let a: Action = decode_sample(&acts.recv_async().await.unwrap()).unwrap();
-        if a.id.step == 1 {
-            step1.insert(a.id.agent.to_string());
+    within_while(STALL, "every step-1 action", &mut gm, &party.log("gm-1"), async {
+        while step1.len() < 3 {
+            let a: Action = decode_sample(&acts.recv_async().await.unwrap()).unwrap();
+            if a.id.step == 1 {
+                step1.insert(a.id.agent.to_string());
+            }
         }
-    }
+    })
+    .await;
     // A second GM on the same run directory (e.g. `d2a run --run-id` while an orphaned GM lives) is refused
     // before it touches the journal or the bus.
     let twin = party.gm("gm-twin", 3, &gm_args);
@@ -123,8 +137,11 @@ async fn the_gm_killed_while_the_agents_wait_is_restarted_and_the_run_completes(
     while turns.try_recv().ok().flatten().is_some() {}
 
     let restarted = std::time::Instant::now();
-    let gm2 = party.gm("gm-2", 3, &gm_args);
-    let first_turn: Turn = decode_sample(&turns.recv_async().await.unwrap()).unwrap();
+    let mut gm2 = party.gm("gm-2", 3, &gm_args);
+    let first_turn: Turn = within_while(STALL, "the new GM's first turn", &mut gm2, &party.log("gm-2"), async {
+        decode_sample(&turns.recv_async().await.unwrap()).unwrap()
+    })
+    .await;
     let to_first_turn = restarted.elapsed();
     assert!(first_turn.step <= 2, "the new GM carries on where the old one was: {first_turn:?}");
     let status = party.exit_of(gm2, "gm-2").await;

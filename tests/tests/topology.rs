@@ -7,7 +7,8 @@
 use std::path::Path;
 use std::process::{Command, Stdio};
 use std::time::Duration;
-use test_support::procs::{bin_dir, free_endpoint, spawn_logged, stderr_lines, wait_for_line, KillOnDrop};
+use test_support::party::STALL;
+use test_support::procs::{bin_dir, exit_within, free_endpoint, spawn_logged, stderr_lines, wait_for_line, KillOnDrop};
 use test_support::scripted_llm::ScriptedLlm;
 
 const SCENARIO: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../scenarios/outdoor-party.toml");
@@ -41,7 +42,7 @@ fn participant(prefix: &[&str], bin: &str, args: &[&str], log: &Path) -> KillOnD
 }
 
 /// Runs a 2-step party: the GM on router `gm_at` of host `gm_host`, the agents on `agents_at` of `agents_host`.
-fn party(gm_host: (&[&str], &str, &str), agents_host: (&[&str], &str, &str), run: &str) {
+async fn party(gm_host: (&[&str], &str, &str), agents_host: (&[&str], &str, &str), run: &str) {
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().display().to_string();
     let (gm_prefix, gm_at, gm_llm) = gm_host;
@@ -64,7 +65,7 @@ fn party(gm_host: (&[&str], &str, &str), agents_host: (&[&str], &str, &str), run
         "--resend-ms",
         "200",
     ];
-    let mut gm = participant(gm_prefix, "d2a-gm", &gm_args, &dir.path().join("gm.log"));
+    let gm = participant(gm_prefix, "d2a-gm", &gm_args, &dir.path().join("gm.log"));
     let mut agents = Vec::new();
     for name in ["Alice", "Bob", "Charlie"] {
         let args = [
@@ -83,22 +84,24 @@ fn party(gm_host: (&[&str], &str, &str), agents_host: (&[&str], &str, &str), run
         ];
         agents.push(participant(agents_prefix, "d2a-agent", &args, &dir.path().join(format!("{name}.log"))));
     }
-    let status = gm.0.wait().unwrap();
+    let status = exit_within(gm, STALL, &dir.path().join("gm.log")).await;
     assert!(status.success(), "{}", std::fs::read_to_string(dir.path().join("gm.log")).unwrap());
-    for a in &mut agents {
-        assert!(a.0.wait().unwrap().success(), "the agents leave when the run is finished");
+    for (agent, name) in agents.into_iter().zip(["Alice", "Bob", "Charlie"]) {
+        let log = dir.path().join(format!("{name}.log"));
+        let status = exit_within(agent, STALL, &log).await;
+        assert!(status.success(), "the agents leave when the run is finished: {}", std::fs::read_to_string(&log).unwrap());
     }
     let trace = std::fs::read_to_string(dir.path().join(run).join("trace.jsonl")).unwrap();
     assert_eq!(trace.lines().count(), 6, "2 steps x 3 participants across the link");
 }
 
-#[test]
-fn a_party_across_two_linked_routers() {
+#[tokio::test(flavor = "multi_thread")]
+async fn a_party_across_two_linked_routers() {
     let llm = ScriptedLlm::start();
     let (a, b) = (free_endpoint(), free_endpoint());
     let _router_a = router(&[], &a, None);
     let _router_b = router(&[], &b, Some(&a));
-    party((&[], &a, llm.url()), (&[], &b, llm.url()), "linked");
+    party((&[], &a, llm.url()), (&[], &b, llm.url()), "linked").await;
 }
 
 /// A network namespace with a veth link to the root namespace, deleted on drop.
@@ -162,8 +165,8 @@ impl Drop for Namespace {
     }
 }
 
-#[test]
-fn a_party_across_two_network_namespaces() {
+#[tokio::test(flavor = "multi_thread")]
+async fn a_party_across_two_network_namespaces() {
     let ns = match Namespace::create() {
         Ok(ns) => ns,
         Err(why) => {
@@ -184,5 +187,5 @@ fn a_party_across_two_network_namespaces() {
     let _r1 = router(&[], &host_router, None);
     let exec = ns.exec();
     let _r2 = router(&exec, &ns_router, Some(&host_router));
-    party((&[], &host_router, &llm_url), (&exec, &ns_router, &llm_url), "netns");
+    party((&[], &host_router, &llm_url), (&exec, &ns_router, &llm_url), "netns").await;
 }

@@ -5,7 +5,8 @@
 //! already settled for them this step.
 
 use serde_json::Value;
-use test_support::party::{scripted_participant, HandMadeParty, OUTDOOR};
+use test_support::party::{scripted_participant, HandMadeParty, OUTDOOR, STALL};
+use test_support::procs::within_while;
 use test_support::scripted_llm::ScriptedLlm;
 
 fn alice(step: u32) -> String {
@@ -41,12 +42,15 @@ fn resolve_prompt(llm: &ScriptedLlm, start: &str, agent: &str) -> String {
 async fn the_gm_remembers_whereabouts_and_resolves_actions_that_touch_each_other_consistently() {
     let llm = ScriptedLlm::start();
     let party = HandMadeParty::start("world", OUTDOOR, llm.url(), 11);
-    let gm = party.gm("gm", 2, &["--resend-ms", "200"]);
-    let (a, b, c) = tokio::join!(
-        scripted_participant(&party.endpoint, &party.run, "Alice", alice),
-        scripted_participant(&party.endpoint, &party.run, "Bob", bob),
-        scripted_participant(&party.endpoint, &party.run, "Charlie", charlie),
-    );
+    let mut gm = party.gm("gm", 2, &["--resend-ms", "200"]);
+    let (a, b, c) = within_while(STALL, "the closing turns of the three stand-ins", &mut gm, &party.log("gm"), async {
+        tokio::join!(
+            scripted_participant(&party.endpoint, &party.run, "Alice", alice),
+            scripted_participant(&party.endpoint, &party.run, "Bob", bob),
+            scripted_participant(&party.endpoint, &party.run, "Charlie", charlie),
+        )
+    })
+    .await;
     assert!(party.exit_of(gm, "gm").await.success(), "{}", std::fs::read_to_string(party.log("gm")).unwrap());
 
     // The first turn tells each participant where it is and that the day begins.
