@@ -134,6 +134,38 @@ pub async fn within_while<F: std::future::Future>(
 /// arrive, short enough that a failed run fails the test at once rather than after the whole stall guard.
 pub const LINGER: std::time::Duration = std::time::Duration::from_secs(10);
 
+/// Runs `command` to its end with its output kept, as `Command::output` does, for at most `limit` (a guard
+/// against a stall, never a timing check): a command still running then is killed and fails the test with
+/// what it printed, instead of blocking the test (and CI) for ever.
+pub fn output_within(command: &mut Command, limit: std::time::Duration) -> std::process::Output {
+    let mut child = KillOnDrop(command.stdout(Stdio::piped()).stderr(Stdio::piped()).spawn().expect("spawn"));
+    let drain = |mut pipe: Box<dyn std::io::Read + Send>| {
+        std::thread::spawn(move || {
+            let mut bytes = Vec::new();
+            let _ = pipe.read_to_end(&mut bytes);
+            bytes
+        })
+    };
+    let stdout = drain(Box::new(child.0.stdout.take().expect("piped stdout")));
+    let stderr = drain(Box::new(child.0.stderr.take().expect("piped stderr")));
+    let deadline = std::time::Instant::now() + limit;
+    let status = loop {
+        if let Some(status) = child.0.try_wait().expect("the child's status") {
+            break status;
+        }
+        if std::time::Instant::now() >= deadline {
+            let _ = child.0.kill();
+            let _ = child.0.wait();
+            let printed = String::from_utf8_lossy(&stderr.join().unwrap_or_default()).into_owned();
+            panic!("{command:?} stalled: still running after {limit:?}; it printed:\n{printed}");
+        }
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    };
+    let stdout = stdout.join().unwrap_or_default();
+    let stderr = stderr.join().unwrap_or_default();
+    std::process::Output { status, stdout, stderr }
+}
+
 /// Waits until `file` (a participant's log) says `needle`, for at most `limit` (a guard, never a timing
 /// check): how a test waits for what a process did that nothing on the bus shows.
 pub async fn log_says(file: &std::path::Path, needle: &str, limit: std::time::Duration) {

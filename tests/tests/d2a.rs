@@ -5,7 +5,8 @@
 
 use serde_json::Value;
 use std::path::Path;
-use test_support::procs::{d2a, free_endpoint};
+use test_support::party::STALL;
+use test_support::procs::{d2a, free_endpoint, output_within};
 use test_support::scripted_llm::{ScriptedLlm, CHARLIE_ACTIVITY, REFLECTION, SUMMARY};
 use test_support::trace::essentials;
 
@@ -14,15 +15,16 @@ fn run(llm: &ScriptedLlm, out: &Path, steps: u32) -> Vec<Value> {
 }
 
 fn run_with(llm: &ScriptedLlm, out: &Path, steps: u32, extra: &[&str]) -> Vec<Value> {
-    let output = d2a()
-        .arg("run")
-        .arg(Path::new(env!("CARGO_MANIFEST_DIR")).join("../scenarios/outdoor-party.toml"))
-        .args(["--steps", &steps.to_string(), "--seed", "3", "--run-id", "d2a-proc", "--out"])
-        .arg(out)
-        .args(["--llm", "openai", "--base-url", llm.url(), "--listen", &free_endpoint()])
-        .args(extra)
-        .output()
-        .unwrap();
+    let output = output_within(
+        d2a()
+            .arg("run")
+            .arg(Path::new(env!("CARGO_MANIFEST_DIR")).join("../scenarios/outdoor-party.toml"))
+            .args(["--steps", &steps.to_string(), "--seed", "3", "--run-id", "d2a-proc", "--out"])
+            .arg(out)
+            .args(["--llm", "openai", "--base-url", llm.url(), "--listen", &free_endpoint()])
+            .args(extra),
+        STALL,
+    );
     assert!(output.status.success(), "{}", String::from_utf8_lossy(&output.stderr));
     let trace = out.join("d2a-proc/trace.jsonl");
     std::fs::read_to_string(trace).unwrap().lines().map(|l| serde_json::from_str(l).unwrap()).collect()
@@ -199,14 +201,15 @@ fn without_usable_imaginations_d2a_weighs_the_candidates_without_them_and_the_ru
     // The run replays from its completion cache alone, fallbacks included: the unusable answers are cached
     // too, so the replay takes the same fallbacks to the same trace (it used to miss them and fail).
     let served = llm.served();
-    let output = d2a()
-        .arg("run")
-        .arg(Path::new(env!("CARGO_MANIFEST_DIR")).join("../scenarios/outdoor-party.toml"))
-        .args(["--steps", "2", "--seed", "3", "--run-id", "d2a-replay", "--replay", "--out"])
-        .arg(out.path())
-        .args(["--llm", "openai", "--base-url", llm.url(), "--listen", &free_endpoint()])
-        .output()
-        .unwrap();
+    let output = output_within(
+        d2a()
+            .arg("run")
+            .arg(Path::new(env!("CARGO_MANIFEST_DIR")).join("../scenarios/outdoor-party.toml"))
+            .args(["--steps", "2", "--seed", "3", "--run-id", "d2a-replay", "--replay", "--out"])
+            .arg(out.path())
+            .args(["--llm", "openai", "--base-url", llm.url(), "--listen", &free_endpoint()]),
+        STALL,
+    );
     assert!(output.status.success(), "the replay completed: {}", String::from_utf8_lossy(&output.stderr));
     assert_eq!(llm.served(), served, "the replay asked the model nothing");
     let replay_log = std::fs::read_to_string(out.path().join("d2a-replay/logs/Alice.log")).unwrap();

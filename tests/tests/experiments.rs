@@ -3,7 +3,8 @@
 use serde_json::Value;
 use std::path::{Path, PathBuf};
 use std::process::Output;
-use test_support::procs::{d2a, free_endpoint};
+use test_support::party::STALL;
+use test_support::procs::{d2a, free_endpoint, output_within};
 use test_support::scripted_llm::ScriptedLlm;
 
 const SCENARIO: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../scenarios/outdoor-party.toml");
@@ -14,13 +15,17 @@ fn jsonl(path: &Path) -> Vec<Value> {
 
 /// `d2a ARGS --out OUT` against the scripted double, on a router of its own.
 fn scripted<S: AsRef<std::ffi::OsStr>>(llm: &ScriptedLlm, out: &Path, args: impl IntoIterator<Item = S>) -> Output {
-    d2a()
-        .args(args)
-        .arg("--out")
-        .arg(out)
-        .args(["--llm", "openai", "--base-url", llm.url(), "--listen", &free_endpoint()])
-        .output()
-        .unwrap()
+    output_within(
+        d2a().args(args).arg("--out").arg(out).args([
+            "--llm",
+            "openai",
+            "--base-url",
+            llm.url(),
+            "--listen",
+            &free_endpoint(),
+        ]),
+        STALL,
+    )
 }
 
 /// [`scripted`], which must succeed.

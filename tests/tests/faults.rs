@@ -12,7 +12,7 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 use test_support::party::STALL;
-use test_support::procs::{d2a, exit_within, free_endpoint, within_while, KillOnDrop};
+use test_support::procs::{d2a, exit_within, free_endpoint, output_within, within_while, KillOnDrop};
 use test_support::scripted_llm::ScriptedLlm;
 use test_support::trace::essentials;
 use zenoh::sample::SampleKind;
@@ -44,7 +44,7 @@ fn logged(mut cmd: std::process::Command, out: &Path) -> std::process::Command {
 /// An uninterrupted run `run` in its own output directory (and so its own completion cache): the trace to match.
 fn reference(llm: &ScriptedLlm, run: &str) -> BTreeMap<(String, u64), Value> {
     let out = tempfile::tempdir().unwrap();
-    let output = party(llm, out.path(), run, &free_endpoint()).output().unwrap();
+    let output = output_within(&mut party(llm, out.path(), run, &free_endpoint()), STALL);
     assert!(output.status.success(), "{}", String::from_utf8_lossy(&output.stderr));
     essentials(&out.path().join(run).join("trace.jsonl"))
 }
@@ -208,7 +208,7 @@ async fn an_interrupted_run_resumes_under_its_run_id_with_the_same_trace() {
     let partial = std::fs::read_to_string(out.path().join("cut/trace.jsonl")).unwrap();
     assert!(partial.lines().count() < expected.len(), "the run was cut short");
 
-    let again = party(&llm, out.path(), "cut", &free_endpoint()).output().unwrap();
+    let again = output_within(&mut party(&llm, out.path(), "cut", &free_endpoint()), STALL);
     assert!(again.status.success(), "{}", String::from_utf8_lossy(&again.stderr));
     let actual = essentials(&out.path().join("cut/trace.jsonl"));
     assert_eq!(actual.len(), expected.len(), "no step missing or duplicated");

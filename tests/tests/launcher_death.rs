@@ -95,7 +95,10 @@ async fn sigkill_of_d2a_join_leaves_no_npc_behind() {
     let mut party = d2a();
     party.arg("run").arg(concat!(env!("CARGO_MANIFEST_DIR"), "/../scenarios/outdoor-party.toml"));
     party.args(["--steps", "10080", "--seed", "1", "--run-id", run, "--connect", &endpoint, "--out"]).arg(out.path());
-    party.args(model).stdout(std::process::Stdio::null()).stderr(std::fs::File::create(out.path().join("run.log")).unwrap());
+    party
+        .args(model)
+        .stdout(std::process::Stdio::null())
+        .stderr(std::fs::File::create(out.path().join("run.log")).unwrap());
     let mut party = KillOnDrop(party.spawn().unwrap());
 
     let mut join = d2a();

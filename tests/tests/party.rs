@@ -4,7 +4,8 @@
 use serde_json::Value;
 use std::collections::{BTreeMap, BTreeSet};
 use std::path::{Path, PathBuf};
-use test_support::procs::{d2a, free_endpoint, spawn_piped, start_router, stderr_lines, wait_for_line};
+use test_support::party::STALL;
+use test_support::procs::{d2a, free_endpoint, output_within, spawn_piped, start_router, stderr_lines, wait_for_line};
 use test_support::scripted_llm::ScriptedLlm;
 
 fn scenario_path() -> PathBuf {
@@ -29,7 +30,7 @@ fn run_party_with(model: &[&str], out: &Path, run_id: &str, steps: u32, bus: &[&
     cmd.args(["--steps", &steps.to_string(), "--seed", "7", "--run-id", run_id, "--out"]).arg(out);
     cmd.args(model);
     cmd.args(bus);
-    let output = cmd.output().expect("run d2a");
+    let output = output_within(&mut cmd, STALL);
     let stderr = String::from_utf8_lossy(&output.stderr);
     assert!(output.status.success(), "d2a run failed: {stderr}");
     let trace =

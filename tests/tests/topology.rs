@@ -89,7 +89,11 @@ async fn party(gm_host: (&[&str], &str, &str), agents_host: (&[&str], &str, &str
     for (agent, name) in agents.into_iter().zip(["Alice", "Bob", "Charlie"]) {
         let log = dir.path().join(format!("{name}.log"));
         let status = exit_within(agent, STALL, &log).await;
-        assert!(status.success(), "the agents leave when the run is finished: {}", std::fs::read_to_string(&log).unwrap());
+        assert!(
+            status.success(),
+            "the agents leave when the run is finished: {}",
+            std::fs::read_to_string(&log).unwrap()
+        );
     }
     let trace = std::fs::read_to_string(dir.path().join(run).join("trace.jsonl")).unwrap();
     assert_eq!(trace.lines().count(), 6, "2 steps x 3 participants across the link");
