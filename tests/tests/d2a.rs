@@ -237,27 +237,52 @@ fn without_a_usable_choice_d2a_acts_on_a_drawn_candidate_and_the_run_goes_on() {
 /// Each new rating's description is asked for together with the rating's check (of the value as the
 /// step's decay leaves it), so describing adds no call to the step's chain: after step 1 no description
 /// waits for the checks to end, and none is asked for after them.
+///
+/// Checked by cause, not by clock: the double holds every check unanswered for a long while (a pause point,
+/// as a hold is), and each of step 2's descriptions must have been asked while a check of its dimension was
+/// still unanswered. A description that waited for its check could only arrive once that check was answered.
 #[test]
 fn descriptions_of_new_ratings_go_out_with_their_checks() {
-    let latency = std::time::Duration::from_millis(300);
-    let llm = ScriptedLlm::start_with_latency(latency);
+    let llm = ScriptedLlm::start();
+    // Every check of the run (all in step 2, first ratings and retried ones) hangs this long before its answer.
+    let pause = std::time::Duration::from_secs(3);
+    llm.inject_for("check", (0..40).map(|_| test_support::scripted_llm::Fault::Hang(pause)));
     let out = tempfile::tempdir().unwrap();
     run(&llm, out.path(), 2);
     let seen = llm.seen();
-    let is_description = |s: &&test_support::scripted_llm::Seen| {
-        s.schema.is_empty() && s.body.to_string().contains("say how Alice feels")
+    // The dimension a check is about ("A rating set Alice's DIM from ..."), and a description's ("Alice's
+    // DIM is V on that scale right now"), read from the prompt.
+    let checked = |s: &test_support::scripted_llm::Seen| -> Option<String> {
+        let body = s.body.to_string();
+        let rest = &body[body.find("A rating set Alice's ")? + "A rating set Alice's ".len()..];
+        Some(rest[..rest.find(" from ")?].to_owned())
+    };
+    let described = |s: &test_support::scripted_llm::Seen| -> Option<String> {
+        let body = s.body.to_string();
+        let head = &body[..body.find(" on that scale right now")?];
+        let words = &head[head.rfind("Alice's ")? + "Alice's ".len()..];
+        Some(words[..words.rfind(" is ")?].to_owned())
     };
     let first_rating =
         seen.iter().filter(|s| s.schema == "value_update").map(|s| s.arrived).min().expect("step 2 rated");
-    let checks: Vec<_> = seen.iter().filter(|s| s.schema == "check").map(|s| s.arrived).collect();
-    let later: Vec<_> = seen.iter().filter(is_description).filter(|s| s.arrived > first_rating).collect();
+    let checks: Vec<(String, std::time::Duration)> = seen
+        .iter()
+        .filter(|s| s.schema == "check")
+        .map(|s| {
+            let dim = checked(s).expect("a check names its dimension");
+            (dim, s.answered.expect("every check was answered"))
+        })
+        .collect();
+    assert!(!checks.is_empty(), "step 2 checked its ratings");
+    let later: Vec<(String, std::time::Duration)> = seen
+        .iter()
+        .filter(|s| s.schema.is_empty() && s.body.to_string().contains("say how Alice feels"))
+        .filter(|s| s.arrived > first_rating)
+        .map(|s| (described(s).expect("a description names its dimension"), s.arrived))
+        .collect();
     assert!(!later.is_empty(), "step 2 described its new values");
-    for d in &later {
-        let with_a_check = checks.iter().any(|c| c.abs_diff(d.arrived) < latency / 3);
-        assert!(
-            with_a_check,
-            "a description at {:?} went out alone, not with a check (checks at {checks:?})",
-            d.arrived
-        );
+    for (dim, asked) in &later {
+        let pending = checks.iter().any(|(d, answered)| d == dim && asked < answered);
+        assert!(pending, "the description of {dim} was asked only after every check of it was answered: {checks:?}");
     }
 }
