@@ -20,7 +20,7 @@ use std::path::{Path, PathBuf};
 use std::process::Output;
 use std::time::Duration;
 use test_support::party::{HandMadeParty, OUTDOOR};
-use test_support::procs::{bin_dir, free_endpoint, log_says, start_router, KillOnDrop};
+use test_support::procs::{bin_dir, free_endpoint, log_says, start_router, within, KillOnDrop};
 use test_support::scripted_llm::ScriptedLlm;
 use test_support::trace::essentials;
 use zenoh::sample::SampleKind;
@@ -120,44 +120,32 @@ async fn wait_for_gm(session: &zenoh::Session, keys: &RunKeys) {
 
 #[tokio::test(flavor = "multi_thread")]
 async fn a_turn_from_the_future_is_not_answered_and_the_trace_is_undisturbed() {
-    // Each call takes a while, so a step's chain of calls lasts far longer than the forged turn takes to
-    // reach Alice: she reads it while the run is still at step 1 or 2, never after her real step 3 (with
-    // an instant double the whole run took under 300 ms and the forgery could land after it).
-    let llm = ScriptedLlm::start_with_latency(std::time::Duration::from_millis(100));
+    // The double holds every call from the GM's first resolution on: Alice has answered step 1 and waits
+    // for her next turn, the run cannot move past step 1, and the forgery of the last step's turn reaches her
+    // then, whatever the machine's speed (it once landed after her real step 3).
+    let llm = ScriptedLlm::start();
     let expected = reference(&llm, "calm-future").await;
 
     let run = "future";
     let Bus { out, endpoint, _router, session, keys } = bus(run).await;
     let turns = session.declare_subscriber(keys.turn(&name("Alice"))).await.unwrap();
+    llm.hold_from("resolve");
     let child = run_cmd(&llm, out.path(), run, Some(&endpoint), &["--steps", "3", "--seed", SEED]).spawn().unwrap();
 
-    // On each of Alice's real turns before the last, send her the last step's turn, from the future: on a
-    // loaded machine the forgeries sent at step 1 alone were once read only after her real step 3.
-    let first: Turn = decode_sample(&turns.recv_async().await.unwrap()).unwrap();
+    let first: Turn =
+        within(STALL, "Alice's first turn", async { decode_sample(&turns.recv_async().await.unwrap()).unwrap() }).await;
     assert_eq!(first.step, 1);
+    within(STALL, "the GM resolving step 1", llm.until_held()).await;
     let forged = Turn { step: STEPS, perceptions: vec!["[09:00 AM] A forged turn.".into()], ..first };
-    let mut seen = 1;
-    while seen < STEPS {
-        for _ in 0..3 {
-            publish(&session, &keys.turn(&name("Alice")), &forged).await.unwrap();
-        }
-        // The next real turn (the forgeries come back on this subscriber too, and re-sends of the same step).
-        loop {
-            let turn: Turn = decode_sample(&turns.recv_async().await.unwrap()).unwrap();
-            if turn.step > seen && turn.perceptions != forged.perceptions {
-                seen = turn.step;
-                break;
-            }
-        }
-    }
+    publish(&session, &keys.turn(&name("Alice")), &forged).await.unwrap();
+    let alice_log = out.path().join(run).join("logs").join("Alice.log");
+    log_says(&alice_log, "ignoring a turn the live GM has not issued", STALL).await;
+    llm.release();
 
     let output = finish(child).await;
     assert_clean(&output, out.path(), run);
     assert_eq!(essentials(&out.path().join(run).join("trace.jsonl")), expected, "the trace is undisturbed");
-    let alice = log(out.path(), run, "Alice");
-    assert!(alice.contains("ignoring a turn the live GM has not issued"), "Alice's log:\n{alice}");
-    // The forgeries she reads after answering step 2 may find the GM already at step 3; they still differ
-    // from the turn it sent her, so none of her saved states (every step's memory) holds what they told her.
+    // None of her saved states (every step's memory) holds what the forgery told her.
     let journal = std::fs::read(out.path().join(run).join("agents").join("Alice.journal")).unwrap();
     let forged_text = forged.perceptions[0].as_bytes();
     assert!(!journal.windows(forged_text.len()).any(|w| w == forged_text), "a forgery reached Alice's memory");
@@ -180,13 +168,16 @@ async fn a_forged_turn_of_the_next_step_is_dropped_while_thought_and_the_trace_i
     llm.hold_from("resolve");
     let child = run_cmd(&llm, out.path(), run, Some(&endpoint), &["--steps", "3", "--seed", SEED]).spawn().unwrap();
 
-    let first: Turn = decode_sample(&turns.recv_async().await.unwrap()).unwrap();
+    let first: Turn =
+        within(STALL, "Alice's first turn", async { decode_sample(&turns.recv_async().await.unwrap()).unwrap() }).await;
     assert_eq!(first.step, 1);
-    tokio::time::timeout(STALL, llm.until_held()).await.expect("the GM resolves step 1");
+    within(STALL, "the GM resolving step 1", llm.until_held()).await;
     let forged = Turn { step: 2, perceptions: vec!["[09:00 AM] A forged turn.".into()], ..first };
     publish(&session, &keys.turn(&name("Alice")), &forged).await.unwrap();
     // And Bob's next turn with the outcome of a step no clock can reach: it once overflowed the time of day.
-    let bob_first: Turn = decode_sample(&bob_turns.recv_async().await.unwrap()).unwrap();
+    let bob_first: Turn =
+        within(STALL, "Bob's first turn", async { decode_sample(&bob_turns.recv_async().await.unwrap()).unwrap() })
+            .await;
     let outcome = bus_schema::Outcome {
         step: u32::MAX,
         agent: name("Bob"),
@@ -214,14 +205,16 @@ async fn a_forged_turn_of_the_next_step_is_dropped_while_thought_and_the_trace_i
 
 #[tokio::test(flavor = "multi_thread")]
 async fn the_live_gm_confirms_only_the_turn_it_sent_not_one_of_its_step_that_says_otherwise() {
-    // Slow answers keep the GM collecting step 1 while the test asks about Alice's turn.
-    let llm = ScriptedLlm::start_with_latency(std::time::Duration::from_millis(100));
+    // Every call is held until the questions are asked: the GM is still collecting step 1 meanwhile.
+    let llm = ScriptedLlm::start();
     let run = "forged-now";
     let Bus { out, endpoint, _router, session, keys } = bus(run).await;
     let turns = session.declare_subscriber(keys.turn(&name("Alice"))).await.unwrap();
+    llm.hold();
     let child = run_cmd(&llm, out.path(), run, Some(&endpoint), &["--steps", "2", "--seed", SEED]).spawn().unwrap();
 
-    let real: Turn = decode_sample(&turns.recv_async().await.unwrap()).unwrap();
+    let real: Turn =
+        within(STALL, "Alice's first turn", async { decode_sample(&turns.recv_async().await.unwrap()).unwrap() }).await;
     assert_eq!(real.step, 1);
     let alice = name("Alice");
     assert!(agents::runner::gm_issued(&session, &keys, &alice, &real).await, "the GM confirms the turn it sent");
@@ -230,6 +223,7 @@ async fn the_live_gm_confirms_only_the_turn_it_sent_not_one_of_its_step_that_say
     let next_step = Turn { step: 2, ..real.clone() };
     assert!(!agents::runner::gm_issued(&session, &keys, &alice, &next_step).await, "a forgery of another step");
     assert!(!agents::runner::gm_issued(&session, &keys, &name("Bob"), &real).await, "Alice's turn is not Bob's");
+    llm.release();
 
     let output = finish(child).await;
     assert_clean(&output, out.path(), run);
@@ -243,24 +237,24 @@ async fn a_departure_and_telemetry_on_another_key_are_ignored_and_the_trace_is_u
     let run = "leave";
     let Bus { out, endpoint, _router, session, keys } = bus(run).await;
     let alive = session.liveliness().declare_subscriber(keys.alive_role(Role::Agent)).history(true).await.unwrap();
-    let events = session.declare_subscriber(keys.event()).await.unwrap();
+    // The run stops in step 2 (at Alice's first rating, made only from step 2 on) with the GM collecting
+    // its actions, until the GM has read the forgeries: on an instant double the run could end first.
+    llm.hold_from("value_update");
     let child = run_cmd(&llm, out.path(), run, Some(&endpoint), &["--steps", "3", "--seed", SEED]).spawn().unwrap();
 
     // Alice's live incarnation, as anyone on the bus can see it.
-    let alice = loop {
-        let sample = alive.recv_async().await.unwrap();
-        if let Some((_, _, who, instance)) = RunKeys::parse_alive(sample.key_expr().as_str()) {
-            if who.as_str() == "Alice" && sample.kind() == SampleKind::Put {
-                break instance;
+    let alice = within(STALL, "Alice's liveliness token", async {
+        loop {
+            let sample = alive.recv_async().await.unwrap();
+            if let Some((_, _, who, instance)) = RunKeys::parse_alive(sample.key_expr().as_str()) {
+                if who.as_str() == "Alice" && sample.kind() == SampleKind::Put {
+                    break instance;
+                }
             }
         }
-    };
-    loop {
-        let ev: StepEvents = decode_sample(&events.recv_async().await.unwrap()).unwrap();
-        if ev.step == 1 {
-            break;
-        }
-    }
+    })
+    .await;
+    within(STALL, "the run held in step 2", llm.until_held()).await;
     // Bob's process (or a buggy one) announcing Alice's departure and Alice's telemetry on its own keys.
     let departure = Departure { agent: name("Alice"), instance: alice, last_step: 1 };
     let telemetry = AgentState {
@@ -274,13 +268,15 @@ async fn a_departure_and_telemetry_on_another_key_are_ignored_and_the_trace_is_u
         publish(&session, &keys.leave(&name("Bob")), &departure).await.unwrap();
         publish(&session, &keys.state(&name("Bob")), &telemetry).await.unwrap();
     }
+    let gm_log = out.path().join(run).join("logs").join("gm.log");
+    log_says(&gm_log, "ignoring a departure sent under another's key", STALL).await;
+    log_says(&gm_log, "ignoring telemetry sent under another's key", STALL).await;
+    llm.release();
 
     let output = finish(child).await;
     assert_clean(&output, out.path(), run);
     assert_eq!(essentials(&out.path().join(run).join("trace.jsonl")), expected, "the trace is undisturbed");
     let gm = log(out.path(), run, "gm");
-    assert!(gm.contains("ignoring a departure sent under another's key"), "{gm}");
-    assert!(gm.contains("ignoring telemetry sent under another's key"), "{gm}");
     assert!(!gm.contains("a participant left the party"), "{gm}");
 }
 
@@ -572,29 +568,35 @@ async fn a_forged_end_of_run_and_a_rogue_status_are_ignored_and_the_trace_is_und
 
     let run = "forged-end";
     let Bus { out, endpoint, _router, session, keys } = bus(run).await;
-    let events = session.declare_subscriber(keys.event()).await.unwrap();
     let rogue = tokio::spawn(rogue_status(session.clone(), keys.clone()));
+    // The double holds every call from the GM's first resolution on: Alice has answered step 1 and reads
+    // her events while she waits, and cannot leave before the forgery reaches her (on an instant double
+    // she once could).
+    llm.hold_from("resolve");
     let child = run_cmd(&llm, out.path(), run, Some(&endpoint), &["--steps", "3", "--seed", SEED]).spawn().unwrap();
+    within(STALL, "the GM resolving step 1", llm.until_held()).await;
 
-    let first = loop {
-        let ev: StepEvents = decode_sample(&events.recv_async().await.unwrap()).unwrap();
-        if ev.step == 1 && !ev.finished {
-            break ev;
-        }
-    };
     // "The run is finished", from someone who is not the GM.
-    let forged = StepEvents { finished: true, ..first };
+    let forged = StepEvents {
+        step: 1,
+        total_steps: STEPS,
+        start: "09:00 AM".into(),
+        end: "09:20 AM".into(),
+        entries: Vec::new(),
+        finished: true,
+    };
     for _ in 0..3 {
         publish(&session, &keys.event(), &forged).await.unwrap();
     }
+    let alice_log = out.path().join(run).join("logs").join("Alice.log");
+    log_says(&alice_log, "ignoring an end of run the live GM does not confirm", STALL).await;
+    log_says(&alice_log, "ignoring a reply from a process that is not the live GM", STALL).await;
+    llm.release();
 
     let output = finish(child).await;
     rogue.abort();
     assert_clean(&output, out.path(), run);
     assert_eq!(essentials(&out.path().join(run).join("trace.jsonl")), expected, "the trace is undisturbed");
-    let alice = log(out.path(), run, "Alice");
-    assert!(alice.contains("ignoring an end of run the live GM does not confirm"), "{alice}");
-    assert!(alice.contains("ignoring a reply from a process that is not the live GM"), "{alice}");
 }
 
 #[tokio::test(flavor = "multi_thread")]
@@ -669,12 +671,15 @@ async fn a_forged_end_of_run_does_not_make_the_launcher_take_the_run_for_finishe
     let mut lines = tokio::io::BufReader::new(child.stderr.take().unwrap()).lines();
     let mut seen = Vec::new();
 
-    let first = loop {
-        let ev: StepEvents = decode_sample(&events.recv_async().await.unwrap()).unwrap();
-        if ev.step == 1 && !ev.finished {
-            break ev;
+    let first = within(STALL, "step 1's events", async {
+        loop {
+            let ev: StepEvents = decode_sample(&events.recv_async().await.unwrap()).unwrap();
+            if ev.step == 1 && !ev.finished {
+                break ev;
+            }
         }
-    };
+    })
+    .await;
     // "The run is finished", from someone who is not the GM.
     let forged = StepEvents { finished: true, ..first };
     for _ in 0..3 {
@@ -691,9 +696,12 @@ async fn a_forged_end_of_run_does_not_make_the_launcher_take_the_run_for_finishe
     // SAFETY: kill(2) on a grandchild this test started through `d2a run`, with a valid signal number.
     assert_eq!(unsafe { libc::kill(alice, libc::SIGTERM) }, 0);
 
-    while let Ok(Some(line)) = lines.next_line().await {
-        seen.push(line);
-    }
+    within(STALL, "the end of d2a run's output", async {
+        while let Ok(Some(line)) = lines.next_line().await {
+            seen.push(line);
+        }
+    })
+    .await;
     let output = finish(child).await;
     let stderr = seen.join("\n");
     assert!(output.status.success(), "the run completed: {stderr}");

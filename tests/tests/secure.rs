@@ -13,7 +13,7 @@ use std::path::{Path, PathBuf};
 use std::process::Output;
 use std::time::{Duration, Instant};
 use test_support::party::OUTDOOR;
-use test_support::procs::{bin_dir, free_endpoint};
+use test_support::procs::{bin_dir, free_endpoint, within};
 use test_support::scripted_llm::ScriptedLlm;
 use test_support::trace::essentials;
 
@@ -197,6 +197,10 @@ async fn without_credentials_no_session_and_with_bobs_nothing_of_alices_and_the_
     let out = tempfile::tempdir().unwrap();
     let endpoint = free_endpoint();
     let run = "secure-bob";
+    // Every model call waits until the hostile sessions are in place and the refusals were tried: the run
+    // cannot get past its first turns meanwhile, so Bob's later turns reach the hostile subscriber for
+    // certain, and the refusals meet a running router.
+    llm.hold();
     let mut child = run_cmd(&llm, out.path(), run, &["--secure", "--listen", &endpoint]).spawn().unwrap();
     let dir = secrets(out.path(), run, &mut child).await;
     let bob_file = dir.join("agent.Bob.cred");
@@ -204,6 +208,8 @@ async fn without_credentials_no_session_and_with_bobs_nothing_of_alices_and_the_
 
     // Bob's credential opens a session (so the router is up) ...
     let bob = open_as(&endpoint, &bob_file).await;
+    let bob_turns = bob.declare_subscriber(keys.turn(&name("Bob"))).await.unwrap();
+    let events = bob.declare_subscriber(keys.event()).await.unwrap();
     // ... while no credential, a wrong password and an unknown user do not (tried while the party runs).
     let (wrong, unknown) = (out.path().join("wrong.cred"), out.path().join("unknown.cred"));
     bus_schema::credentials::write_secret(&wrong, "agent.Bob:not-the-password").unwrap();
@@ -229,8 +235,6 @@ async fn without_credentials_no_session_and_with_bobs_nothing_of_alices_and_the_
     let eavesdropper = open_as(&endpoint, &bob_file).await;
     let alice_turns = eavesdropper.declare_subscriber(keys.turn(&name("Alice"))).await.unwrap();
     let all_acts = eavesdropper.declare_subscriber(keys.act_all()).await.unwrap();
-    let bob_turns = bob.declare_subscriber(keys.turn(&name("Bob"))).await.unwrap();
-    let events = bob.declare_subscriber(keys.event()).await.unwrap();
     // A second process with Bob's credential serves gm/**; a third asks gm/history/Bob.
     let rogue_session = open_as(&endpoint, &bob_file).await;
     let (reached_tx, mut reached) = tokio::sync::mpsc::unbounded_channel();
@@ -273,15 +277,22 @@ async fn without_credentials_no_session_and_with_bobs_nothing_of_alices_and_the_
         })
     };
 
+    for (what, refused) in within(STALL, "the refused sessions", refusals).await.unwrap() {
+        assert!(refused, "a session with {what} was opened");
+    }
+    llm.release();
+
     let output = finish(child).await;
     rogue.abort();
     // It ends after the last step's turn (queued for it even if the run ended meanwhile).
-    tokio::time::timeout(STALL, hostile).await.expect("the hostile client ends").unwrap();
-    for (what, refused) in refusals.await.unwrap() {
-        assert!(refused, "a session with {what} was opened");
-    }
+    within(STALL, "the hostile client's end", hostile).await.unwrap();
     let observed = observed.lock().unwrap();
-    assert_eq!(observed.bob_steps.len(), 3, "Bob's credential reads Bob's turns: {:?}", observed.bob_steps);
+    // Step 1's turn may have gone out before the subscriber was in place; the later ones came after the hold.
+    assert!(
+        observed.bob_steps.is_superset(&[2, 3].into()),
+        "Bob's credential reads Bob's turns: {:?}",
+        observed.bob_steps
+    );
     assert!(observed.forged_events > 0, "Bob's credential reads the events (and forged an end of run)");
     assert!(!observed.history_from.is_empty(), "the GM answers Bob's own history");
     assert!(!observed.history_from.iter().any(|gm| gm == "not-the-gm"), "the rogue answered gm/history");
@@ -333,7 +344,9 @@ async fn a_tap_reads_but_cannot_publish() {
     // A session with the tap credential hears the events, and publishes an end of run and Alice's action.
     let reader = open_as(&endpoint, &dir.join("tap.cred")).await;
     let events = reader.declare_subscriber(keys.event()).await.unwrap();
-    let first: StepEvents = decode_sample(&events.recv_async().await.unwrap()).unwrap();
+    let first: StepEvents =
+        within(STALL, "the first step's events", async { decode_sample(&events.recv_async().await.unwrap()).unwrap() })
+            .await;
     assert!(!first.finished);
     let as_alice = Action {
         id: ActionId { run: keys.run().clone(), agent: name("Alice"), step: first.step + 1 },
@@ -454,19 +467,26 @@ async fn a_newcomer_behind_a_second_router_linked_over_mutual_tls_joins_and_the_
     }
     let _ = through_b.close().await;
 
-    // On host B, Dave joins through B's router once step 1 is resolved.
-    loop {
-        let ev: StepEvents = decode_sample(&events.recv_async().await.unwrap()).unwrap();
-        if ev.step == 1 {
-            break;
+    // On host B, Dave joins through B's router once step 1 is resolved, while the run is held in step 2
+    // (until he is admitted): steps remain for him however fast the run goes.
+    within(STALL, "step 1's events", async {
+        loop {
+            let ev: StepEvents = decode_sample(&events.recv_async().await.unwrap()).unwrap();
+            if ev.step == 1 {
+                llm.hold();
+                break;
+            }
         }
-    }
+    })
+    .await;
     let mut join = tokio::process::Command::new(bin_dir().join("d2a"));
     join.arg("join").arg(concat!(env!("CARGO_MANIFEST_DIR"), "/../scenarios/npcs/dave.toml"));
     join.args(["--connect", &endpoint_b, "--credentials"]).arg(&dave_file).args(["--run", run]);
     join.args(["--llm", "openai", "--base-url", llm.url(), "--model", "scripted", "--cache-dir"]);
     join.arg(out.path().join("cache")).stderr(std::fs::File::create(out.path().join("join.log")).unwrap());
     let _join = join.kill_on_drop(true).spawn().unwrap();
+    test_support::procs::log_says(&out.path().join("join.log"), "admitted to the party", STALL).await;
+    llm.release();
 
     let output = finish(party).await;
     assert!(output.status.success(), "the run completed: {}", String::from_utf8_lossy(&output.stderr));
