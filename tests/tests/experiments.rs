@@ -286,9 +286,24 @@ fn a_spec_runs_kinds_by_settings_by_trials_and_a_second_run_keeps_what_is_finish
             assert_eq!(curve.len(), 3, "delta^0 and 2 steps");
             assert_eq!(curve[0]["trials"], 2);
         }
-        // Every kind of a setting starts from the one shared initialisation.
+        // Every kind of a setting starts from the one shared initialisation: the same initial values and the
+        // same expected ones in every trial (equal delta^0 means alone could come from two different states).
         let d0 = |kind: &str| summary["settings"][setting]["dissatisfaction"][kind][0]["mean"].clone();
         assert_eq!(d0("d2a"), d0("babyagi"), "{setting}: one initialisation for every kind");
+        let initial = |kind: &str, k: u32| -> (Value, Value) {
+            let trace = jsonl(&dir.join(format!("{setting}/{kind}/trial-{k}/trace.jsonl")));
+            let first = trace.into_iter().find(|r| r["agent"] == "Alice" && r["step"] == 1).expect("Alice's step 1");
+            assert!(first["initial_desires"].is_object(), "{setting} {kind} trial {k} records its initial state");
+            (first["initial_desires"].clone(), first["expected"].clone())
+        };
+        for k in 1..=2 {
+            assert_eq!(
+                initial("d2a", k),
+                initial("babyagi", k),
+                "{setting} trial {k}: one initial state for every kind"
+            );
+        }
+        assert_eq!(initial("d2a", 1), initial("d2a", 2), "{setting}: one initial state for every trial");
     }
     let served = llm.served();
     let again = experiment();

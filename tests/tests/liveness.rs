@@ -363,18 +363,33 @@ async fn a_member_back_during_a_long_resolution_is_not_marked_absent_for_the_nex
     llm.inject([Fault::Hang(Duration::from_secs(3))]);
     let _alice = answer_step_one(&party.endpoint, &keys, "Alice").await;
     let _charlie = answer_step_one(&party.endpoint, &keys, "Charlie").await;
-    let deadline = tokio::time::Instant::now() + GUARD;
-    while llm.served() == 0 {
-        assert!(tokio::time::Instant::now() < deadline, "the GM never resolved step 1");
-        tokio::time::sleep(Duration::from_millis(20)).await;
-    }
+    let llm = std::sync::Arc::new(llm);
+    let waiting = llm.clone();
+    let resolving = tokio::task::spawn_blocking(move || waiting.wait_served(1, GUARD)).await.unwrap();
+    assert!(resolving, "the GM never resolved step 1");
     // ...and Bob comes back during it: his token is queued while the GM waits for the model.
+    let tokens = session.liveliness().declare_subscriber(keys.alive_role(Role::Agent)).await.unwrap();
     let endpoint = party.endpoint.clone();
     let script = |n: &'static str| move |step: u32| format!("{n} chats at step {step}");
     let bob_back = tokio::spawn({
         let e = endpoint.clone();
         async move { scripted_participant(&e, "back-in-time", "Bob", script("Bob")).await }
     });
+    within(GUARD, "Bob's new token", async {
+        loop {
+            let s = tokens.recv_async().await.unwrap();
+            if s.kind() == SampleKind::Put && s.key_expr().as_str().contains("/Bob/") {
+                break;
+            }
+        }
+    })
+    .await;
+    // He is back while the resolution is still unanswered (else this test would not be about a return
+    // during a long resolution).
+    let seen = llm.seen();
+    let resolution = &seen[0];
+    assert_eq!(resolution.schema, "resolve");
+    assert!(resolution.answered.is_none(), "Bob came back only after the resolution: {:?}", resolution.answered);
     let others: Vec<_> = ["Alice", "Charlie"]
         .map(|n| {
             let e = endpoint.clone();
@@ -383,9 +398,9 @@ async fn a_member_back_during_a_long_resolution_is_not_marked_absent_for_the_nex
         .into();
 
     assert!(gm_exit(gm, &party.log("gm")).await, "{}", std::fs::read_to_string(party.log("gm")).unwrap());
-    bob_back.await.unwrap();
+    within(GUARD, "Bob's stand-in to end", bob_back).await.unwrap();
     for o in others {
-        o.await.unwrap();
+        within(GUARD, "a stand-in to end", o).await.unwrap();
     }
     let trace = party.trace();
     let bob2 = trace.iter().find(|r| r["agent"] == "Bob" && r["step"] == 2).expect("Bob's step 2");

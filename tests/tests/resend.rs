@@ -25,37 +25,45 @@ async fn a_member_thinking_about_its_turn_is_not_sent_it_again() {
     // Per (agent, step): turns seen in all, and turns seen after the agent said it was thinking about it.
     let mut turns: BTreeMap<(String, u32), (usize, usize)> = BTreeMap::new();
     let mut thinking: BTreeMap<String, u32> = BTreeMap::new();
+    // Every (agent, step) a "thinking" report was seen for: without them the check below would hold vacuously.
+    let mut thought: std::collections::BTreeSet<(String, u32)> = std::collections::BTreeSet::new();
     within_while(STALL, "the end of the run", &mut gm, &party.log("gm"), async {
-    while let Ok(sample) = everything.recv_async().await {
-        // d2a/<run>/<kind>/<agent>
-        let key = sample.key_expr().as_str().to_owned();
-        match key.split('/').nth(2) {
-            Some("turn") => {
-                let agent = RunKeys::last_chunk(&key).unwrap().to_string();
-                let turn: Turn = decode_sample(&sample).unwrap();
-                let entry = turns.entry((agent.clone(), turn.step)).or_default();
-                entry.0 += 1;
-                if thinking.get(&agent) == Some(&turn.step) {
-                    entry.1 += 1;
+        while let Ok(sample) = everything.recv_async().await {
+            // d2a/<run>/<kind>/<agent>
+            let key = sample.key_expr().as_str().to_owned();
+            match key.split('/').nth(2) {
+                Some("turn") => {
+                    let agent = RunKeys::last_chunk(&key).unwrap().to_string();
+                    let turn: Turn = decode_sample(&sample).unwrap();
+                    let entry = turns.entry((agent.clone(), turn.step)).or_default();
+                    entry.0 += 1;
+                    if thinking.get(&agent) == Some(&turn.step) {
+                        entry.1 += 1;
+                    }
                 }
-            }
-            Some("state") => {
-                let s: AgentState = decode_sample(&sample).unwrap();
-                if s.phase == AgentState::THINKING {
-                    thinking.insert(s.agent.to_string(), s.step);
+                Some("state") => {
+                    let s: AgentState = decode_sample(&sample).unwrap();
+                    if s.phase == AgentState::THINKING {
+                        thinking.insert(s.agent.to_string(), s.step);
+                        thought.insert((s.agent.to_string(), s.step));
+                    }
                 }
+                Some("event") if decode_sample::<StepEvents>(&sample).unwrap().finished => break,
+                _ => {}
             }
-            Some("event") if decode_sample::<StepEvents>(&sample).unwrap().finished => break,
-            _ => {}
         }
-    }
     })
     .await;
     let status = party.exit_of(gm, "gm").await;
     assert!(status.success(), "{}", std::fs::read_to_string(party.log("gm")).unwrap());
 
-    let alice_step1 = turns[&("Alice".to_owned(), 1)];
-    assert!(alice_step1.0 >= 1, "Alice got her turn");
+    for agent in ["Alice", "Bob", "Charlie"] {
+        for step in 1..=2 {
+            let key = (agent.to_owned(), step);
+            assert!(turns.contains_key(&key), "{agent} got her or his turn of step {step}: {turns:?}");
+            assert!(thought.contains(&key), "{agent} said it was thinking about step {step}: {thought:?}");
+        }
+    }
     for ((agent, step), (all, after_thinking)) in &turns {
         // One may cross the "thinking" report on its way; more would be re-sends to a member known to have it.
         assert!(
@@ -86,17 +94,17 @@ async fn members_there_before_the_gm_get_each_turn_once() {
 
     let mut turns: BTreeMap<(String, u32), usize> = BTreeMap::new();
     within_while(STALL, "the end of the run", &mut gm, &party.log("gm"), async {
-    while let Ok(sample) = everything.recv_async().await {
-        let key = sample.key_expr().as_str().to_owned();
-        match key.split('/').nth(2) {
-            Some("turn") => {
-                let turn: Turn = decode_sample(&sample).unwrap();
-                *turns.entry((RunKeys::last_chunk(&key).unwrap().to_string(), turn.step)).or_default() += 1;
+        while let Ok(sample) = everything.recv_async().await {
+            let key = sample.key_expr().as_str().to_owned();
+            match key.split('/').nth(2) {
+                Some("turn") => {
+                    let turn: Turn = decode_sample(&sample).unwrap();
+                    *turns.entry((RunKeys::last_chunk(&key).unwrap().to_string(), turn.step)).or_default() += 1;
+                }
+                Some("event") if decode_sample::<StepEvents>(&sample).unwrap().finished => break,
+                _ => {}
             }
-            Some("event") if decode_sample::<StepEvents>(&sample).unwrap().finished => break,
-            _ => {}
         }
-    }
     })
     .await;
     let status = party.exit_of(gm, "gm").await;

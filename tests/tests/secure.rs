@@ -329,12 +329,16 @@ async fn a_tap_reads_but_cannot_publish() {
     meta(out.path(), run).await;
 
     // `d2a tap --run-dir` of a secure run takes the tap credential from the run's secrets. Its log at debug
-    // level (zenoh's too) must not hold the password: zenoh prints its whole configuration there.
-    let mut tap = tokio::process::Command::new(bin_dir().join("d2a"));
-    tap.arg("tap").arg("--run-dir").arg(out.path().join(run)).args(["--until-finished", "event"]);
-    tap.env("RUST_LOG", "debug");
-    tap.stdout(std::process::Stdio::piped()).stderr(std::process::Stdio::piped()).kill_on_drop(true);
-    let tap = tap.spawn().unwrap();
+    // level, and at trace (zenoh's too), must not hold the password: zenoh prints its whole configuration there.
+    let tap_at = |level: &str| {
+        let mut tap = tokio::process::Command::new(bin_dir().join("d2a"));
+        tap.arg("tap").arg("--run-dir").arg(out.path().join(run)).args(["--until-finished", "event"]);
+        tap.env("RUST_LOG", level);
+        tap.stdout(std::process::Stdio::piped()).stderr(std::process::Stdio::piped()).kill_on_drop(true);
+        tap.spawn().unwrap()
+    };
+    // Read from the start (a trace log soon fills a pipe nobody drains, and stalls its writer).
+    let (tap, tap_trace) = (tokio::spawn(finish(tap_at("debug"))), tokio::spawn(finish(tap_at("trace"))));
     // Without a credential, a tap never reaches the secure router.
     let mut bare = tokio::process::Command::new(bin_dir().join("d2a"));
     bare.args(["tap", "--connect", &endpoint, "--run", run, "--wait-secs", "3", "event"]);
@@ -361,7 +365,7 @@ async fn a_tap_reads_but_cannot_publish() {
     publish(&reader, &keys.act(&name("Alice")), &as_alice).await.unwrap();
 
     let output = finish(child).await;
-    let tapped = finish(tap).await;
+    let tapped = tap.await.unwrap();
     let stdout = String::from_utf8_lossy(&tapped.stdout);
     assert!(tapped.status.success(), "{}", String::from_utf8_lossy(&tapped.stderr));
     let lines: Vec<Value> = stdout.lines().map(|l| serde_json::from_str(l).unwrap()).collect();
@@ -371,6 +375,11 @@ async fn a_tap_reads_but_cannot_publish() {
     let log = String::from_utf8_lossy(&tapped.stderr);
     assert!(log.contains("DEBUG"), "the tap logged at debug level");
     assert!(!log.contains(password), "the tap's debug log holds its password");
+    let traced = tap_trace.await.unwrap();
+    assert!(traced.status.success(), "{}", String::from_utf8_lossy(&traced.stderr));
+    let log = String::from_utf8_lossy(&traced.stderr);
+    assert!(log.contains("TRACE"), "the second tap logged at trace level");
+    assert!(!log.contains(password), "the tap's trace log holds its password");
     assert!(lines.len() >= 3, "the tap read every step's events: {stdout}");
     let refused = finish(bare).await;
     assert!(!refused.status.success(), "a tap without a credential reached the secure router");

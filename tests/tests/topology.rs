@@ -1,8 +1,8 @@
 //! Participants on different hosts: each host runs its own router, routers link to routers, and every
 //! participant is a client of the router on its own host, as the README's by-hand recipe says.
 //!
-//! Two network namespaces stand for two hosts when the test may create them (root with `ip netns`);
-//! two routers linked on loopback always run.
+//! Two network namespaces stand for two hosts where the test may create them (root with `ip netns`: an
+//! ignored test, which CI runs with `--ignored`); two routers linked on loopback always run.
 
 use std::path::Path;
 use std::process::{Command, Stdio};
@@ -169,17 +169,13 @@ impl Drop for Namespace {
     }
 }
 
+/// Ignored by default (it needs root and `ip netns`), so that elsewhere cargo reports it as ignored rather
+/// than passed; CI (.ci/run, as root) runs it with `--ignored`, and there it fails when it cannot stand
+/// the namespaces up.
 #[tokio::test(flavor = "multi_thread")]
+#[ignore = "needs root and `ip netns`: .ci/run runs it with --ignored"]
 async fn a_party_across_two_network_namespaces() {
-    let ns = match Namespace::create() {
-        Ok(ns) => ns,
-        Err(why) => {
-            eprintln!(
-                "SKIPPED: cannot create a network namespace here ({why}); the linked-routers test covers the rest"
-            );
-            return;
-        }
-    };
+    let ns = Namespace::create().unwrap_or_else(|why| panic!("cannot create a network namespace here: {why}"));
     // Host 1 (the root namespace): the model server, a router and the GM. Host 2 (the namespace): its own
     // router, linked to host 1's, and the three agents.
     let llm = ScriptedLlm::start_on("0.0.0.0:0", Duration::ZERO);
