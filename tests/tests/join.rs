@@ -7,7 +7,7 @@ use serde_json::Value;
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 use test_support::party::STALL;
-use test_support::procs::{d2a, exit_within, free_endpoint, log_says, start_router, within_while, KillOnDrop};
+use test_support::procs::{d2a, exit_within, free_endpoint, log_says, start_router, within, within_while, KillOnDrop};
 use test_support::scripted_llm::ScriptedLlm;
 
 fn repo(path: &str) -> PathBuf {
@@ -112,4 +112,70 @@ async fn an_npc_from_its_own_file_joins_a_running_party_and_leaves_on_ctrl_c() {
     }
     assert_eq!(std::fs::read(&scenario).unwrap(), scenario_before, "the scenario file is not touched");
     eprintln!("MEASURED: d2a join to its admission: {} ms", join_to_admission.as_millis());
+}
+
+/// A newcomer asking to join during the run's last step is refused with the reason (there is no step left
+/// for it to act in), `d2a join` exits with an error saying so, and the run completes without it. The run
+/// is held in its last step while the request is made, so the refusal cannot be for a finished run instead.
+#[tokio::test(flavor = "multi_thread")]
+async fn a_join_in_the_last_step_is_refused_and_the_run_completes_without_the_newcomer() {
+    let llm = ScriptedLlm::start();
+    let out = tempfile::tempdir().unwrap();
+    let endpoint = free_endpoint();
+    let _router = start_router(&endpoint);
+    let run = "last-step";
+    let model = ["--llm", "openai", "--base-url", llm.url(), "--model", "scripted"];
+
+    // Alice's first rating comes at the start of step 2, the last of two.
+    llm.hold_from("value_update");
+    let mut party = d2a();
+    party.arg("run").arg(repo("scenarios/outdoor-party.toml"));
+    party.args(["--steps", "2", "--seed", "3", "--run-id", run, "--connect", &endpoint]);
+    party.arg("--out").arg(out.path()).args(model);
+    let run_log = out.path().join("run.log");
+    party.stdout(std::process::Stdio::null()).stderr(std::fs::File::create(&run_log).unwrap());
+    let mut party = KillOnDrop(party.spawn().unwrap());
+    within_while(STALL, "the run held in its last step", &mut party, &run_log, llm.until_held()).await;
+
+    let mut join = d2a();
+    join.arg("join").arg(repo("scenarios/npcs/dave.toml")).args(["--run", run, "--connect", &endpoint]);
+    join.args(model).arg("--cache-dir").arg(out.path().join("cache"));
+    let join_log = out.path().join("join.log");
+    join.stdout(std::process::Stdio::null()).stderr(std::fs::File::create(&join_log).unwrap());
+    let join = KillOnDrop(join.spawn().unwrap());
+    let join_status = exit_within(join, STALL, &join_log).await;
+    let text = std::fs::read_to_string(&join_log).unwrap();
+    assert!(!join_status.success(), "a refused join is an error: {join_status}\n{text}");
+    assert!(text.contains("is in its last step (2); there is no step left to join"), "the reason is given:\n{text}");
+    assert!(!text.contains("admitted to the party"), "{text}");
+    // `d2a join` asks where the run stands before it starts the NPC; the GM itself refuses too, whoever asks.
+    let session = bus_schema::open_client(std::slice::from_ref(&endpoint)).await.unwrap();
+    let keys = RunKeys::new(RunId::new(run).unwrap());
+    let request = bus_schema::JoinRequest {
+        name: "Dave".parse().unwrap(),
+        instance: bus_schema::process::new_instance_id(),
+        profile: bus_schema::NpcProfile { goal: "dance".into(), profile: "Dave is a guest.".into(), backstory: vec![] },
+    };
+    let reply = within(STALL, "the GM's answer to gm/join", async {
+        bus_schema::query_gm::<bus_schema::JoinReply>(
+            &session,
+            &keys,
+            &keys.gm_join(),
+            Some(bus_schema::encode(&request)),
+        )
+        .await
+    })
+    .await
+    .expect("the live GM answers gm/join");
+    assert!(!reply.accepted, "{reply:?}");
+    assert_eq!(reply.reason, "run is in its last step (2 of 2); nothing left to join");
+    let _ = session.close().await;
+    llm.release();
+
+    let status = exit_within(party, STALL, &run_log).await;
+    assert!(status.success(), "{}", std::fs::read_to_string(&run_log).unwrap());
+    let trace = std::fs::read_to_string(out.path().join(run).join("trace.jsonl")).unwrap();
+    let records: Vec<Value> = trace.lines().map(|l| serde_json::from_str(l).unwrap()).collect();
+    assert_eq!(records.len(), 6, "2 steps x the 3 scenario participants");
+    assert!(records.iter().all(|r| r["agent"] != "Dave"), "Dave took no part: {trace}");
 }
