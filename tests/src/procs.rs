@@ -210,3 +210,57 @@ pub fn participant(bin: &str, args: &[&str], log: &std::path::Path) -> KillOnDro
 pub fn spawn_piped(mut command: Command) -> KillOnDrop {
     KillOnDrop(command.stdout(Stdio::piped()).stderr(Stdio::piped()).spawn().expect("spawn"))
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::time::Duration;
+
+    #[tokio::test]
+    #[should_panic(expected = "stalled: no reply of the GM within 50ms")]
+    async fn a_wait_that_never_ends_fails_naming_what_it_waited_for() {
+        within(Duration::from_millis(50), "reply of the GM", std::future::pending::<()>()).await;
+    }
+
+    #[tokio::test]
+    #[should_panic(
+        expected = "exited (exit status: 3) while the test waited for the end of the run; its log:\nit said why"
+    )]
+    async fn a_wait_fails_once_the_process_it_watches_has_exited() {
+        let dir = tempfile::tempdir().unwrap();
+        let log = dir.path().join("run.log");
+        std::fs::write(&log, "it said why").unwrap();
+        let mut process = KillOnDrop(Command::new("sh").args(["-c", "exit 3"]).spawn().unwrap());
+        within_while(Duration::from_secs(600), "the end of the run", &mut process, &log, std::future::pending::<()>())
+            .await;
+    }
+
+    #[tokio::test]
+    async fn what_arrives_just_after_the_process_exited_still_counts() {
+        let dir = tempfile::tempdir().unwrap();
+        let mut process = KillOnDrop(Command::new("true").spawn().unwrap());
+        let late = async {
+            tokio::time::sleep(Duration::from_millis(300)).await;
+            "the last event"
+        };
+        let log = dir.path().join("log");
+        let got = within_while(Duration::from_secs(600), "the last event", &mut process, &log, late).await;
+        assert_eq!(got, "the last event");
+    }
+
+    #[test]
+    #[should_panic(expected = "stalled: still running after 100ms")]
+    fn a_command_that_never_ends_is_killed_and_fails_the_test() {
+        output_within(Command::new("sleep").arg("600"), Duration::from_millis(100));
+    }
+
+    #[test]
+    fn a_command_that_ends_gives_its_output() {
+        let output =
+            output_within(Command::new("sh").args(["-c", "echo out; echo err >&2; exit 2"]), Duration::from_secs(600));
+        assert_eq!(
+            (output.status.code(), &output.stdout[..], &output.stderr[..]),
+            (Some(2), &b"out\n"[..], &b"err\n"[..])
+        );
+    }
+}
