@@ -1,10 +1,12 @@
 //! The likelihood metric of section 6.3.1: pairwise "which activity sequence is more human-like"
 //! comparisons by the evaluator's model, scoring naturalness, coherence and plausibility 0-5 with an overall
 //! choice; K comparisons per pair of agent kinds, the two sequences' positions swapped in half of them; win,
-//! tie and loss rates per pair. An optional style rewrite first puts every sequence in one wording, so the
-//! judge cannot tell the agents apart by how they write.
+//! tie and loss rates per pair. As in the paper, a style rewrite by the agents' own model first puts every
+//! sequence in one wording (so the judge cannot tell the agents apart by how they write), and the judge sees
+//! the action texts alone. Several judges may judge the same comparisons; their agreement is measured.
 
 use crate::activity;
+use crate::agreement::{agreement, Agreement};
 use crate::error::EvalError;
 use crate::model::{seed_of, Evaluator};
 use crate::runs::{records_of, Collection};
@@ -42,8 +44,9 @@ impl Sequence {
 /// The activity sequences of each agent kind, per setting.
 pub type Players = BTreeMap<String, BTreeMap<String, Vec<Sequence>>>;
 
-/// Collects every desire-driven participant's sequence below `dirs`, by setting and kind.
-pub fn players(dirs: &[PathBuf]) -> Result<Players, EvalError> {
+/// Collects every desire-driven participant's sequence below `dirs`, by setting and kind, in the form the
+/// judge sees (a failed action marked only with `mark_failed`).
+pub fn players(dirs: &[PathBuf], mark_failed: bool) -> Result<Players, EvalError> {
     let mut out: Players = BTreeMap::new();
     for dir in dirs {
         let collection = Collection::load(dir)?;
@@ -52,7 +55,7 @@ pub fn players(dirs: &[PathBuf]) -> Result<Players, EvalError> {
                 let records = records_of(trial, &key.agent);
                 out.entry(key.setting.clone()).or_default().entry(key.kind.clone()).or_default().push(Sequence {
                     source: format!("{}/{} {}", dir.display(), trial.label, key.agent),
-                    lines: activity::sequence(&records),
+                    lines: activity::judged_sequence(&records, mark_failed),
                     rewritten: None,
                 });
             }
@@ -73,7 +76,7 @@ pub struct Scores {
 }
 
 /// Which of the two shown sequences the judge found more human-like.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum Choice {
     /// The first shown.
@@ -98,7 +101,7 @@ pub struct Verdict {
 }
 
 /// The result of a comparison for the pair `(a, b)`, after un-swapping.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum Outcome {
     /// `a` was more human-like.
@@ -158,7 +161,9 @@ pub struct PairResult {
     pub ties: usize,
     /// `b` judged more human-like.
     pub b_wins: usize,
-    /// `a_wins / comparisons`.
+    /// `a_wins / comparisons`: a tie is in the denominator and counts as neither side's win, so the two win
+    /// rates and the tie rate add up to 1 (the heatmap shows the win rate; its diagonal is 0.5, as the
+    /// paper's).
     pub a_win_rate: f64,
     /// `ties / comparisons`.
     pub tie_rate: f64,
@@ -256,6 +261,7 @@ pub fn aggregate(comparisons: &[Comparison], unusable: &[Unusable]) -> Vec<PairR
 }
 
 /// The row kind's win rate against each column kind, from the pairs of one setting (None: no comparison).
+/// The diagonal is 0.5, as in the paper's figure: a kind compared with itself wins half the time.
 pub fn win_matrix(pairs: &[&PairResult]) -> (Vec<String>, Vec<Vec<Option<f64>>>) {
     let mut names: Vec<String> = Vec::new();
     for p in pairs {
@@ -267,6 +273,9 @@ pub fn win_matrix(pairs: &[&PairResult]) -> (Vec<String>, Vec<Vec<Option<f64>>>)
     }
     let idx = |n: &str| names.iter().position(|x| x == n).unwrap_or(0);
     let mut m = vec![vec![None; names.len()]; names.len()];
+    for (i, row) in m.iter_mut().enumerate() {
+        row[i] = Some(0.5);
+    }
     for p in pairs {
         if let Some([a_wins, _, b_wins]) = p.rates() {
             m[idx(&p.a)][idx(&p.b)] = Some(a_wins);
@@ -276,6 +285,21 @@ pub fn win_matrix(pairs: &[&PairResult]) -> (Vec<String>, Vec<Vec<Option<f64>>>)
     (names, m)
 }
 
+/// One judge's results over the comparisons every judge was given.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct JudgeRun {
+    /// The judge's name (`--judge name=...`, else its backend and model).
+    pub name: String,
+    /// Its backend and model.
+    pub model: String,
+    /// Per pair.
+    pub pairs: Vec<PairResult>,
+    /// Every comparison it made.
+    pub comparisons: Vec<Comparison>,
+    /// The comparisons it could not make.
+    pub unusable: Vec<Unusable>,
+}
+
 /// What `d2a judge` writes.
 #[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct JudgeResults {
@@ -283,6 +307,12 @@ pub struct JudgeResults {
     pub k: usize,
     /// Whether sequences were rewritten first.
     pub rewrite: bool,
+    /// The model that rewrote them (the agents' own, unless told otherwise).
+    #[serde(default)]
+    pub rewriter: Option<String>,
+    /// Whether the judge was shown failed actions marked "(could not be done)" (the paper: no).
+    #[serde(default)]
+    pub mark_failed: bool,
     /// The evaluator's seed.
     pub seed: u64,
     /// The sequences, by setting and kind (rewrites included).
@@ -296,6 +326,13 @@ pub struct JudgeResults {
     pub unusable: Vec<Unusable>,
     /// The evaluator's model use, per purpose.
     pub usage: Vec<PurposeUsage>,
+    /// Every judge's own results, the first judge's (the fields above) included; one entry for a judge
+    /// alone.
+    #[serde(default)]
+    pub judges: Vec<JudgeRun>,
+    /// How far the judges agree on the comparisons (with two judges or more).
+    #[serde(default)]
+    pub agreement: Option<Agreement>,
 }
 
 impl JudgeResults {
@@ -312,10 +349,18 @@ impl JudgeResults {
 pub struct JudgeOptions {
     /// Comparisons per pair (the paper: 100).
     pub k: usize,
-    /// Rewrite every sequence into one style first.
-    pub rewrite: bool,
     /// Seed of the draws and the evaluator's sampling.
     pub seed: u64,
+    /// Whether the sequences mark failed actions (as [`players`] was asked), recorded in the results.
+    pub mark_failed: bool,
+}
+
+/// A judge and the name the results give it.
+pub struct NamedJudge {
+    /// Unique among the judges of one command.
+    pub name: String,
+    /// Its model.
+    pub evaluator: Evaluator,
 }
 
 /// The judge's answer schema: scores 0-5 for each shown sequence, the reasoning, then the choice.
@@ -334,17 +379,9 @@ pub fn schema() -> Schema {
     )
 }
 
-/// The paper's evaluation prompt (appendix "Evaluation Prompt"), shortened to its criteria.
-const PROMPT: &str = "You are tasked with comparing two action sequences for their alignment with human-like \
-behavior. Evaluate them on three dimensions, assigning a score between 0 and 5 for each.\n\
-1. Naturalness: how well the sequence aligns with typical human abilities, habits and environmental constraints \
-(5: fully aligned, actions appear effortless and natural; 0: actions completely impossible for humans).\n\
-2. Coherence: how logically and seamlessly the actions fit together to achieve the intended goal (5: every step \
-flows logically; 0: entirely illogical, actions contradict each other).\n\
-3. Plausibility: how reasonable and believable the sequence is given the context, circumstances and known human \
-behavior patterns (5: entirely believable; 0: cannot be justified in the context).\n\
-After scoring, consider all three criteria together and judge which sequence is more human-like (or a tie), \
-with your reasoning.";
+/// The paper's evaluation prompt (appendix "Evaluation Prompt") in our words: every one of the six levels
+/// of each of naturalness, coherence and plausibility, as the paper's judge was given them.
+pub const PROMPT: &str = include_str!("../prompts/judge_rubric.txt");
 
 fn judge_messages(one: &[String], two: &[String]) -> Vec<ChatMessage> {
     vec![
@@ -358,14 +395,15 @@ fn judge_messages(one: &[String], two: &[String]) -> Vec<ChatMessage> {
     ]
 }
 
-/// The style rewrite of one sequence: one line per step, time windows kept. An answer that does not keep
-/// the lines is not used (the sequence is shown as written, and the result says so).
+/// The style rewrite of one sequence by `rewriter` (the paper: the agents' own backbone): one line per step,
+/// time windows kept. An answer that does not keep the lines is not used (the sequence is shown as
+/// written, and the result says so).
 async fn rewrite(
-    evaluator: &Evaluator,
+    rewriter: &Evaluator,
     seq: &Sequence,
     seed: u64,
 ) -> Result<(Option<Vec<String>>, Vec<PurposeUsage>), EvalError> {
-    let client = evaluator.client(seed_of(&["rewrite", &seed.to_string(), &seq.lines.join("\n")]));
+    let client = rewriter.client(seed_of(&["rewrite", &seed.to_string(), &seq.lines.join("\n")]));
     let messages = vec![
         ChatMessage::system("You rewrite activity logs into one plain, uniform style."),
         ChatMessage::user(format!(
@@ -376,10 +414,16 @@ async fn rewrite(
         )),
     ];
     let text = client.text(Purpose::Judge, messages, 60 * seq.lines.len() as u32 + 40).await?;
-    let lines: Vec<String> = text.lines().map(str::trim).filter(|l| l.starts_with('[')).map(str::to_owned).collect();
+    Ok((kept_lines(&text, &seq.lines), client.usage()))
+}
+
+/// The rewrite's lines when they are the original's steps: as many lines, each with its time window
+/// unchanged. Anything else (a line lost, merged or invented, a window changed) is not used.
+pub fn kept_lines(rewritten: &str, original: &[String]) -> Option<Vec<String>> {
+    let lines: Vec<String> =
+        rewritten.lines().map(str::trim).filter(|l| l.starts_with('[')).map(str::to_owned).collect();
     let windows = |ls: &[String]| ls.iter().map(|l| l.split("]:").next().unwrap_or("").to_owned()).collect::<Vec<_>>();
-    let usable = lines.len() == seq.lines.len() && windows(&lines) == windows(&seq.lines);
-    Ok((usable.then_some(lines), client.usage()))
+    (lines.len() == original.len() && windows(&lines) == windows(original)).then_some(lines)
 }
 
 fn add_usage(total: &mut BTreeMap<String, PurposeUsage>, usage: Vec<PurposeUsage>) {
@@ -397,16 +441,22 @@ enum Judged {
     Unusable(Unusable),
 }
 
-/// Runs the judge over every pair of kinds within each setting.
-pub async fn judge(
-    mut players: Players,
-    evaluator: &Evaluator,
-    options: &JudgeOptions,
-) -> Result<JudgeResults, EvalError> {
-    let JudgeOptions { k, rewrite: do_rewrite, seed } = options.clone();
-    let mut usage = BTreeMap::new();
-    let mut pairs: Vec<(String, String, String)> = Vec::new();
-    for (setting, kinds) in &players {
+/// One comparison to make: the pair, its index, the sequences drawn and whether `b` is shown first.
+#[derive(Debug, Clone)]
+struct Job {
+    setting: String,
+    a: String,
+    b: String,
+    k: usize,
+    seq_a: usize,
+    seq_b: usize,
+    swapped: bool,
+}
+
+/// Every pair of kinds within each setting, or the error that says what was found instead.
+fn pairs_of(players: &Players) -> Result<Vec<(String, String, String)>, EvalError> {
+    let mut pairs = Vec::new();
+    for (setting, kinds) in players {
         let names: Vec<&String> = kinds.keys().collect();
         for (i, a) in names.iter().enumerate() {
             for b in &names[i + 1..] {
@@ -428,36 +478,47 @@ pub async fn judge(
             .join("; ");
         return Err(EvalError::NothingToCompare { found: if found.is_empty() { "none".into() } else { found } });
     }
-    if do_rewrite {
-        for kinds in players.values_mut() {
-            for seqs in kinds.values_mut() {
-                for seq in seqs.iter_mut() {
-                    let (rewritten, u) = rewrite(evaluator, seq, seed).await?;
-                    if rewritten.is_none() {
-                        tracing::warn!(source = %seq.source, "the style rewrite did not keep the lines; judging the sequence as written");
-                    }
-                    seq.rewritten = rewritten;
-                    add_usage(&mut usage, u);
-                }
-            }
-        }
-    }
+    Ok(pairs)
+}
+
+/// The K draws of every pair, from the seed alone: every judge gets the same comparisons, so their
+/// answers can be compared one by one.
+fn jobs_of(players: &Players, pairs: &[(String, String, String)], k: usize, seed: u64) -> Vec<Job> {
     let mut jobs = Vec::new();
-    for (setting, a, b) in &pairs {
+    for (setting, a, b) in pairs {
         let (na, nb) = (players[setting][a].len(), players[setting][b].len());
         for i in 0..k {
             let mut rng =
                 rand_chacha::ChaCha8Rng::seed_from_u64(seed_of(&[&seed.to_string(), setting, a, b, &i.to_string()]));
             let (seq_a, seq_b) = (rng.random_range(0..na), rng.random_range(0..nb));
             // Exactly half the comparisons show b first, so a judge that favours a position cannot favour a kind.
-            jobs.push((setting.clone(), a.clone(), b.clone(), i, seq_a, seq_b, i % 2 == 1));
+            jobs.push(Job {
+                setting: setting.clone(),
+                a: a.clone(),
+                b: b.clone(),
+                k: i,
+                seq_a,
+                seq_b,
+                swapped: i % 2 == 1,
+            });
         }
     }
-    let players_ref = &players;
-    let results: Vec<Result<(Judged, Vec<PurposeUsage>), EvalError>> = futures::stream::iter(jobs)
-        .map(|(setting, a, b, i, seq_a, seq_b, swapped)| async move {
-            let sa = players_ref[&setting][&a][seq_a].shown();
-            let sb = players_ref[&setting][&b][seq_b].shown();
+    jobs
+}
+
+/// One judge over every job.
+async fn run_judge(
+    players: &Players,
+    judge: &NamedJudge,
+    jobs: &[Job],
+    seed: u64,
+    usage: &mut BTreeMap<String, PurposeUsage>,
+) -> Result<JudgeRun, EvalError> {
+    let evaluator = &judge.evaluator;
+    let results: Vec<Result<(Judged, Vec<PurposeUsage>), EvalError>> = futures::stream::iter(jobs.iter().cloned())
+        .map(|Job { setting, a, b, k: i, seq_a, seq_b, swapped }| async move {
+            let sa = players[&setting][&a][seq_a].shown();
+            let sb = players[&setting][&b][seq_b].shown();
             let (one, two) = if swapped { (sb, sa) } else { (sa, sb) };
             let client = evaluator.client(seed_of(&["judge", &seed.to_string(), &setting, &a, &b, &i.to_string()]));
             let judged = match client.json::<Verdict>(Purpose::Judge, judge_messages(one, two), &schema(), 300).await {
@@ -486,24 +547,83 @@ pub async fn judge(
             Judged::Made(c) => comparisons.push(c),
             Judged::Unusable(x) => unusable.push(x),
         }
-        add_usage(&mut usage, u);
+        add_usage(usage, u);
     }
     if comparisons.is_empty() {
         let reasons: BTreeSet<&str> = unusable.iter().map(|u| u.reason.as_str()).collect();
         return Err(EvalError::NothingJudged {
             asked: unusable.len(),
-            reasons: reasons.into_iter().collect::<Vec<_>>().join("; "),
+            reasons: format!("judge {}: {}", judge.name, reasons.into_iter().collect::<Vec<_>>().join("; ")),
         });
     }
-    Ok(JudgeResults {
-        k,
-        rewrite: do_rewrite,
-        seed,
+    Ok(JudgeRun {
+        name: judge.name.clone(),
+        model: evaluator.label().to_owned(),
         pairs: aggregate(&comparisons, &unusable),
         comparisons,
         unusable,
+    })
+}
+
+/// Which comparison a result is, across judges.
+pub type ComparisonKey = (String, String, String, usize);
+
+/// Each judge's un-swapped result per comparison, for [`agreement`].
+pub fn outcomes_by_judge(runs: &[JudgeRun]) -> Vec<(String, BTreeMap<ComparisonKey, Outcome>)> {
+    runs.iter()
+        .map(|r| {
+            let by = r.comparisons.iter().map(|c| ((c.setting.clone(), c.a.clone(), c.b.clone(), c.k), c.outcome));
+            (r.name.clone(), by.collect())
+        })
+        .collect()
+}
+
+/// Runs every judge over every pair of kinds within each setting (the same K draws for each judge), after
+/// the style rewrite by `rewriter` when one is given.
+pub async fn judge(
+    mut players: Players,
+    judges: &[NamedJudge],
+    rewriter: Option<&Evaluator>,
+    options: &JudgeOptions,
+) -> Result<JudgeResults, EvalError> {
+    let JudgeOptions { k, seed, mark_failed } = options.clone();
+    assert!(!judges.is_empty(), "the command gives at least one judge");
+    let mut usage = BTreeMap::new();
+    let pairs = pairs_of(&players)?;
+    if let Some(rewriter) = rewriter {
+        for kinds in players.values_mut() {
+            for seqs in kinds.values_mut() {
+                for seq in seqs.iter_mut() {
+                    let (rewritten, u) = rewrite(rewriter, seq, seed).await?;
+                    if rewritten.is_none() {
+                        tracing::warn!(source = %seq.source, "the style rewrite did not keep the lines; judging the sequence as written");
+                    }
+                    seq.rewritten = rewritten;
+                    add_usage(&mut usage, u);
+                }
+            }
+        }
+    }
+    let jobs = jobs_of(&players, &pairs, k, seed);
+    let mut runs = Vec::new();
+    for judge in judges {
+        runs.push(run_judge(&players, judge, &jobs, seed, &mut usage).await?);
+    }
+    let agreement = (runs.len() >= 2).then(|| agreement(&outcomes_by_judge(&runs)));
+    let first = runs[0].clone();
+    Ok(JudgeResults {
+        k,
+        rewrite: rewriter.is_some(),
+        rewriter: rewriter.map(|r| r.label().to_owned()),
+        mark_failed,
+        seed,
+        pairs: first.pairs,
+        comparisons: first.comparisons,
+        unusable: first.unusable,
         usage: usage.into_values().collect(),
         players,
+        judges: runs,
+        agreement,
     })
 }
 
@@ -562,7 +682,7 @@ mod tests {
         assert_eq!(p.tie_rate, 0.2);
         let (names, m) = win_matrix(&[p]);
         assert_eq!(names, vec!["d2a", "react"]);
-        assert_eq!((m[0][1], m[1][0], m[0][0]), (Some(0.4), Some(0.4), None));
+        assert_eq!((m[0][1], m[1][0], m[0][0]), (Some(0.4), Some(0.4), Some(0.5)), "the diagonal is 0.5");
     }
 
     #[test]
@@ -585,6 +705,7 @@ mod tests {
         let (names, m) = win_matrix(&[p, q]);
         assert_eq!(names, vec!["d2a", "react", "llmob"]);
         assert_eq!((m[0][1], m[0][2], m[2][0]), (Some(0.5), None, None), "no comparison made: no rate");
+        assert_eq!((m[1][1], m[2][2]), (Some(0.5), Some(0.5)));
     }
 
     #[test]
@@ -592,5 +713,42 @@ mod tests {
         let s = schema().schema;
         assert_eq!(s["properties"]["sequence_one"]["properties"]["coherence"]["maximum"], 5);
         assert_eq!(s["properties"]["more_human_like"]["enum"], json!(["one", "two", "tie"]));
+    }
+
+    #[test]
+    fn the_prompt_gives_all_six_levels_of_each_criterion() {
+        for criterion in ["Naturalness", "Coherence", "Plausibility"] {
+            let at = PROMPT.find(criterion).unwrap_or_else(|| panic!("{criterion} is in the rubric"));
+            let section = &PROMPT[at..];
+            let end = ["Coherence:", "Plausibility:", "After scoring"]
+                .iter()
+                .filter_map(|n| section[1..].find(n))
+                .min()
+                .unwrap_or(section.len() - 1);
+            let section = &section[..end + 1];
+            for level in 0..=5 {
+                assert!(
+                    section
+                        .lines()
+                        .any(|l| l.starts_with(&format!("{level} (")) || l.starts_with(&format!("{level}:"))),
+                    "{criterion} describes level {level}:\n{section}"
+                );
+            }
+        }
+        let system = &judge_messages(&["[a]: x".into()], &["[b]: y".into()])[0];
+        assert!(system.content.contains("0 (highly unnatural)") && system.content.contains("4: mostly coherent"));
+    }
+
+    #[test]
+    fn a_rewrite_is_used_only_when_it_keeps_every_line_and_window() {
+        let original: Vec<String> =
+            vec!["[09:00 AM - 09:20 AM]: Alice eats.".into(), "[09:20 AM - 09:40 AM]: Alice reads.".into()];
+        let kept =
+            "Here you are:\n[09:00 AM - 09:20 AM]: Alice has a meal.\n[09:20 AM - 09:40 AM]: Alice reads a book.";
+        assert_eq!(kept_lines(kept, &original).unwrap()[0], "[09:00 AM - 09:20 AM]: Alice has a meal.");
+        let lost = "[09:00 AM - 09:20 AM]: Alice eats and reads.";
+        assert_eq!(kept_lines(lost, &original), None, "a line lost");
+        let moved = "[09:00 AM - 09:30 AM]: Alice eats.\n[09:30 AM - 09:40 AM]: Alice reads.";
+        assert_eq!(kept_lines(moved, &original), None, "a window changed");
     }
 }

@@ -5,9 +5,11 @@
 #![warn(missing_docs)]
 
 pub mod activity;
+pub mod agreement;
 pub mod categories;
 pub mod error;
 pub mod figures;
+pub mod human_judges;
 pub mod judge;
 pub mod metrics;
 pub mod model;

@@ -3,7 +3,7 @@
 
 use crate::locate::Target;
 use anyhow::Context;
-use evaluation::judge::{JudgeOptions, JUDGE_FILE};
+use evaluation::judge::{JudgeOptions, JudgeResults, NamedJudge, JUDGE_FILE};
 use evaluation::{Evaluator, EvaluatorArgs};
 use std::future::Future;
 use std::path::{Path, PathBuf};
@@ -22,37 +22,143 @@ pub async fn report(dir: &Path, no_categories: bool, model: &EvaluatorArgs) -> a
     Ok(())
 }
 
-/// What `d2a judge` was asked.
-#[derive(Debug, Clone)]
-pub struct JudgeCommand {
+/// What `d2a judge` is asked.
+#[derive(Debug, Clone, clap::Args)]
+pub struct JudgeArgs {
     /// Run or experiment directories.
+    #[arg(required = true)]
     pub dirs: Vec<PathBuf>,
-    /// Comparisons per pair.
+    /// Comparisons per pair of kinds (positions swapped in half of them).
+    #[arg(short = 'k', long, default_value_t = 100)]
     pub k: usize,
-    /// Rewrite every sequence into one style first.
-    pub rewrite: bool,
     /// Seed of the draws and of the judge's sampling.
+    #[arg(long, default_value_t = 0)]
     pub seed: u64,
-    /// Where judge.json goes (default: the first directory).
+    /// Where to write the results (default: DIR/judge.json of the first directory).
+    #[arg(long)]
     pub out: Option<PathBuf>,
+    /// Show the judge failed actions marked "(could not be done)"; the paper's sequences are the action
+    /// texts alone, which is the default.
+    #[arg(long)]
+    pub mark_failed: bool,
+    /// A further judge over the same comparisons, e.g. `llm=embedded` or
+    /// `llm=openai,model=NAME,base-url=http://HOST/v1,name=big` (repeatable); their agreement is measured.
+    #[arg(long = "judge", value_name = "SPEC")]
+    pub judges: Vec<evaluation::model::ModelChoice>,
+    /// Also write a questionnaire for people (questionnaire.html, answers-template.csv) into this directory.
+    #[arg(long, value_name = "DIR")]
+    pub export_human: Option<PathBuf>,
+    /// Pairs in the questionnaire (the paper: 19).
+    #[arg(long, default_value_t = 19)]
+    pub human_pairs: usize,
+    /// Read people's answers (CSV) and compare them with the judge.json already written; judges nothing.
+    #[arg(long, value_name = "CSV", num_args = 1..)]
+    pub import_human: Vec<PathBuf>,
+    #[command(flatten)]
+    pub rewrite: evaluation::model::RewriteArgs,
+    #[command(flatten)]
+    pub model: EvaluatorArgs,
 }
 
-/// Runs the pairwise judge and writes judge.json (which `d2a report` draws as a heatmap).
-pub async fn judge(command: JudgeCommand, model: &EvaluatorArgs) -> anyhow::Result<()> {
-    let first = command.dirs.first().context("d2a judge needs at least one run or experiment directory")?;
-    anyhow::ensure!(command.k >= 1, "-k must be at least 1");
-    let players = evaluation::judge::players(&command.dirs)?;
-    let evaluator = Evaluator::new(model, &first.join("cache")).context("setting up the judge's model")?;
-    let options = JudgeOptions { k: command.k, rewrite: command.rewrite, seed: command.seed };
-    let results = evaluation::judge::judge(players, &evaluator, &options).await?;
-    let out = command.out.unwrap_or_else(|| first.join(JUDGE_FILE));
+/// Runs the pairwise judge and writes judge.json (which `d2a report` draws as a heatmap); or, with
+/// `--import-human`, compares people's answers with the judge.json there.
+pub async fn judge(args: JudgeArgs) -> anyhow::Result<()> {
+    let first = args.dirs.first().context("d2a judge needs at least one run or experiment directory")?.clone();
+    let out = args.out.clone().unwrap_or_else(|| first.join(JUDGE_FILE));
+    if !args.import_human.is_empty() {
+        return import_human(&out, &args.import_human);
+    }
+    anyhow::ensure!(args.k >= 1, "-k must be at least 1");
+    let players = evaluation::judge::players(&args.dirs, args.mark_failed)?;
+    let cache = first.join("cache");
+    let mut judges = vec![NamedJudge {
+        name: args.model.label(),
+        evaluator: Evaluator::new(&args.model, &cache).context("setting up the judge's model")?,
+    }];
+    for spec in &args.judges {
+        let options = args.model.with_model(spec);
+        let mut name = spec.name.clone().unwrap_or_else(|| options.label());
+        while judges.iter().any(|j| j.name == name) {
+            name.push('\'');
+        }
+        let evaluator = Evaluator::new(&options, &cache).with_context(|| format!("setting up the judge {name}"))?;
+        judges.push(NamedJudge { name, evaluator });
+    }
+    let rewriter = if args.rewrite.no_rewrite {
+        None
+    } else {
+        let choice = match args.rewrite.named() {
+            Some(named) => Some(named),
+            None => evaluation::model::agents_model(&args.dirs)?,
+        };
+        match choice {
+            Some(choice) => {
+                let options = args.model.with_model(&choice);
+                eprintln!(
+                    "judge: the style rewrite by {} (the agents' model unless --rewrite-llm says)",
+                    options.label()
+                );
+                Some(Evaluator::new(&options, &cache).context("setting up the rewrite's model")?)
+            }
+            None => {
+                eprintln!(
+                    "judge: no run's meta.json says which model the agents used; the style rewrite by the judge's \
+                     model ({}); --rewrite-llm names another, --no-rewrite turns it off",
+                    judges[0].name
+                );
+                Some(Evaluator::new(&args.model, &cache).context("setting up the rewrite's model")?)
+            }
+        }
+    };
+    let options = JudgeOptions { k: args.k, seed: args.seed, mark_failed: args.mark_failed };
+    let results = evaluation::judge::judge(players, &judges, rewriter.as_ref(), &options).await?;
     std::fs::write(&out, serde_json::to_vec_pretty(&results)?).with_context(|| format!("writing {}", out.display()))?;
-    for p in &results.pairs {
+    for run in &results.judges {
+        let who = if results.judges.len() > 1 { format!("judge {}: ", run.name) } else { "judge: ".to_owned() };
+        print_pairs(&who, &run.pairs);
+    }
+    if let Some(agreement) = &results.agreement {
+        for p in &agreement.pairs {
+            eprintln!(
+                "judge: {} and {} agree on {} of {} comparisons; Cohen's kappa {}",
+                p.a,
+                p.b,
+                p.observed.map_or("-".into(), |o| format!("{:.0}%", o * 100.0)),
+                p.common,
+                p.kappa.map_or("- (no common comparison)".into(), |k| format!("{k:.2}"))
+            );
+        }
+        eprintln!(
+            "judge: Krippendorff's alpha over all judges {}",
+            agreement.alpha.map_or("- (nothing pairable)".into(), |a| format!("{a:.2}"))
+        );
+    }
+    if let Some(dir) = &args.export_human {
+        let q = evaluation::human_judges::export(&results, dir, args.human_pairs, args.seed)?;
+        eprintln!(
+            "judge: a questionnaire of {} pairs for people: {} (saves a CSV), or fill in {}; then `d2a judge {} \
+             --import-human ANSWERS.csv...`",
+            q.items,
+            q.html.display(),
+            q.template.display(),
+            first.display()
+        );
+    }
+    if out.parent() == Some(first.as_path()) {
+        eprintln!("judge: `d2a report {}` draws the heatmap", first.display());
+    }
+    println!("{}", out.display());
+    Ok(())
+}
+
+/// The win, tie and loss counts of each pair, and what was left out.
+fn print_pairs(who: &str, pairs: &[evaluation::judge::PairResult]) {
+    for p in pairs {
         let setting = if p.setting.is_empty() { String::new() } else { format!("{}: ", p.setting) };
         match p.rates() {
-            None => eprintln!("judge: {setting}{} vs {}: no comparison made, so no rates", p.a, p.b),
+            None => eprintln!("{who}{setting}{} vs {}: no comparison made, so no rates", p.a, p.b),
             Some([a_wins, ties, b_wins]) => eprintln!(
-                "judge: {setting}{} vs {}: {} wins, {} ties, {} losses of {} ({:.0}% / {:.0}% / {:.0}%)",
+                "{who}{setting}{} vs {}: {} wins, {} ties, {} losses of {} ({:.0}% / {:.0}% / {:.0}%)",
                 p.a,
                 p.b,
                 p.a_wins,
@@ -66,7 +172,7 @@ pub async fn judge(command: JudgeCommand, model: &EvaluatorArgs) -> anyhow::Resu
         }
         if p.unusable > 0 {
             eprintln!(
-                "judge: {setting}{} vs {}: {} of {} comparisons left out, the judge's answer out of format after its \
+                "{who}{setting}{} vs {}: {} of {} comparisons left out, the judge's answer out of format after its \
                  re-ask (not cached: a rerun asks them again)",
                 p.a,
                 p.b,
@@ -75,8 +181,46 @@ pub async fn judge(command: JudgeCommand, model: &EvaluatorArgs) -> anyhow::Resu
             );
         }
     }
-    if out.parent() == Some(first.as_path()) {
-        eprintln!("judge: `d2a report {}` draws the heatmap", first.display());
+}
+
+/// Compares people's answers with the model's in `judge_file`, writes human.json beside it and prints the
+/// paper's consistency table.
+fn import_human(judge_file: &Path, answers: &[PathBuf]) -> anyhow::Result<()> {
+    let results = JudgeResults::read(judge_file).with_context(|| {
+        format!("--import-human compares the answers with {}: run `d2a judge` first", judge_file.display())
+    })?;
+    let answers = evaluation::human_judges::read_answers(answers)?;
+    let consistency = evaluation::human_judges::consistency(&results, &answers);
+    let out = judge_file.with_file_name("human.json");
+    std::fs::write(&out, serde_json::to_vec_pretty(&consistency)?)
+        .with_context(|| format!("writing {}", out.display()))?;
+    let pct = |x: Option<f64>| x.map_or("-".to_owned(), |v| format!("{:.0}%", v * 100.0));
+    for a in &consistency.annotators {
+        eprintln!(
+            "human {}: {} pairs; agrees with the model on naturalness {}, coherence {}, plausibility {}, overall {}",
+            a.annotator,
+            a.items,
+            pct(a.agreement[0]),
+            pct(a.agreement[1]),
+            pct(a.agreement[2]),
+            pct(a.agreement[3])
+        );
+    }
+    for g in &consistency.groups {
+        eprintln!(
+            "human consensus {}: {} pairs, the model consistent on {}",
+            g.consensus,
+            g.items,
+            pct(g.model_consistency)
+        );
+    }
+    if !consistency.unknown_items.is_empty() {
+        eprintln!(
+            "human: {} answered pairs are not in {} and were left out: {}",
+            consistency.unknown_items.len(),
+            judge_file.display(),
+            consistency.unknown_items.join(", ")
+        );
     }
     println!("{}", out.display());
     Ok(())

@@ -128,26 +128,9 @@ enum Command {
         model: evaluation::EvaluatorArgs,
     },
     /// The likelihood metric (paper 6.3.1): pairwise comparisons of the agent kinds' activity sequences by
-    /// a judge model; writes judge.json into the first directory.
-    Judge {
-        /// Run or experiment directories.
-        #[arg(required = true)]
-        dirs: Vec<PathBuf>,
-        /// Comparisons per pair of kinds (positions swapped in half of them).
-        #[arg(short = 'k', long, default_value_t = 100)]
-        k: usize,
-        /// Rewrite every sequence into one style first, so the judge cannot tell the agents by their wording.
-        #[arg(long)]
-        rewrite: bool,
-        /// Seed of the draws and of the judge's sampling.
-        #[arg(long, default_value_t = 0)]
-        seed: u64,
-        /// Where to write the results (default: DIR/judge.json of the first directory).
-        #[arg(long)]
-        out: Option<PathBuf>,
-        #[command(flatten)]
-        model: evaluation::EvaluatorArgs,
-    },
+    /// one judge model or several (after a style rewrite by the agents' own model, as the paper); writes
+    /// judge.json into the first directory. Also exports a questionnaire for people and reads their answers.
+    Judge(launch::evaluate::JudgeArgs),
     /// Serve a live page of a run on 127.0.0.1 (a finished run is shown from its trace).
     Watch {
         /// The run (as `d2a run` printed it).
@@ -604,9 +587,7 @@ async fn main() -> ExitCode {
             }
         }
         Command::Report { dir, no_categories, model } => launch::evaluate::report(&dir, no_categories, &model).await,
-        Command::Judge { dirs, k, rewrite, seed, out, model } => {
-            launch::evaluate::judge(launch::evaluate::JudgeCommand { dirs, k, rewrite, seed, out }, &model).await
-        }
+        Command::Judge(args) => launch::evaluate::judge(args).await,
         Command::Watch { run, run_dir, connect, port, wait_secs, secure } => {
             match secure_target(run_dir.as_deref(), run, connect, secure, &launch::credentials::Holder::Tap) {
                 Ok(target) => {

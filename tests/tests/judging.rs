@@ -1,0 +1,233 @@
+//! The judge as the paper runs it, through the real `d2a judge` against the scripted test double: the
+//! whole six-level rubric, a style rewrite by the agents' own model (from the runs' meta.json) that the judge
+//! then sees, the action texts without failure marks unless asked, several judges with their agreement, and
+//! a questionnaire for people whose answers come back as the paper's consistency table.
+
+use serde_json::Value;
+use std::path::{Path, PathBuf};
+use test_support::procs::{d2a, free_endpoint};
+use test_support::scripted_llm::ScriptedLlm;
+
+const SCENARIO: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../scenarios/outdoor-party.toml");
+
+/// Runs `d2a ARGS`, which must succeed; returns (stdout, stderr).
+fn d2a_ok(args: &[&str]) -> (String, String) {
+    let output = d2a().args(args).output().unwrap();
+    let stderr = String::from_utf8_lossy(&output.stderr).into_owned();
+    assert!(output.status.success(), "d2a {args:?} failed:\n{stderr}");
+    (String::from_utf8_lossy(&output.stdout).into_owned(), stderr)
+}
+
+/// A scripted comparison (D2A and LLMob, fixed-12, 2 trials of 2 steps) below `out`; LLMob's first plan
+/// needs a swimming pool the party lacks, so its sequences hold a failed action.
+fn comparison(llm: &ScriptedLlm, out: &Path) -> PathBuf {
+    let spec = out.join("cmp.toml");
+    std::fs::write(
+        &spec,
+        format!(
+            "scenario = {SCENARIO:?}\nagent = \"Alice\"\nkinds = [\"d2a\", \"llmob\"]\nsettings = [\"fixed-12\"]\n\
+             trials = 2\nsteps = 2\n"
+        ),
+    )
+    .unwrap();
+    let endpoint = free_endpoint();
+    d2a_ok(&[
+        "experiment",
+        spec.to_str().unwrap(),
+        "--run-id",
+        "cmp",
+        "--out",
+        out.to_str().unwrap(),
+        "--llm",
+        "openai",
+        "--base-url",
+        llm.url(),
+        "--listen",
+        &endpoint,
+    ]);
+    out.join("cmp")
+}
+
+/// The user message of each judging request the double received since `from`.
+fn judged_prompts(llm: &ScriptedLlm, from: usize) -> Vec<String> {
+    llm.seen_since(from)
+        .iter()
+        .filter(|s| s.schema == "judge")
+        .map(|s| {
+            s.body["messages"]
+                .as_array()
+                .unwrap()
+                .iter()
+                .map(|m| m["content"].as_str().unwrap_or(""))
+                .collect::<Vec<_>>()
+                .join("\n")
+        })
+        .collect()
+}
+
+fn read(path: &Path) -> Value {
+    serde_json::from_slice(&std::fs::read(path).unwrap()).unwrap()
+}
+
+#[test]
+fn the_judge_sees_the_agents_models_rewrite_of_the_plain_actions_under_the_whole_rubric() {
+    let llm = ScriptedLlm::start();
+    let out = tempfile::tempdir().unwrap();
+    let dir = comparison(&llm, out.path());
+    let dir_s = dir.display().to_string();
+    let before = llm.served();
+    // No rewrite option: the rewrite is the default, by the agents' model that the trials' meta.json name.
+    // A second judge, another double (another server), makes the same comparisons.
+    let other = ScriptedLlm::start();
+    let second = format!("llm=openai,base-url={},name=second", other.url());
+    let (stdout, stderr) = d2a_ok(&[
+        "judge",
+        &dir_s,
+        "-k",
+        "4",
+        "--judge-llm",
+        "openai",
+        "--judge-base-url",
+        llm.url(),
+        "--judge",
+        &second,
+    ]);
+    assert!(stderr.contains("the style rewrite by openai"), "{stderr}");
+    let results = read(Path::new(stdout.trim()));
+    assert_eq!((results["rewrite"].as_bool(), results["mark_failed"].as_bool()), (Some(true), Some(false)));
+    assert_eq!(results["rewriter"].as_str(), Some("openai"));
+
+    let (mut first_judge, mut second_judge) = (judged_prompts(&llm, before), judged_prompts(&other, 0));
+    assert_eq!((first_judge.len(), second_judge.len()), (4, 4), "4 comparisons by each judge");
+    // They arrive in any order (several in flight at once); as a set they are the same, positions included.
+    first_judge.sort();
+    second_judge.sort();
+    assert!(first_judge == second_judge, "the same comparisons, in the same positions");
+    let prompts = first_judge;
+    for p in &prompts {
+        // The whole rubric: six levels of each criterion.
+        for level in [
+            "5 (highly natural)",
+            "4: mostly natural",
+            "1: almost entirely unnatural",
+            "0 (highly unnatural)",
+            "3 (moderately coherent)",
+            "2: serious logical problems",
+            "5 (highly plausible)",
+            "0 (highly implausible)",
+        ] {
+            assert!(p.contains(level), "the rubric's `{level}` in:\n{p}");
+        }
+        // What the judge sees is the rewrite (the double marks its rewritten lines), without failure marks.
+        assert!(p.contains("]: REWRITTEN: "), "{p}");
+        assert!(!p.contains("(could not be done)"), "{p}");
+    }
+    let shown = &results["players"]["fixed-12"]["llmob"][0];
+    let lines = shown["lines"].as_array().unwrap();
+    let rewritten = shown["rewritten"].as_array().unwrap();
+    assert_eq!(lines.len(), rewritten.len());
+    let window = |v: &Value| v.as_str().unwrap().split("]:").next().unwrap().to_owned();
+    assert!(lines.iter().zip(rewritten).all(|(l, r)| window(l) == window(r)), "windows kept: {lines:?} {rewritten:?}");
+
+    // Two judges: each one's results, and how far they agree (two copies of the double: fully).
+    let judges = results["judges"].as_array().unwrap();
+    let names: Vec<&str> = judges.iter().map(|j| j["name"].as_str().unwrap()).collect();
+    assert_eq!(names, ["openai", "second"]);
+    assert_eq!(judges[0]["pairs"], results["pairs"], "the first judge's results are the top-level ones");
+    let agreement = &results["agreement"];
+    assert_eq!(agreement["pairs"][0]["common"].as_u64(), Some(4));
+    assert_eq!(agreement["pairs"][0]["kappa"].as_f64(), Some(1.0), "{agreement}");
+    assert_eq!(agreement["alpha"].as_f64(), Some(1.0), "{agreement}");
+    assert!(stderr.contains("openai and second agree on 100% of 4 comparisons"), "{stderr}");
+}
+
+#[test]
+fn failure_marks_and_the_plain_sequences_are_one_switch_away() {
+    let llm = ScriptedLlm::start();
+    let out = tempfile::tempdir().unwrap();
+    let dir = comparison(&llm, out.path());
+    let dir_s = dir.display().to_string();
+    let judge = ["--judge-llm", "openai", "--judge-base-url", llm.url()];
+    let before = llm.served();
+    d2a_ok(&[&["judge", &dir_s, "-k", "2", "--no-rewrite", "--mark-failed"][..], &judge].concat());
+    let prompts = judged_prompts(&llm, before);
+    assert_eq!(prompts.len(), 2);
+    assert!(prompts.iter().all(|p| !p.contains("REWRITTEN")), "no rewrite: {prompts:?}");
+    assert!(prompts.iter().any(|p| p.contains("(could not be done)")), "LLMob's failed plan is marked: {prompts:?}");
+    let results = read(&dir.join("judge.json"));
+    assert_eq!((results["rewrite"].as_bool(), results["mark_failed"].as_bool()), (Some(false), Some(true)));
+    // The double prefers the sequence without failed steps; marked, D2A wins every comparison.
+    assert_eq!(results["pairs"][0]["a_wins"].as_u64(), Some(2), "{}", results["pairs"]);
+}
+
+#[test]
+fn a_questionnaire_answered_as_the_model_did_agrees_fully() {
+    let llm = ScriptedLlm::start();
+    let out = tempfile::tempdir().unwrap();
+    let dir = comparison(&llm, out.path());
+    let dir_s = dir.display().to_string();
+    let questions = out.path().join("questions");
+    let judge = ["--judge-llm", "openai", "--judge-base-url", llm.url()];
+    let (_, stderr) = d2a_ok(
+        &[
+            &[
+                "judge",
+                &dir_s,
+                "-k",
+                "4",
+                "--mark-failed",
+                "--export-human",
+                questions.to_str().unwrap(),
+                "--human-pairs",
+                "3",
+            ][..],
+            &judge,
+        ]
+        .concat(),
+    );
+    assert!(stderr.contains("a questionnaire of 3 pairs"), "{stderr}");
+    let html = std::fs::read_to_string(questions.join("questionnaire.html")).unwrap();
+    assert!(html.contains("fixed-12|d2a|llmob|"), "the items are in the form");
+    let template = std::fs::read_to_string(questions.join("answers-template.csv")).unwrap();
+    assert_eq!(template.lines().count(), 4, "a header and three pairs:\n{template}");
+
+    // Fill the template in with the model's own choices, read from judge.json.
+    let results = read(&dir.join("judge.json"));
+    let pick = |one: &Value, two: &Value, c: &str| match one[c].as_u64().cmp(&two[c].as_u64()) {
+        std::cmp::Ordering::Greater => "one",
+        std::cmp::Ordering::Less => "two",
+        std::cmp::Ordering::Equal => "tie",
+    };
+    let mut filled = String::from(template.lines().next().unwrap());
+    filled.push('\n');
+    for row in template.lines().skip(1) {
+        let item = row.split(',').nth(1).unwrap();
+        let k: u64 = item.rsplit('|').next().unwrap().parse().unwrap();
+        let c = results["comparisons"].as_array().unwrap().iter().find(|c| c["k"].as_u64() == Some(k)).unwrap();
+        let (one, two) = (&c["verdict"]["sequence_one"], &c["verdict"]["sequence_two"]);
+        filled.push_str(&format!(
+            "ann,{item},{},{},{},{}\n",
+            pick(one, two, "naturalness"),
+            pick(one, two, "coherence"),
+            pick(one, two, "plausibility"),
+            c["verdict"]["more_human_like"].as_str().unwrap()
+        ));
+    }
+    let answers = out.path().join("ann.csv");
+    std::fs::write(&answers, filled).unwrap();
+    let (stdout, stderr) = d2a_ok(&["judge", &dir_s, "--import-human", answers.to_str().unwrap()]);
+    let human = read(Path::new(stdout.trim()));
+    assert_eq!(human["annotators"][0]["items"].as_u64(), Some(3));
+    assert_eq!(human["annotators"][0]["agreement"], serde_json::json!([1.0, 1.0, 1.0, 1.0]), "{human}");
+    assert!(stderr.contains("overall 100%"), "{stderr}");
+
+    // An answer that is not one, two or tie is refused with its file and line.
+    std::fs::write(
+        &answers,
+        format!("{}ann,fixed-12|d2a|llmob|0,one,two,perhaps,tie\n", template.lines().next().unwrap().to_owned() + "\n"),
+    )
+    .unwrap();
+    let output = d2a().args(["judge", &dir_s, "--import-human", answers.to_str().unwrap()]).output().unwrap();
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert!(!output.status.success() && stderr.contains("line 2") && stderr.contains("perhaps"), "{stderr}");
+}
