@@ -16,6 +16,9 @@ pub struct Trial {
     pub label: String,
     /// Every record of the trace.
     pub records: Vec<Record>,
+    /// The kind's directory of a spec experiment (`<setting>/<arm>/trial-<k>`): the kind itself, or a
+    /// variant of it named `<kind>-<word>` (`d2a-w1`).
+    pub arm: Option<String>,
 }
 
 /// What a curve is drawn for: one desire-driven participant played as one kind, in one setting.
@@ -25,7 +28,7 @@ pub struct GroupKey {
     pub setting: String,
     /// The participant.
     pub agent: String,
-    /// The kind it was played as.
+    /// The kind it was played as, or the variant of it (`d2a-w1`) for a spec experiment's variant.
     pub kind: String,
 }
 
@@ -66,13 +69,14 @@ impl Collection {
             let parts: Vec<String> = rel.components().map(|c| c.as_os_str().to_string_lossy().into_owned()).collect();
             // `<setting>/<kind>/trial-k` is how `d2a experiment SPEC` lays trials out.
             let setting = if parts.len() >= 3 { parts[parts.len() - 3].clone() } else { String::new() };
+            let arm = (parts.len() >= 3).then(|| parts[parts.len() - 2].clone());
             let label = if parts.is_empty() {
                 dir.file_name().map_or(".".to_owned(), |n| n.to_string_lossy().into_owned())
             } else {
                 parts.join("/")
             };
             let records = trace::read(&path)?;
-            trials.entry(setting).or_default().push(Trial { dir: run_dir, label, records });
+            trials.entry(setting).or_default().push(Trial { dir: run_dir, label, records, arm });
         }
         Ok(Self { dir: dir.to_owned(), trials })
     }
@@ -84,7 +88,16 @@ impl Collection {
             for trial in trials {
                 let mut seen = std::collections::BTreeSet::new();
                 for r in trial.records.iter().filter(|r| r.dissatisfaction.is_some()) {
-                    let key = GroupKey { setting: setting.clone(), agent: r.agent.clone(), kind: r.kind.clone() };
+                    // A variant (`d2a-w1`) is a line of its own beside its kind.
+                    let kind = match &trial.arm {
+                        Some(arm)
+                            if arm.strip_prefix(r.kind.as_str()).is_some_and(|w| w.len() > 1 && w.starts_with('-')) =>
+                        {
+                            arm.clone()
+                        }
+                        _ => r.kind.clone(),
+                    };
+                    let key = GroupKey { setting: setting.clone(), agent: r.agent.clone(), kind };
                     if seen.insert(key.clone()) {
                         groups.entry(key).or_default().push(trial);
                     }
@@ -123,4 +136,32 @@ pub fn records_of<'a>(trial: &'a Trial, agent: &str) -> Vec<&'a Record> {
     let mut rs: Vec<&Record> = trial.records.iter().filter(|r| r.agent == agent).collect();
     rs.sort_by_key(|r| r.step);
     rs
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A one-record trace of Alice played as `kind`, with a dissatisfaction so it forms a group.
+    fn write_trace(dir: &Path, kind: &str) {
+        std::fs::create_dir_all(dir).unwrap();
+        let record = serde_json::json!({"run": "r", "step": 1, "agent": "Alice", "kind": kind, "start": "09:00 AM",
+            "end": "09:20 AM", "action": "Alice reads.", "llm": {}, "dissatisfaction": 3.0});
+        std::fs::write(dir.join("trace.jsonl"), format!("{record}\n")).unwrap();
+    }
+
+    #[test]
+    fn a_variant_of_a_kind_is_a_group_of_its_own_and_other_directories_are_not() {
+        let root = tempfile::tempdir().unwrap();
+        write_trace(&root.path().join("random-8/d2a/trial-1"), "d2a");
+        write_trace(&root.path().join("random-8/d2a-w1/trial-1"), "d2a");
+        write_trace(&root.path().join("random-8/d2a-w1/trial-2"), "d2a");
+        // A directory that only starts like the kind is no variant of it; nor is a directory of another kind.
+        write_trace(&root.path().join("random-8/d2ax/trial-1"), "d2a");
+        write_trace(&root.path().join("random-8/react-w1/trial-1"), "d2a");
+        let collection = Collection::load(root.path()).unwrap();
+        let kinds: Vec<(String, usize)> =
+            collection.groups().into_iter().map(|(k, trials)| (k.kind, trials.len())).collect();
+        assert_eq!(kinds, vec![("d2a".to_owned(), 3), ("d2a-w1".to_owned(), 2)]);
+    }
 }

@@ -156,7 +156,11 @@ pub struct Spec {
     /// The participant whose kind varies (the desire-driven role).
     pub agent: String,
     /// The kinds it plays as, e.g. `["d2a", "react", "babyagi", "llmob"]`.
+    #[serde(default)]
     pub kinds: Vec<scenario::AgentKind>,
+    /// Variants of a kind run beside the kinds (the ablations of section 6.4), each under its own name.
+    #[serde(default)]
+    pub variants: Vec<Variant>,
     /// The settings, e.g. `["random-8", "fixed-12"]`.
     pub settings: Vec<Setting>,
     /// Trials per kind and setting.
@@ -173,6 +177,66 @@ pub struct Spec {
 
 fn three() -> u32 {
     3
+}
+
+/// A kind run with other agent options, e.g. D2A with `--width 1`: its trials go under
+/// `<setting>/<name>/trial-<k>/` and figures draw it as a line of its own, named `name`.
+#[derive(Debug, Clone, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Variant {
+    /// The directory and the figures' label: the kind's name, a dash and a word (`d2a-w1`), which is how
+    /// `d2a report` knows it for a variant of that kind.
+    pub name: String,
+    /// The kind it varies.
+    pub kind: scenario::AgentKind,
+    /// The agents' options it adds: any of `--width N`, `--description llm|table|numbers`, `--plan`,
+    /// `--proposal free|slots`, `--memory-chars N`.
+    #[serde(default)]
+    pub args: Vec<String>,
+    /// Steps per trial (default: the spec's, else the setting's).
+    pub steps: Option<u32>,
+    /// Trials (default: the spec's).
+    pub trials: Option<u32>,
+}
+
+/// The agent options a variant may set: the ablations'. The setting's own (initial values, traits) and
+/// everything about the bus or the model stay the experiment's, or the variant would not be comparable.
+const VARIANT_FLAGS: [(&str, bool); 5] =
+    [("--width", true), ("--description", true), ("--plan", false), ("--proposal", true), ("--memory-chars", true)];
+
+impl Variant {
+    /// Why this variant cannot run, if it cannot: a name that is not `<kind>-<word>` or no valid run id, or
+    /// an option outside [`VARIANT_FLAGS`] (or one without its value).
+    fn check(&self) -> Result<(), String> {
+        let prefix = format!("{}-", self.kind.as_str());
+        let word = self.name.strip_prefix(&prefix).unwrap_or("");
+        if word.is_empty() || RunId::new(self.name.clone()).is_err() {
+            return Err(format!("variant name {:?} must be {prefix}<word> (letters, digits, dashes)", self.name));
+        }
+        let mut args = self.args.iter();
+        while let Some(flag) = args.next() {
+            match VARIANT_FLAGS.iter().find(|(f, _)| f == flag) {
+                Some((_, true)) if args.next().is_none() => {
+                    return Err(format!("variant {}: {flag} needs a value", self.name))
+                }
+                Some(_) => {}
+                None => {
+                    let allowed: Vec<&str> = VARIANT_FLAGS.iter().map(|(f, _)| *f).collect();
+                    return Err(format!("variant {}: {flag} is not one of {}", self.name, allowed.join(", ")));
+                }
+            }
+        }
+        Ok(())
+    }
+}
+
+/// One line of a figure: a kind as it is, or a variant of one.
+struct Arm {
+    name: String,
+    kind: scenario::AgentKind,
+    args: Vec<String>,
+    steps: Option<u32>,
+    trials: u32,
 }
 
 /// Runs a spec's kinds x settings x trials under `OUT/<id>/<setting>/<kind>/trial-<k>/` (the id is `--run-id`
@@ -196,10 +260,35 @@ pub async fn run_spec(
         spec.steps = steps;
     }
     anyhow::ensure!(
-        spec.trials >= 1 && !spec.kinds.is_empty() && !spec.settings.is_empty(),
-        "{}: needs kinds, settings and at least one trial",
+        spec.trials >= 1 && !(spec.kinds.is_empty() && spec.variants.is_empty()) && !spec.settings.is_empty(),
+        "{}: needs kinds (or variants), settings and at least one trial",
         path.display()
     );
+    for v in &spec.variants {
+        v.check().map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
+    }
+    let mut arms: Vec<Arm> = spec
+        .kinds
+        .iter()
+        .map(|k| Arm {
+            name: k.as_str().to_owned(),
+            kind: *k,
+            args: Vec::new(),
+            steps: spec.steps,
+            trials: spec.trials,
+        })
+        .collect();
+    for v in &spec.variants {
+        anyhow::ensure!(!arms.iter().any(|a| a.name == v.name), "{}: {} is named twice", path.display(), v.name);
+        arms.push(Arm {
+            name: v.name.clone(),
+            kind: v.kind,
+            args: v.args.clone(),
+            // `--steps` on the command line (a quick try of the whole spec) overrides a variant's too.
+            steps: if steps.is_some() { spec.steps } else { v.steps.or(spec.steps) },
+            trials: if trials.is_some() { spec.trials } else { v.trials.unwrap_or(spec.trials) },
+        });
+    }
     let scenario_path = path.parent().unwrap_or(Path::new(".")).join(&spec.scenario);
     let scenario = scenario::load(&scenario_path)?;
     anyhow::ensure!(
@@ -245,42 +334,46 @@ pub async fn run_spec(
     for setting in &spec.settings {
         let mut curves = serde_json::Map::new();
         let mut traces_by_kind = serde_json::Map::new();
-        for kind in &spec.kinds {
-            let out = dir.join(setting.name()).join(kind.as_str());
+        for arm in &arms {
+            let kind = &arm.kind;
+            let out = dir.join(setting.name()).join(&arm.name);
             let mut traces = Vec::new();
-            for k in 1..=spec.trials {
+            for k in 1..=arm.trials {
                 let run_id = format!("trial-{k}");
                 let trace = out.join(&run_id).join("trace.jsonl");
                 if finished(&out.join(&run_id)) {
-                    eprintln!("{id}: {} {} trial {k}: already finished", setting.name(), kind.as_str());
+                    eprintln!("{id}: {} {} trial {k}: already finished", setting.name(), arm.name);
                     traces.push(trace);
                     continue;
                 }
                 let mut options = base.clone();
                 options.scenario = scenario_path.clone();
                 options.out = out.clone();
-                options.steps = spec.steps.unwrap_or(setting.steps());
+                options.steps = arm.steps.unwrap_or(setting.steps());
                 options.seed = Some(spec.first_seed + u64::from(k));
                 options.run_id = Some(RunId::new(run_id).expect("a valid id"));
                 options.kinds = vec![scenario::KindOverride { name: spec.agent.clone(), kind: *kind }];
                 options.agent_args = without_setting_flags(&options.agent_args);
                 options.agent_args.extend(setting.agent_args(init_seed));
+                // The variant's options replace the command line's own of the same name.
+                options.agent_args = without_variant_flags(&options.agent_args, &arm.args);
+                options.agent_args.extend(arm.args.iter().cloned());
                 options.show_progress = false;
                 eprintln!(
                     "{id}: {} {} trial {k}/{} (seed {})",
                     setting.name(),
-                    kind.as_str(),
-                    spec.trials,
+                    arm.name,
+                    arm.trials,
                     spec.first_seed + u64::from(k)
                 );
                 let trace = run_party(options, std::future::pending::<()>())
                     .await
-                    .with_context(|| format!("{} {} trial {k}", setting.name(), kind.as_str()))?;
+                    .with_context(|| format!("{} {} trial {k}", setting.name(), arm.name))?;
                 traces.push(trace);
             }
             let curve = dissatisfaction_curve(&traces)?;
-            curves.insert(kind.as_str().to_owned(), curve.get(&spec.agent).cloned().unwrap_or(Value::Null));
-            traces_by_kind.insert(kind.as_str().to_owned(), json!(traces));
+            curves.insert(arm.name.clone(), curve.get(&spec.agent).cloned().unwrap_or(Value::Null));
+            traces_by_kind.insert(arm.name.clone(), json!(traces));
         }
         settings.insert(setting.name().to_owned(), json!({"dissatisfaction": curves, "traces": traces_by_kind}));
     }
@@ -305,6 +398,23 @@ fn saved_manifest(dir: &Path) -> Option<Value> {
 }
 
 /// `args` without the options a setting decides (where traits and initial values come from).
+/// `args` without the options `variant` sets (each with its value, where it takes one).
+fn without_variant_flags(args: &[String], variant: &[String]) -> Vec<String> {
+    let mut kept = Vec::new();
+    let mut given = args.iter();
+    while let Some(a) = given.next() {
+        match VARIANT_FLAGS.iter().find(|(f, _)| f == a) {
+            Some((_, takes_value)) if variant.contains(a) => {
+                if *takes_value {
+                    given.next();
+                }
+            }
+            _ => kept.push(a.clone()),
+        }
+    }
+    kept
+}
+
 fn without_setting_flags(args: &[String]) -> Vec<String> {
     let mut kept = Vec::new();
     let mut given = args.iter();
@@ -316,4 +426,39 @@ fn without_setting_flags(args: &[String]) -> Vec<String> {
         }
     }
     kept
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn variant(name: &str, args: &[&str]) -> Variant {
+        Variant {
+            name: name.into(),
+            kind: scenario::AgentKind::D2a,
+            args: args.iter().map(|a| a.to_string()).collect(),
+            steps: None,
+            trials: None,
+        }
+    }
+
+    #[test]
+    fn a_variant_is_named_after_its_kind_and_sets_only_the_ablations_options() {
+        assert_eq!(variant("d2a-w1", &["--width", "1"]).check(), Ok(()));
+        assert_eq!(variant("d2a-plan", &["--plan"]).check(), Ok(()));
+        assert!(variant("w1", &[]).check().unwrap_err().contains("d2a-<word>"));
+        assert!(variant("d2a-", &[]).check().is_err());
+        assert!(variant("d2a-w1", &["--width"]).check().unwrap_err().contains("needs a value"));
+        assert!(variant("d2a-x", &["--initial", "fixed:5"]).check().unwrap_err().contains("not one of"));
+        assert!(variant("d2a-x", &["--llm", "openai"]).check().is_err(), "the model is the experiment's");
+    }
+
+    #[test]
+    fn a_variants_options_replace_the_command_lines_own() {
+        let base: Vec<String> =
+            ["--width", "3", "--plan", "--description", "llm"].iter().map(|a| a.to_string()).collect();
+        let replaced = without_variant_flags(&base, &["--width".into(), "5".into()]);
+        assert_eq!(replaced, ["--plan", "--description", "llm"]);
+        assert_eq!(without_variant_flags(&base, &["--plan".into()]), ["--width", "3", "--description", "llm"]);
+    }
 }
