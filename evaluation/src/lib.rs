@@ -18,6 +18,7 @@ pub mod runs;
 pub mod trace;
 pub mod usage;
 pub mod watch;
+pub mod wordcloud;
 
 pub use error::EvalError;
 pub use model::{Evaluator, EvaluatorArgs};
