@@ -5,9 +5,11 @@
 #![warn(missing_docs)]
 
 pub mod activity;
+pub mod agreement;
 pub mod categories;
 pub mod error;
 pub mod figures;
+pub mod human_judges;
 pub mod judge;
 pub mod metrics;
 pub mod model;
@@ -16,6 +18,7 @@ pub mod runs;
 pub mod trace;
 pub mod usage;
 pub mod watch;
+pub mod wordcloud;
 
 pub use error::EvalError;
 pub use model::{Evaluator, EvaluatorArgs};
