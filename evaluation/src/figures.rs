@@ -222,7 +222,8 @@ pub fn bars(title: &str, categories: &[&str], series: &[(String, Vec<f64>)]) -> 
     Ok(svg)
 }
 
-/// A heatmap of `rates[row][col]` in 0..=1 (None on the diagonal): the row's win rate against the column.
+/// A heatmap of `rates[row][col]` in 0..=1 (None where no comparison was made): the row's win rate against
+/// the column.
 pub fn heatmap(title: &str, names: &[String], rates: &[Vec<Option<f64>>]) -> Result<String, EvalError> {
     let n = names.len().max(1);
     let size = (WIDTH.min(140 + 110 * n as u32)).max(360);

@@ -151,14 +151,15 @@ fn the_report_of_a_comparison_shows_every_figure_the_sequences_and_the_heatmap()
     let dir_s = dir.display().to_string();
     let judge_llm = ["--judge-llm", "openai", "--judge-base-url", llm.url()];
 
-    let judged = d2a_ok(&[&["judge", &dir_s, "-k", "4", "--rewrite"][..], &judge_llm].concat());
+    let judged = d2a_ok(&[&["judge", &dir_s, "-k", "4", "--mark-failed"][..], &judge_llm].concat());
     let results: Value = serde_json::from_slice(&std::fs::read(judged.trim()).unwrap()).unwrap();
     let pairs = results["pairs"].as_array().unwrap();
     assert_eq!(pairs.len(), 1, "one pair: d2a and llmob in fixed-12");
     let p = &pairs[0];
     assert_eq!((p["a"].as_str(), p["b"].as_str(), p["comparisons"].as_u64()), (Some("d2a"), Some("llmob"), Some(4)));
-    // The double's judge prefers the sequence without failed steps wherever it is shown; LLMob's first plan
-    // needs a swimming pool the party lacks. Half the comparisons showed llmob first, and still d2a wins all.
+    // The double's judge prefers the sequence without failed steps wherever it is shown (so the marks are
+    // asked for; the paper's form, the default, has none); LLMob's first plan needs a swimming pool the party
+    // lacks. Half the comparisons showed llmob first, and still d2a wins all. The rewrite is the default.
     let comparisons = results["comparisons"].as_array().unwrap();
     assert_eq!(comparisons.iter().filter(|c| c["swapped"] == true).count(), 2);
     assert_eq!((p["a_wins"].as_u64(), p["ties"].as_u64(), p["b_wins"].as_u64()), (Some(4), Some(0), Some(0)));
