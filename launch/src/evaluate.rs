@@ -17,8 +17,8 @@ pub async fn report(dir: &Path, no_categories: bool, model: &EvaluatorArgs) -> a
         Some(Evaluator::new(model, &dir.join("cache")).context("setting up the evaluator's model")?)
     };
     let files = evaluation::report::report(dir, evaluator.as_ref()).await?;
-    eprintln!("report: {} figures; the same numbers in {}", files.figures, files.md.display());
-    println!("{}", files.html.display());
+    crate::say!("report: {} figures; the same numbers in {}", files.figures, files.md.display());
+    crate::out!("{}", files.html.display());
     Ok(())
 }
 
@@ -50,8 +50,8 @@ pub async fn judge(command: JudgeCommand, model: &EvaluatorArgs) -> anyhow::Resu
     for p in &results.pairs {
         let setting = if p.setting.is_empty() { String::new() } else { format!("{}: ", p.setting) };
         match p.rates() {
-            None => eprintln!("judge: {setting}{} vs {}: no comparison made, so no rates", p.a, p.b),
-            Some([a_wins, ties, b_wins]) => eprintln!(
+            None => crate::say!("judge: {setting}{} vs {}: no comparison made, so no rates", p.a, p.b),
+            Some([a_wins, ties, b_wins]) => crate::say!(
                 "judge: {setting}{} vs {}: {} wins, {} ties, {} losses of {} ({:.0}% / {:.0}% / {:.0}%)",
                 p.a,
                 p.b,
@@ -65,7 +65,7 @@ pub async fn judge(command: JudgeCommand, model: &EvaluatorArgs) -> anyhow::Resu
             ),
         }
         if p.unusable > 0 {
-            eprintln!(
+            crate::say!(
                 "judge: {setting}{} vs {}: {} of {} comparisons left out, the judge's answer out of format after its \
                  re-ask (not cached: a rerun asks them again)",
                 p.a,
@@ -76,9 +76,9 @@ pub async fn judge(command: JudgeCommand, model: &EvaluatorArgs) -> anyhow::Resu
         }
     }
     if out.parent() == Some(first.as_path()) {
-        eprintln!("judge: `d2a report {}` draws the heatmap", first.display());
+        crate::say!("judge: `d2a report {}` draws the heatmap", first.display());
     }
-    println!("{}", out.display());
+    crate::out!("{}", out.display());
     Ok(())
 }
 
@@ -101,6 +101,7 @@ pub async fn watch(
         (None, None) => None,
     };
     let finished = meta.as_ref().is_some_and(|m| m.finished());
+    let mut facts = run_dir.as_deref().map(run_facts).unwrap_or_default();
     let trace = run_dir.map(|d| d.join("trace.jsonl")).filter(|t| t.is_file());
     let hub = evaluation::watch::Hub::new();
     let (stop, stopped) = tokio::sync::oneshot::channel::<()>();
@@ -109,22 +110,40 @@ pub async fn watch(
     })
     .await?;
     let server = tokio::spawn(server);
-    println!("http://{addr}/");
+    crate::out!("http://{addr}/");
     if finished {
         let trace = trace.context("the run is finished but its directory holds no trace.jsonl")?;
-        evaluation::watch::feed_from_trace(&hub, &trace, true)?;
-        eprintln!("watch: run {run} is finished; showing it from {} (Ctrl-C stops the page)", trace.display());
+        evaluation::watch::feed_from_trace(&hub, &trace, true, &facts)?;
+        crate::say!("watch: run {run} is finished; showing it from {} (Ctrl-C stops the page)", trace.display());
         shutdown.await;
     } else {
         let session = crate::locate::connect(&target.endpoint, &target.security, wait, "watch").await?;
         // As `d2a tap`: a run id that no GM answers to (a typo, a run that never started) is an error
         // within --wait-secs, not a page that stays empty.
-        crate::locate::gm_status(&session, &run, &target.endpoint, wait, "watch").await?;
-        eprintln!("watch: run {run} at {} (Ctrl-C stops the page)", target.endpoint);
-        evaluation::watch::feed_from_bus(hub, session, run, trace.as_deref(), shutdown).await?;
+        let status = crate::locate::gm_status(&session, &run, &target.endpoint, wait, "watch").await?;
+        facts.total_steps = Some(status.total_steps);
+        crate::say!(
+            "watch: run {run} at {}, step {} of {} (Ctrl-C stops the page)",
+            target.endpoint,
+            status.step,
+            status.total_steps
+        );
+        evaluation::watch::feed_from_bus(hub, session, run, trace.as_deref(), facts, shutdown).await?;
     }
     let _ = stop.send(());
     // Open event streams would hold a graceful stop forever; a moment is enough for the rest.
     let _ = tokio::time::timeout(Duration::from_secs(1), server).await;
     Ok(())
+}
+
+/// What the run directory tells the page: the run's step count (meta.json) and which way each desire is
+/// good (the scenario meta.json names). What cannot be read is left for the bus to tell.
+fn run_facts(run_dir: &Path) -> evaluation::watch::RunFacts {
+    let meta: Option<serde_json::Value> =
+        std::fs::read(run_dir.join("meta.json")).ok().and_then(|b| serde_json::from_slice(&b).ok());
+    let total_steps = meta.as_ref().and_then(|m| m["steps"].as_u64()).map(|s| s as u32);
+    let scenario = meta.as_ref().and_then(|m| m["scenario_file"].as_str()).and_then(|f| scenario::load(Path::new(f)).ok());
+    let lower_is_better =
+        scenario.map(|s| s.dimensions.iter().map(|d| (d.name.clone(), d.lower_is_better)).collect()).unwrap_or_default();
+    evaluation::watch::RunFacts { total_steps, lower_is_better }
 }

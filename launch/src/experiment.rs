@@ -80,7 +80,7 @@ pub async fn run_experiment(experiment: ExperimentOptions, base: RunOptions) -> 
     anyhow::ensure!(trials >= 1, "--trials must be at least 1");
     let scenario = scenario::load(&base.scenario)?;
     if base.llm_args.windows(2).any(|w| w[0] == "--llm" && w[1] == "embedded") {
-        eprintln!(
+        crate::say!(
             "note: the embedded 135M model proves the pipeline, not behaviour: these numbers are not a \
              reproduction of the paper's (use --llm openai|ollama with a capable model for that)"
         );
@@ -105,7 +105,7 @@ pub async fn run_experiment(experiment: ExperimentOptions, base: RunOptions) -> 
         agent_args.extend(setting.agent_args(init_seed));
         options.agent_args = agent_args;
         options.show_progress = false;
-        eprintln!("{id}: trial {k}/{trials} (seed {}, initialisation seed {init_seed})", first_seed + u64::from(k));
+        crate::say!("{id}: trial {k}/{trials} (seed {}, initialisation seed {init_seed})", first_seed + u64::from(k));
         let trace = run_party(options, std::future::pending::<()>()).await.with_context(|| format!("trial {k}"))?;
         traces.push(trace);
     }
@@ -252,7 +252,7 @@ pub async fn run_spec(
                 let run_id = format!("trial-{k}");
                 let trace = out.join(&run_id).join("trace.jsonl");
                 if finished(&out.join(&run_id)) {
-                    eprintln!("{id}: {} {} trial {k}: already finished", setting.name(), kind.as_str());
+                    crate::say!("{id}: {} {} trial {k}: already finished", setting.name(), kind.as_str());
                     traces.push(trace);
                     continue;
                 }
@@ -266,7 +266,7 @@ pub async fn run_spec(
                 options.agent_args = without_setting_flags(&options.agent_args);
                 options.agent_args.extend(setting.agent_args(init_seed));
                 options.show_progress = false;
-                eprintln!(
+                crate::say!(
                     "{id}: {} {} trial {k}/{} (seed {})",
                     setting.name(),
                     kind.as_str(),

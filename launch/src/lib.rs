@@ -2,6 +2,7 @@
 //! scenario files and opening a router. It links neither the GM nor the agents: it starts their binaries.
 
 pub mod children;
+pub mod console;
 pub mod credentials;
 pub mod evaluate;
 pub mod experiment;
@@ -12,6 +13,7 @@ pub mod preflight;
 pub mod progress;
 pub mod resume;
 pub mod run;
+pub mod summary;
 pub mod supervise;
 pub mod tap;
 
@@ -57,7 +59,7 @@ pub async fn router(
         }
     }
     let session = bus_schema::open_router_secure(&listen, &connect, security.as_ref()).await?;
-    eprintln!(
+    crate::say!(
         "router listening at {}{}",
         listen.join(", "),
         if security.is_some() { " (secure: authentication and access control on)" } else { "" }

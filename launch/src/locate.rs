@@ -17,14 +17,22 @@ pub enum LocateError {
     /// Nothing answered at the router endpoint.
     #[error(
         "no router at {endpoint} within {secs} s: is `d2a run` (or `d2a router`) running there? \
-         (pass --connect ENDPOINT, --run-dir DIR, or a longer --wait-secs; a --secure router also turns away \
-         a credential that is not this run's)"
+         (pass --connect ENDPOINT, --run-dir DIR, or a longer --wait-secs)"
     )]
     NoRouter {
         /// The endpoint tried.
         endpoint: String,
         /// The time-out, in seconds.
         secs: u64,
+    },
+    /// Something listens at the endpoint (a router, as far as can be told) but it admitted no session: a
+    /// `--secure` run's router refusing the credential given, or a session without one.
+    #[error("{said}")]
+    Refused {
+        /// The endpoint tried.
+        endpoint: String,
+        /// What was refused and how to pass a credential (see [`refused`]).
+        said: String,
     },
     /// The router answers but no GM serves the run.
     #[error(
@@ -52,6 +60,32 @@ pub enum LocateError {
     Bus(#[from] bus_schema::BusError),
 }
 
+/// Why a router that is up admitted no session, and how to pass the credential it wants.
+fn refused(endpoint: &str, credential: Option<&Path>, secs: u64) -> String {
+    match credential {
+        Some(file) => format!(
+            "no router at {endpoint} accepted the credential in {} within {secs} s: a router is up there and \
+             refused it, so it is not one of this run's (a --secure router admits only its own run's credentials, \
+             read when it opened); pass the run's with --run-dir DIR, or another with --credentials FILE",
+            file.display()
+        ),
+        None => format!(
+            "no router at {endpoint} admitted a session without a credential within {secs} s: a router is up \
+             there and refused it, so the run is --secure; pass its credential: --run-dir DIR (the run's \
+             secrets/ hold it), or --secure --credentials FILE"
+        ),
+    }
+}
+
+/// Whether something accepts TCP connections at a `tcp/HOST:PORT` endpoint (false for other transports).
+fn listening(endpoint: &str) -> bool {
+    let Some(address) = endpoint.strip_prefix("tcp/").and_then(|a| std::net::ToSocketAddrs::to_socket_addrs(a).ok())
+    else {
+        return false;
+    };
+    address.into_iter().any(|a| std::net::TcpStream::connect_timeout(&a, Duration::from_millis(500)).is_ok())
+}
+
 /// What `d2a run` recorded about a run in `meta.json`.
 #[derive(Debug, Clone)]
 pub struct RunMeta {
@@ -59,10 +93,12 @@ pub struct RunMeta {
     pub run: RunId,
     /// The router endpoint the run's processes use.
     pub endpoint: String,
-    /// `running`, `finished` or `failed`.
+    /// `running`, `finished`, `interrupted` or `failed`.
     pub status: String,
     /// Whether the run is `--secure`: its processes need credentials (from its `secrets/`).
     pub secure: bool,
+    /// The model options the run's processes were given (`--llm openai --model ...`), when recorded.
+    pub llm_args: Option<Vec<String>>,
 }
 
 impl RunMeta {
@@ -77,7 +113,10 @@ impl RunMeta {
         };
         let run = RunId::new(field("run")?).map_err(|e| fail(e.to_string()))?;
         let secure = meta["secure"].as_bool().unwrap_or(false);
-        Ok(Self { run, endpoint: field("endpoint")?, status: field("status")?, secure })
+        let llm_args = meta["llm_args"]
+            .as_array()
+            .map(|args| args.iter().filter_map(|a| a.as_str().map(str::to_owned)).collect());
+        Ok(Self { run, endpoint: field("endpoint")?, status: field("status")?, secure, llm_args })
     }
 
     /// Whether the run ended normally (its trace is complete).
@@ -135,7 +174,17 @@ pub async fn connect(
     who: &str,
 ) -> Result<Session, LocateError> {
     let deadline = Instant::now() + wait;
-    let no_router = || LocateError::NoRouter { endpoint: endpoint.to_owned(), secs: wait.as_secs() };
+    // Nothing there, or a router that turned the session away (a --secure one, over its credential).
+    let no_router = || {
+        if listening(endpoint) {
+            LocateError::Refused {
+                endpoint: endpoint.to_owned(),
+                said: refused(endpoint, security.credentials.as_deref(), wait.as_secs()),
+            }
+        } else {
+            LocateError::NoRouter { endpoint: endpoint.to_owned(), secs: wait.as_secs() }
+        }
+    };
     // zenoh's `open` may hold its thread while it tries the endpoint, so a time-out on it alone would never
     // fire: it runs as its own task, and the wait says what it waits for while that task tries.
     let started = Instant::now();
@@ -155,7 +204,7 @@ pub async fn connect(
             }
             Err(_) => {
                 if !said {
-                    eprintln!("{who}: waiting for a router at {endpoint} (giving up after {} s)", wait.as_secs());
+                    crate::say!("{who}: waiting for a router at {endpoint} (giving up after {} s)", wait.as_secs());
                     said = true;
                 }
             }
@@ -167,7 +216,7 @@ pub async fn connect(
             return Err(no_router());
         }
         if !said && started.elapsed() >= SILENT {
-            eprintln!("{who}: waiting for a router at {endpoint} (giving up after {} s)", wait.as_secs());
+            crate::say!("{who}: waiting for a router at {endpoint} (giving up after {} s)", wait.as_secs());
             said = true;
         }
         tokio::time::sleep(Duration::from_millis(50)).await;
@@ -196,7 +245,7 @@ pub async fn gm_status(
             return Err(LocateError::NoGm { run: run.clone(), endpoint: endpoint.to_owned(), secs: wait.as_secs() });
         }
         if !said && started.elapsed() >= SILENT {
-            eprintln!("{who}: waiting for the GM of run {run} at {endpoint} (giving up after {} s)", wait.as_secs());
+            crate::say!("{who}: waiting for the GM of run {run} at {endpoint} (giving up after {} s)", wait.as_secs());
             said = true;
         }
         // A query that found no queryable returns at once; do not spin on it.

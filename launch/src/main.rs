@@ -192,6 +192,12 @@ enum Command {
         #[command(flatten)]
         tls: TlsOpts,
     },
+    /// List the runs under an output directory: status, steps done of the run's count, scenario.
+    Runs {
+        /// Directory of run outputs.
+        #[arg(long, default_value = "runs")]
+        out: PathBuf,
+    },
     /// Manage the credentials of a --secure run.
     Credentials {
         #[command(subcommand)]
@@ -341,9 +347,10 @@ struct RunArgs {
 /// The language-model options every process gets.
 #[derive(Debug, Clone, clap::Args)]
 struct LlmOpts {
-    /// Model backend: embedded (no server), openai (any OpenAI-compatible server), ollama.
-    #[arg(long, default_value = "embedded", value_parser = ["embedded", "openai", "ollama"])]
-    llm: String,
+    /// Model backend: embedded (no server; the default), openai (any OpenAI-compatible server), ollama.
+    /// `d2a join` and `d2a play` with --run-dir take the run's (from its meta.json) unless told otherwise.
+    #[arg(long, value_parser = ["embedded", "openai", "ollama"])]
+    llm: Option<String>,
     /// Server URL (openai: ending in /v1; ollama: the server root).
     #[arg(long)]
     base_url: Option<String>,
@@ -374,7 +381,7 @@ struct LlmOpts {
 impl LlmOpts {
     /// The server every participant will call, to check before any starts (none for embedded or replay).
     fn server(&self) -> Option<ModelServer> {
-        let (api, default) = match self.llm.as_str() {
+        let (api, default) = match self.llm.as_deref().unwrap_or("embedded") {
             "openai" => (ServerApi::OpenAi, launch::preflight::DEFAULT_OPENAI_URL),
             "ollama" => (ServerApi::Ollama, launch::preflight::DEFAULT_OLLAMA_URL),
             _ => return None,
@@ -383,25 +390,53 @@ impl LlmOpts {
     }
 
     fn args(&self, default_cache: PathBuf) -> Vec<String> {
-        let mut args = vec!["--llm".to_owned(), self.llm.clone()];
-        let mut opt = |flag: &str, value: Option<String>| {
+        self.model_options(Some(default_cache)).args()
+    }
+
+    /// The options given on the command line (a cache directory only when given, or `default_cache`).
+    fn model_options(&self, default_cache: Option<PathBuf>) -> launch::join::ModelOptions {
+        let mut given = launch::join::ModelOptions::default();
+        // For a run, the embedded model unless told otherwise; for a newcomer, only what was given.
+        let llm = self.llm.clone().or_else(|| default_cache.as_ref().map(|_| "embedded".to_owned()));
+        let values = [
+            ("--llm", llm),
+            ("--base-url", self.base_url.clone()),
+            ("--model", self.model.clone()),
+            ("--temperature", self.temperature.map(|t| t.to_string())),
+            ("--llm-timeout-secs", self.llm_timeout_secs.map(|t| t.to_string())),
+            ("--llm-retry-budget", self.llm_retry_budget.map(|t| t.to_string())),
+            ("--llm-concurrency", self.llm_concurrency.map(|t| t.to_string())),
+            ("--cache-dir", self.cache_dir.clone().or(default_cache).map(|c| c.display().to_string())),
+        ];
+        for (flag, value) in values {
             if let Some(v) = value {
-                args.push(flag.to_owned());
-                args.push(v);
+                given.set(flag, v);
+            }
+        }
+        given.replay = self.replay;
+        given
+    }
+
+    /// The options of `d2a join` / `d2a play`: the run's (from its meta.json, when the run directory is
+    /// known), each overridden by the command line; with a sentence saying which model that is.
+    fn for_newcomer(&self, meta: Option<&launch::locate::RunMeta>) -> (Vec<String>, String) {
+        let given = self.model_options(None);
+        let (options, from) = match meta.and_then(|m| m.llm_args.as_deref()) {
+            Some(run_args) => {
+                let mut options = launch::join::ModelOptions::parse(run_args);
+                options.override_with(&given);
+                (options, "the run's model options from its meta.json, overridden by the command line where given")
+            }
+            None => {
+                let mut options = launch::join::ModelOptions::default();
+                options.set("--llm", "embedded".to_owned());
+                options.set("--cache-dir", "runs/cache".to_owned());
+                options.override_with(&given);
+                (options, "the command line's model options")
             }
         };
-        opt("--base-url", self.base_url.clone());
-        opt("--model", self.model.clone());
-        opt("--temperature", self.temperature.map(|t| t.to_string()));
-        opt("--llm-timeout-secs", self.llm_timeout_secs.map(|t| t.to_string()));
-        opt("--llm-retry-budget", self.llm_retry_budget.map(|t| t.to_string()));
-        opt("--llm-concurrency", self.llm_concurrency.map(|t| t.to_string()));
-        let cache = self.cache_dir.clone().unwrap_or(default_cache);
-        opt("--cache-dir", Some(cache.display().to_string()));
-        if self.replay {
-            args.push("--replay".into());
-        }
-        args
+        let said = format!("{} ({from})", options.describe());
+        (options.args(), said)
     }
 }
 
@@ -508,18 +543,21 @@ fn add_credential(
     Ok(secrets.add_newcomer(name)?)
 }
 
+/// Exit code of a run stopped by Ctrl-C or SIGTERM (128 + SIGINT, as shells report it): not a failure.
+const EXIT_INTERRUPTED: i32 = 130;
+
 #[tokio::main(flavor = "multi_thread")]
 async fn main() -> ExitCode {
-    bus_schema::process::init_tracing();
+    launch::console::init_tracing();
     let shutdown = bus_schema::process::shutdown_signal();
     let result = match Cli::parse().command {
         Command::Run(args) if args.scenario.is_none() => Err(anyhow::anyhow!("d2a run needs a scenario file")),
         Command::Run(args) => {
-            launch::run::run_party(args.options(), shutdown).await.map(|trace| println!("{}", trace.display()))
+            launch::run::run_party(args.options(), shutdown).await.map(|trace| launch::out!("{}", trace.display()))
         }
         Command::Experiment { what, trials, init_seed, run } => {
             let id = run.run_id.as_ref().map(|r| r.to_string());
-            let printed = |dir: std::path::PathBuf| println!("{}", dir.join("experiment.json").display());
+            let printed = |dir: std::path::PathBuf| launch::out!("{}", dir.join("experiment.json").display());
             if what.ends_with(".toml") {
                 let spec = PathBuf::from(&what);
                 let steps = run.steps;
@@ -575,7 +613,9 @@ async fn main() -> ExitCode {
                     if let Some(dir) = state_dir {
                         args.extend(["--state-dir".to_owned(), dir.display().to_string()]);
                     }
-                    args.extend(llm.args(PathBuf::from("runs/cache")));
+                    let (model, said) = llm.for_newcomer(target.meta.as_ref());
+                    launch::say!("join: model: {said}");
+                    args.extend(model);
                     let wait = std::time::Duration::from_secs(wait_secs);
                     launch::join::join(target, wait, args, shutdown).await
                 }
@@ -595,9 +635,12 @@ async fn main() -> ExitCode {
                 state_dir,
                 secure,
             };
-            match launch::play::agent_args(&options) {
-                Ok(mut args) => {
-                    args.extend(llm.args(PathBuf::from("runs/cache")));
+            let meta = options.run_dir.as_deref().map(launch::locate::RunMeta::read).transpose();
+            match launch::play::agent_args(&options).and_then(|args| Ok((args, meta?))) {
+                Ok((mut args, meta)) => {
+                    let (model, said) = llm.for_newcomer(meta.as_ref());
+                    launch::say!("play: model: {said}");
+                    args.extend(model);
                     launch::join::foreground(args, "the player's process", shutdown).await
                 }
                 Err(e) => Err(e),
@@ -616,19 +659,38 @@ async fn main() -> ExitCode {
                 Err(e) => Err(e),
             }
         }
-        Command::Validate { file } => launch::validate(&file).map(|summary| println!("{summary}")).map_err(Into::into),
+        Command::Validate { file } => {
+            launch::validate(&file).map(|summary| launch::out!("{summary}")).map_err(Into::into)
+        }
+        Command::Runs { out } => match launch::summary::list_runs(&out) {
+            Ok(runs) if runs.is_empty() => {
+                launch::say!("no runs under {} (a run directory holds a meta.json)", out.display());
+                Ok(())
+            }
+            Ok(runs) => {
+                for line in launch::summary::table(&runs) {
+                    launch::out!("{line}");
+                }
+                Ok(())
+            }
+            Err(e) => Err(anyhow::Error::new(e).context(format!("reading {}", out.display()))),
+        },
         Command::Router { listen, connect, secure, run_dir, tls } => match router_security(secure, run_dir, tls) {
             Ok(security) => launch::router(listen, connect, security, shutdown).await,
             Err(e) => Err(e),
         },
         Command::Credentials { action: CredentialsCommand::Add { name, run_dir, run, out } } => {
-            add_credential(&name, run_dir, run, &out).map(|path| println!("{}", path.display()))
+            add_credential(&name, run_dir, run, &out).map(|path| launch::out!("{}", path.display()))
         }
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
+        Err(e) if e.downcast_ref::<launch::run::Interrupted>().is_some() => {
+            launch::say!("d2a: {}", launch::console::render_error(&e));
+            std::process::exit(EXIT_INTERRUPTED);
+        }
         Err(e) => {
-            eprintln!("d2a: {e:#}");
+            launch::say!("d2a: {}", launch::console::render_error(&e));
             // At once: a zenoh session still trying to reach a router that is not there holds a runtime
             // thread, and shutting the runtime down would wait for it.
             std::process::exit(1);

@@ -83,11 +83,16 @@ impl Progress {
         progress
     }
 
+    /// The step being worked on (0 before the first turn; past the step count in the closing turn).
+    pub fn step(&self) -> u32 {
+        self.step
+    }
+
     /// Prints a line (above the status line on a terminal).
     pub fn println(&self, line: impl AsRef<str>) {
         match &self.bar {
             Some(bar) => bar.println(line),
-            None => eprintln!("{}", line.as_ref()),
+            None => crate::say!("{}", line.as_ref()),
         }
     }
 

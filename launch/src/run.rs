@@ -109,6 +109,16 @@ pub async fn run_party(options: RunOptions, shutdown: impl Future<Output = ()>) 
             .context("the scenario name makes no valid run id; pass --run-id")?,
     };
     let run_dir = options.out.join(run.as_str());
+    // A finished run is said to be so, and nothing is started or written.
+    if let Some(trace) = finished_already(&run_dir) {
+        crate::say!(
+            "run {run} is finished already; its trace is {} (nothing was started, nothing changed; `d2a report {}` \
+             draws it, another --run-id starts a new run)",
+            trace.display(),
+            run_dir.display()
+        );
+        return Ok(trace);
+    }
     // A resume must be the same run; checked before anything is started or written.
     let resumed = crate::resume::existing_start(&run_dir)
         .with_context(|| format!("reading the journal of run {run} in {}", run_dir.display()))?;
@@ -117,7 +127,7 @@ pub async fn run_party(options: RunOptions, shutdown: impl Future<Output = ()>) 
         None => options.seed.unwrap_or_else(|| u64::from(uuid::Uuid::new_v4().as_fields().0)),
     };
     if resumed.is_some() {
-        eprintln!("run {run}: resuming from its journal (seed {seed})");
+        crate::say!("run {run}: resuming from its journal (seed {seed})");
     }
     let scenario_path =
         options.scenario.canonicalize().with_context(|| format!("resolving {}", options.scenario.display()))?;
@@ -132,7 +142,7 @@ pub async fn run_party(options: RunOptions, shutdown: impl Future<Output = ()>) 
         bail!("--tls-listen and the TLS files go with --secure (the certificates are how the routers know each other)");
     }
     if scenario.secure && !options.secure {
-        eprintln!("run {run}: scenario {} requires --secure; the run is secure", scenario.name);
+        crate::say!("run {run}: scenario {} requires --secure; the run is secure", scenario.name);
     }
     if let Some(server) = &options.model_server {
         server
@@ -159,12 +169,12 @@ pub async fn run_party(options: RunOptions, shutdown: impl Future<Output = ()>) 
         }
     };
     let logs = run_dir.join("logs");
-    eprintln!(
+    crate::say!(
         "run {run}: router {} {endpoint}; seed {seed}; {} steps",
         if options.connect.is_some() { "joined at" } else { "listening at" },
         options.steps
     );
-    eprintln!("tap it live: d2a tap --run-dir {}   (or: --connect {endpoint} --run {run})", run_dir.display());
+    crate::say!("tap it live: d2a tap --run-dir {}   (or: --connect {endpoint} --run {run})", run_dir.display());
 
     let keys = RunKeys::new(run.clone());
     let tap = session.declare_subscriber(keys.all()).await.map_err(|e| anyhow::anyhow!("zenoh: {e}"))?;
@@ -207,8 +217,8 @@ pub async fn run_party(options: RunOptions, shutdown: impl Future<Output = ()>) 
         if p.kind == scenario::AgentKind::Human {
             // A person plays this one from their own terminal; the GM waits for them as for anyone.
             // `d2a play --run-dir` takes the scenario, seed and the agents' options from meta.json.
-            eprintln!(
-                "{label} is played by a person: in another terminal, run\n  d2a play {label} --run-dir {} (with the same model options)",
+            crate::say!(
+                "{label} is played by a person: in another terminal, run\n  d2a play {label} --run-dir {}   (it takes the run's model options from there)",
                 run_dir.display()
             );
             continue;
@@ -238,24 +248,19 @@ pub async fn run_party(options: RunOptions, shutdown: impl Future<Output = ()>) 
             "started_unix": started, "status": status, "updated_unix": now_secs(),
         })
     };
-    let meta_path = run_dir.join("meta.json");
-    let write_meta = |value: serde_json::Value| -> anyhow::Result<()> {
-        let tmp = run_dir.join("meta.json.tmp");
-        std::fs::write(&tmp, serde_json::to_vec_pretty(&value).expect("json"))
-            .and_then(|()| std::fs::rename(&tmp, &meta_path))
-            .with_context(|| format!("writing {}", meta_path.display()))
-    };
-    write_meta(meta("running", &children, &restarts))?;
+    let mut meta_file = MetaFile { path: run_dir.join("meta.json"), last: None, settled: false };
+    meta_file.write(meta("running", &children, &restarts))?;
 
     let mut progress = Progress::new(options.steps, Output::detect(options.show_progress));
     let mut heartbeat = tokio::time::interval_at(tokio::time::Instant::now() + options.heartbeat, options.heartbeat);
     tokio::pin!(shutdown);
     // The live GM's answer to an event that says the run is finished, while it is awaited.
     let mut confirming: Option<tokio::task::JoinHandle<bool>> = None;
-    let outcome: anyhow::Result<()> = loop {
+    let started_at = std::time::Instant::now();
+    let outcome: Result<(), Ended> = loop {
         let due = next_restart(&children);
         tokio::select! {
-            _ = &mut shutdown => break Err(anyhow::anyhow!("interrupted")),
+            _ = &mut shutdown => break Err(Ended::Interrupted),
             _ = heartbeat.tick() => progress.heartbeat(),
             sample = tap.recv_async() => {
                 if let Ok(sample) = sample {
@@ -268,21 +273,34 @@ pub async fn run_party(options: RunOptions, shutdown: impl Future<Output = ()>) 
             }
             () = sleep_until(due) => {
                 let mut changed = false;
+                let mut failed = None;
                 for c in &mut children {
-                    if let Some(record) = c.restart_if_due()? {
+                    let record = match c.restart_if_due() {
+                        Ok(record) => record,
+                        Err(e) => {
+                            failed = Some(e);
+                            break;
+                        }
+                    };
+                    if let Some(record) = record {
                         progress.restarted(&format!("{} restarted (attempt {}, previous exit: {})", record.participant, record.attempt, record.exit));
                         restarts.push(record);
                         changed = true;
                     }
                 }
+                if let Some(e) = failed {
+                    break Err(Ended::Failed(e));
+                }
                 if changed {
-                    write_meta(meta("running", &children, &restarts))?;
+                    if let Err(e) = meta_file.write(meta("running", &children, &restarts)) {
+                        break Err(Ended::Failed(e));
+                    }
                 }
             }
             (i, status) = wait_any(&mut children) => {
                 let status = match status {
                     Ok(s) => s,
-                    Err(e) => break Err(anyhow::anyhow!("waiting for {}: {e}", children[i].label)),
+                    Err(e) => break Err(Ended::Failed(anyhow::anyhow!("waiting for {}: {e}", children[i].label))),
                 };
                 let child = &mut children[i];
                 if child.label == "gm" && status.success() {
@@ -309,10 +327,12 @@ pub async fn run_party(options: RunOptions, shutdown: impl Future<Output = ()>) 
                     Verdict::Restart(delay) => progress.println(format!("{} exited ({status}); restarting in {} ms", child.label, delay.as_millis())),
                     Verdict::StayDown(why) if child.label != "gm" => progress.println(format!("{why}; the run goes on without it")),
                     Verdict::StayDown(why) | Verdict::GiveUp(why) => {
-                        break Err(anyhow::anyhow!("{why}; its log ({}) ends with:\n{}", log.display(), tail(&log, 15)));
+                        break Err(Ended::Failed(anyhow::anyhow!("{why}; its log ({}) ends with:\n{}", log.display(), tail(&log, 15))));
                     }
                 }
-                write_meta(meta("running", &children, &restarts))?;
+                if let Err(e) = meta_file.write(meta("running", &children, &restarts)) {
+                    break Err(Ended::Failed(e));
+                }
             }
         }
     };
@@ -334,17 +354,160 @@ pub async fn run_party(options: RunOptions, shutdown: impl Future<Output = ()>) 
     }
     let _ = session.close().await;
     let trace = run_dir.join("trace.jsonl");
+    let reached = progress.step().min(options.steps);
+    let ended = |status: &str, children: &[Supervised], restarts: &[RestartRecord]| {
+        let mut value = meta(status, children, restarts);
+        value["step_reached"] = json!(reached);
+        value
+    };
     match outcome {
         Ok(()) => {
-            write_meta(meta("finished", &children, &restarts))?;
+            meta_file.settle(ended("finished", &children, &restarts))?;
             if !trace.exists() {
                 bail!("the GM finished but wrote no trace at {}", trace.display());
             }
+            if options.show_progress {
+                let end = crate::summary::RunEnd {
+                    run: &run,
+                    run_dir: &run_dir,
+                    trace: &trace,
+                    restarts: &restarts,
+                    wall: started_at.elapsed(),
+                };
+                for line in crate::summary::lines(&end) {
+                    crate::say!("{line}");
+                }
+            }
             Ok(trace)
         }
-        Err(e) => {
-            write_meta(meta("failed", &children, &restarts))?;
+        Err(Ended::Interrupted) => {
+            meta_file.settle(ended("interrupted", &children, &restarts))?;
+            Err(Interrupted {
+                run: run.clone(),
+                step: progress.step(),
+                total: options.steps,
+                resume: resume_command(&run),
+                logs: logs.clone(),
+            }
+            .into())
+        }
+        Err(Ended::Failed(e)) => {
+            meta_file.settle(ended("failed", &children, &restarts))?;
             Err(e.context(format!("run {run} failed; logs in {}", logs.display())))
+        }
+    }
+}
+
+/// How the supervision loop of a run ended, short of the GM finishing it.
+enum Ended {
+    /// Ctrl-C or SIGTERM.
+    Interrupted,
+    /// A child that cannot go on, or the launcher's own trouble.
+    Failed(anyhow::Error),
+}
+
+/// A run stopped by Ctrl-C or SIGTERM: not a failure, since its journals let it carry on from where it was.
+#[derive(Debug)]
+pub struct Interrupted {
+    /// The run.
+    pub run: RunId,
+    /// The step under way when it stopped (0: before the first; past `total`: the closing turn).
+    pub step: u32,
+    /// The run's step count.
+    pub total: u32,
+    /// The command that resumes it.
+    pub resume: String,
+    /// Where the processes' logs are.
+    pub logs: PathBuf,
+}
+
+impl std::fmt::Display for Interrupted {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "run {} interrupted {}; resume with: {}  (logs in {})",
+            self.run,
+            at_step(self.step, self.total),
+            self.resume,
+            self.logs.display()
+        )
+    }
+}
+
+impl std::error::Error for Interrupted {}
+
+fn at_step(step: u32, total: u32) -> String {
+    match step {
+        0 => format!("before step 1 of {total}"),
+        s if s > total => format!("in the closing turn after step {total} of {total}"),
+        s => format!("at step {s} of {total}"),
+    }
+}
+
+/// This command line again, with `--run-id` added when it was not given: the command that resumes the run.
+fn resume_command(run: &RunId) -> String {
+    let mut args: Vec<String> = std::env::args().collect();
+    if !args.iter().any(|a| a == "--run-id" || a.starts_with("--run-id=")) {
+        args.extend(["--run-id".to_owned(), run.to_string()]);
+    }
+    args.iter().map(|a| shell_word(a)).collect::<Vec<_>>().join(" ")
+}
+
+/// `word` as a shell reads it back: as is when it holds nothing special, else in single quotes.
+fn shell_word(word: &str) -> String {
+    let plain = !word.is_empty()
+        && word.chars().all(|c| c.is_ascii_alphanumeric() || "-_./:=,+@%".contains(c));
+    if plain {
+        word.to_owned()
+    } else {
+        format!("'{}'", word.replace('\'', r"'\''"))
+    }
+}
+
+/// The trace of a run whose `meta.json` says it finished (and whose trace is there), if so.
+fn finished_already(run_dir: &Path) -> Option<PathBuf> {
+    let meta = crate::locate::RunMeta::read(run_dir).ok()?;
+    let trace = run_dir.join("trace.jsonl");
+    (meta.finished() && trace.is_file()).then_some(trace)
+}
+
+/// The run's `meta.json`, replaced whole at each write (through a temporary file, so a reader never sees
+/// half of it). However the launcher leaves the run, the file never goes on saying `running`: a run not
+/// settled is recorded as `failed` after a panic, `interrupted` when it was dropped (cancelled).
+struct MetaFile {
+    path: PathBuf,
+    last: Option<serde_json::Value>,
+    settled: bool,
+}
+
+impl MetaFile {
+    fn write(&mut self, value: serde_json::Value) -> anyhow::Result<()> {
+        let tmp = self.path.with_extension("json.tmp");
+        let bytes = serde_json::to_vec_pretty(&value).expect("a JSON value serialises");
+        self.last = Some(value);
+        std::fs::write(&tmp, bytes)
+            .and_then(|()| std::fs::rename(&tmp, &self.path))
+            .with_context(|| format!("writing {}", self.path.display()))
+    }
+
+    /// Writes how the run ended, for good.
+    fn settle(&mut self, value: serde_json::Value) -> anyhow::Result<()> {
+        self.settled = true;
+        self.write(value)
+    }
+}
+
+impl Drop for MetaFile {
+    fn drop(&mut self) {
+        if self.settled {
+            return;
+        }
+        if let Some(mut value) = self.last.take() {
+            // A panic is a failure; a run whose future was dropped (an experiment stopped by Ctrl-C) was
+            // interrupted and resumes as any other.
+            value["status"] = json!(if std::thread::panicking() { "failed" } else { "interrupted" });
+            value["updated_unix"] = json!(now_secs());
+            let _ = self.write(value);
         }
     }
 }
@@ -438,7 +601,7 @@ async fn open_router(
             .port();
         match open(format!("tcp/127.0.0.1:{port}")).await {
             Ok((session, endpoint)) => {
-                eprintln!("{default} is taken (another run?); the router listens at {endpoint} instead (choose with --listen)");
+                crate::say!("{default} is taken (another run?); the router listens at {endpoint} instead (choose with --listen)");
                 return Ok((session, endpoint));
             }
             Err(e) => last = Some(e),

@@ -50,14 +50,14 @@ async fn gm_confirms_the_end(session: &zenoh::Session, event_key: &str) -> bool 
 pub async fn tap(options: TapOptions, shutdown: impl Future<Output = ()>) -> anyhow::Result<()> {
     let TapOptions { target, wait, .. } = &options;
     if let Some(meta) = target.meta.as_ref().filter(|m| m.finished()) {
-        eprintln!("tap: run {} is finished; nothing more will be published (its meta.json says so)", meta.run);
+        crate::say!("tap: run {} is finished; nothing more will be published (its meta.json says so)", meta.run);
         return Ok(());
     }
     let key = tap_key(target.run.as_ref(), options.keyexpr.as_deref());
     let session = crate::locate::connect(&target.endpoint, &target.security, *wait, "tap").await?;
     let subscriber =
         session.declare_subscriber(&key).await.map_err(|e| anyhow::anyhow!("subscribing to {key}: {e}"))?;
-    eprintln!("tap: subscribed to {key} at {}", target.endpoint);
+    crate::say!("tap: subscribed to {key} at {}", target.endpoint);
     let stdout = std::io::stdout();
     tokio::pin!(shutdown);
     // With a run, its GM is asked where the run stands (a wrong run id is said after `wait`, not waited on
@@ -79,20 +79,25 @@ pub async fn tap(options: TapOptions, shutdown: impl Future<Output = ()>) -> any
                 let status = status?;
                 if status.finished && options.until_finished {
                     print_held_until_the_end(&subscriber, &stdout).await?;
-                    eprintln!("tap: run {run} is finished (its GM says so)");
+                    crate::say!("tap: run {run} is finished (its GM says so)");
                     break;
                 }
-                eprintln!("tap: run {run} is at step {} of {}", status.step, status.total_steps);
+                crate::say!("tap: run {run} is at step {} of {}", status.step, status.total_steps);
                 continue;
             }
             s = subscriber.recv_async() => match s { Ok(s) => s, Err(_) => break },
         };
-        let finished = print_sample(&sample, &stdout)?;
+        let finished = match print_sample(&sample, &stdout) {
+            Ok(finished) => finished,
+            // Whoever read the samples went away (`d2a tap | head`): the tap's work is done.
+            Err(e) if e.kind() == std::io::ErrorKind::BrokenPipe => break,
+            Err(e) => return Err(anyhow::Error::new(e).context("writing to stdout")),
+        };
         if options.until_finished && finished {
             if gm_confirms_the_end(&session, sample.key_expr().as_str()).await {
                 break;
             }
-            eprintln!("tap: ignoring an end of run the live GM does not confirm");
+            crate::say!("tap: ignoring an end of run the live GM does not confirm");
         }
     }
     let _ = session.close().await;
