@@ -53,6 +53,32 @@ fn bounds(lines: &[Line], reference: Option<f64>) -> (u32, f64) {
     (max_step, max_y * 1.1)
 }
 
+/// How a chart shows the spread (one standard deviation across trials) around each mean.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Spread {
+    /// A shaded band (a large chart, where the bands stay readable).
+    Band,
+    /// A whisker per step, each line set a little aside (small multiples, where bands would cover each other).
+    Whiskers,
+}
+
+/// The x-axis: the steps, with room either side for lines set aside ([`Spread::Whiskers`]).
+fn x_range(max_step: u32, spread: Spread) -> std::ops::Range<f64> {
+    match spread {
+        Spread::Band => 0.0..f64::from(max_step),
+        Spread::Whiskers => -0.25..f64::from(max_step) + 0.25,
+    }
+}
+
+/// A step's label on the x-axis: whole steps from 0 only.
+fn step_label(v: f64) -> String {
+    if v < -1e-9 || (v - v.round()).abs() > 1e-6 {
+        return String::new();
+    }
+    (v.round() as i64).to_string()
+}
+
+#[allow(clippy::too_many_arguments)]
 fn draw_lines(
     area: &DrawingArea<SVGBackend, Shift>,
     title: &str,
@@ -61,6 +87,7 @@ fn draw_lines(
     reference: Option<(f64, &str)>,
     legend: bool,
     y_max: Option<f64>,
+    spread: Spread,
 ) -> Result<(), String> {
     let (max_step, auto_max) = bounds(lines, reference.map(|r| r.0));
     let y_max = y_max.unwrap_or(auto_max);
@@ -70,22 +97,37 @@ fn draw_lines(
         .margin(8)
         .x_label_area_size(if small { 22 } else { 34 })
         .y_label_area_size(if small { 30 } else { 48 })
-        .build_cartesian_2d(0f64..f64::from(max_step), 0f64..y_max)
+        .build_cartesian_2d(x_range(max_step, spread), 0f64..y_max)
         .map_err(|e| e.to_string())?;
     chart
         .configure_mesh()
         .x_desc(if small { "" } else { "step" })
         .y_desc(if small { "" } else { y_label })
         .x_labels((max_step as usize + 1).min(13))
-        .x_label_formatter(&|v| format!("{v:.0}"))
+        .x_label_formatter(&|v| step_label(*v))
         .y_labels(if small { 4 } else { 8 })
         .draw()
         .map_err(|e| e.to_string())?;
+    let n = lines.len().max(1) as f64;
     for (i, line) in lines.iter().enumerate() {
         let c = colour(i);
-        if line.points.iter().any(|p| p.std > 0.0) {
-            let upper = line.points.iter().map(|p| (f64::from(p.step), p.mean + p.std));
-            let lower = line.points.iter().rev().map(|p| (f64::from(p.step), (p.mean - p.std).max(0.0)));
+        // Small multiples set each line a little aside (at most a fifth of a step between neighbours) and
+        // draw its spread as whiskers, so no line's spread covers another's.
+        let shift = match spread {
+            Spread::Band => 0.0,
+            Spread::Whiskers => (i as f64 - (n - 1.0) / 2.0) * (0.4 / n).min(0.2),
+        };
+        let x = |p: &Point| f64::from(p.step) + shift;
+        if spread == Spread::Whiskers {
+            let whiskers = line.points.iter().filter(|p| p.std > 0.0).map(|p| {
+                let (lo, hi) = ((p.mean - p.std).clamp(0.0, y_max), (p.mean + p.std).min(y_max));
+                PathElement::new(vec![(x(p), lo), (x(p), hi)], c.mix(0.7).stroke_width(2))
+            });
+            chart.draw_series(whiskers).map_err(|e| e.to_string())?;
+        } else if line.points.iter().any(|p| p.std > 0.0) {
+            // Kept inside the axes, so a wide band never spills over the panel's title or a neighbour.
+            let upper = line.points.iter().map(|p| (f64::from(p.step), (p.mean + p.std).min(y_max)));
+            let lower = line.points.iter().rev().map(|p| (f64::from(p.step), (p.mean - p.std).clamp(0.0, y_max)));
             chart
                 .draw_series(std::iter::once(Polygon::new(
                     upper.chain(lower).collect::<Vec<_>>(),
@@ -94,7 +136,7 @@ fn draw_lines(
                 .map_err(|e| e.to_string())?;
         }
         let series = chart
-            .draw_series(LineSeries::new(line.points.iter().map(|p| (f64::from(p.step), p.mean)), c.stroke_width(2)))
+            .draw_series(LineSeries::new(line.points.iter().map(|p| (x(p), p.mean)), c.stroke_width(2)))
             .map_err(|e| e.to_string())?;
         if legend {
             series
@@ -132,7 +174,7 @@ pub fn curves(title: &str, y_label: &str, lines: &[Line]) -> Result<String, Eval
     {
         let root = SVGBackend::with_string(&mut svg, (WIDTH, HEIGHT)).into_drawing_area();
         root.fill(&WHITE).map_err(|e| fail(title)(e.to_string()))?;
-        draw_lines(&root, title, y_label, lines, None, true, None).map_err(fail(title))?;
+        draw_lines(&root, title, y_label, lines, None, true, None, Spread::Band).map_err(fail(title))?;
         root.present().map_err(|e| fail(title)(e.to_string()))?;
     }
     Ok(svg)
@@ -148,8 +190,11 @@ pub struct Panel<'a> {
     pub reference: Option<f64>,
 }
 
-/// Small multiples, one panel per dimension, three per row; the first panel carries the legend.
+/// Small multiples, one panel per dimension, three per row; the first panel carries the legend. Every
+/// panel has the same y-scale (`y_max`, else the largest any panel needs), so panels compare at a glance.
 pub fn panels(title: &str, panels: &[Panel], y_max: Option<f64>) -> Result<String, EvalError> {
+    let shared = panels.iter().map(|p| bounds(&p.lines, p.reference).1).fold(1.0_f64, f64::max);
+    let y_max = Some(y_max.unwrap_or(shared));
     let cols = 3usize;
     let rows = panels.len().div_ceil(cols).max(1);
     let height = 40 + 220 * rows as u32;
@@ -161,7 +206,8 @@ pub fn panels(title: &str, panels: &[Panel], y_max: Option<f64>) -> Result<Strin
         let cells = root.split_evenly((rows, cols));
         for (i, (panel, cell)) in panels.iter().zip(cells.iter()).enumerate() {
             let reference = panel.reference.map(|r| (r, "expected"));
-            draw_lines(cell, &panel.title, "", &panel.lines, reference, i == 0, y_max).map_err(fail(title))?;
+            draw_lines(cell, &panel.title, "", &panel.lines, reference, i == 0, y_max, Spread::Whiskers)
+                .map_err(fail(title))?;
         }
         root.present().map_err(|e| fail(title)(e.to_string()))?;
     }
@@ -226,10 +272,15 @@ pub fn bars(title: &str, categories: &[&str], series: &[(String, Vec<f64>)]) -> 
 pub fn heatmap(title: &str, names: &[String], rates: &[Vec<Option<f64>>]) -> Result<String, EvalError> {
     let n = names.len().max(1);
     let size = (WIDTH.min(140 + 110 * n as u32)).max(360);
+    // The colour key's strip, right of the cells.
+    const KEY: u32 = 80;
     let mut svg = String::new();
     {
-        let root = SVGBackend::with_string(&mut svg, (size, size)).into_drawing_area();
+        let root = SVGBackend::with_string(&mut svg, (size + KEY, size)).into_drawing_area();
         root.fill(&WHITE).map_err(|e| fail(title)(e.to_string()))?;
+        let (cells, key) = root.split_horizontally(size);
+        draw_key(&key, size).map_err(fail(title))?;
+        let root = cells;
         let mut chart = ChartBuilder::on(&root)
             .caption(title, ("sans-serif", 16))
             .margin(10)
@@ -259,10 +310,7 @@ pub fn heatmap(title: &str, names: &[String], rates: &[Vec<Option<f64>>]) -> Res
             for (c, rate) in row.iter().enumerate() {
                 // Row r is drawn from the top.
                 let y = n - 1 - r;
-                let fill = match rate {
-                    Some(v) => RGBColor(255 - (v * 200.0) as u8, 255 - (v * 120.0) as u8, 255),
-                    None => RGBColor(230, 230, 230),
-                };
+                let fill = rate.map_or(RGBColor(230, 230, 230), rate_colour);
                 chart
                     .draw_series(std::iter::once(Rectangle::new(
                         [
@@ -281,6 +329,32 @@ pub fn heatmap(title: &str, names: &[String], rates: &[Vec<Option<f64>>]) -> Res
         root.present().map_err(|e| fail(title)(e.to_string()))?;
     }
     Ok(svg)
+}
+
+/// The heatmap's colour of a win rate in 0..=1: white for 0, deep blue for 1.
+fn rate_colour(v: f64) -> RGBColor {
+    let v = v.clamp(0.0, 1.0);
+    RGBColor(255 - (v * 200.0) as u8, 255 - (v * 120.0) as u8, 255)
+}
+
+/// The heatmap's colour key: the colour of each win rate from 0 % (bottom) to 100 % (top), labelled.
+fn draw_key(area: &DrawingArea<SVGBackend, Shift>, height: u32) -> Result<(), String> {
+    let (top, bottom) = (50i32, height as i32 - 60);
+    let steps = 20;
+    let each = (bottom - top) / steps;
+    for k in 0..steps {
+        let v = 1.0 - (f64::from(k) + 0.5) / f64::from(steps);
+        let y = top + each * k;
+        area.draw(&Rectangle::new([(10, y), (28, y + each)], rate_colour(v).filled())).map_err(|e| e.to_string())?;
+    }
+    area.draw(&Rectangle::new([(10, top), (28, top + each * steps)], BLACK.mix(0.4))).map_err(|e| e.to_string())?;
+    let style = ("sans-serif", 12);
+    for (label, v) in [("100%", 1.0), ("50%", 0.5), ("0%", 0.0)] {
+        let y = top + (f64::from(each * steps) * (1.0 - v)) as i32 - 6;
+        area.draw(&Text::new(label, (33, y), style)).map_err(|e| e.to_string())?;
+    }
+    area.draw(&Text::new("win rate", (4, top - 22), style)).map_err(|e| e.to_string())?;
+    Ok(())
 }
 
 #[cfg(test)]
@@ -304,6 +378,7 @@ mod tests {
             heatmap("Win rate", &["d2a".into(), "react".into()], &[vec![None, Some(0.75)], vec![Some(0.25), None]])
                 .unwrap();
         assert!(heat.contains("75%") && heat.contains("25%"));
+        assert!(heat.contains("win rate") && heat.contains("100%") && heat.contains("50%"), "a colour key: {heat}");
     }
 
     /// (x, y, text) of every `<text>` element.
@@ -319,6 +394,35 @@ mod tests {
                 Some((attr(tag, "x"), attr(tag, "y"), rest.split('<').next()?.trim().to_owned()))
             })
             .collect()
+    }
+
+    #[test]
+    fn small_multiples_share_one_y_scale() {
+        let low = [p(0, 1.0, 0.0), p(1, 2.0, 0.5)];
+        let high = [p(0, 6.0, 0.0), p(1, 8.0, 1.0)];
+        let panel = |title: &str, points| Panel {
+            title: title.into(),
+            lines: vec![Line { label: "d2a".into(), points }],
+            reference: None,
+        };
+        let svg = panels("Per dimension", &[panel("low", &low[..]), panel("high", &high[..])], None).unwrap();
+        // The y labels (numbers left of each panel's plot) of the first and the second panel.
+        let labels = |from: f64, to: f64| {
+            let mut ys: Vec<String> = texts(&svg)
+                .into_iter()
+                .filter(|(x, _, t)| *x >= from && *x < to && t.contains('.') && t.parse::<f64>().is_ok())
+                .map(|(_, _, t)| t)
+                .collect();
+            ys.sort();
+            ys
+        };
+        let third = f64::from(WIDTH) / 3.0;
+        let (first, second) = (labels(0.0, third), labels(third, 2.0 * third));
+        assert!(!first.is_empty() && first == second, "{first:?} vs {second:?}");
+        assert!(
+            first.iter().any(|t| t.parse::<f64>().unwrap() >= 5.0),
+            "the low panel is drawn on the high one's scale"
+        );
     }
 
     #[test]

@@ -221,7 +221,9 @@ pub async fn report(dir: &Path, evaluator: Option<&Evaluator>) -> Result<ReportF
         let svg = figures::panels(&format!("Dissatisfaction per dimension{name}"), &panels, None)?;
         page.figure(
             &format!("dimensions{name}"),
-            "Dissatisfaction per desire dimension per step, one line per agent kind.",
+            "Dissatisfaction per desire dimension per step, one line per agent kind (bars: one standard \
+             deviation across trials; the kinds set a little apart, so none hides another); every panel on the \
+             same scale.",
             &svg,
         );
         let header = vec!["kind".to_owned(), "dimension".to_owned(), "delta^0".to_owned(), "last step".to_owned()];
@@ -249,7 +251,10 @@ pub async fn report(dir: &Path, evaluator: Option<&Evaluator>) -> Result<ReportF
                 figures::panels(&format!("Desire values of {} as {}{name}", k.agent, k.kind), &panels, Some(10.5))?;
             page.figure(
                 &format!("desires {label}{name}"),
-                &format!("Each desire's value per step ({label}), dashed: its expected value."),
+                &format!(
+                    "Each desire's value per step ({label}; bars: one standard deviation across trials), dashed: \
+                     its expected value; every panel on the same scale."
+                ),
                 &svg,
             );
         }

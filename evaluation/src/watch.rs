@@ -10,7 +10,7 @@ use axum::response::{Html, IntoResponse};
 use axum::routing::get;
 use bus_schema::{decode_to_json, RunId, RunKeys};
 use serde_json::{json, Value};
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, BTreeSet};
 use std::convert::Infallible;
 use std::future::Future;
 use std::net::SocketAddr;
@@ -18,15 +18,37 @@ use std::path::Path;
 use std::sync::{Arc, Mutex};
 use tokio::sync::broadcast;
 
-/// The page, served as is.
+/// The page: its head and script, then (at the marker) the updates so far as inline scripts, then its end.
 const PAGE: &str = include_str!("watch.html");
 
+/// Where the updates go in [`PAGE`].
+const UPDATES_MARKER: &str = "<!--UPDATES-->";
+
+/// What a run's page knows besides its updates: the run's own step count and which way each desire is good.
+#[derive(Debug, Clone, Default)]
+pub struct RunFacts {
+    /// The run's step count (from its meta.json or its GM), so a trace read mid-run does not pass for all
+    /// of it.
+    pub total_steps: Option<u32>,
+    /// Per desire dimension, whether lower is better (hunger, thirst, sleepiness), from the scenario.
+    pub lower_is_better: BTreeMap<String, bool>,
+}
+
 /// Everything the page has been told so far, and the channel that tells it more. A browser that connects
-/// late gets the history first, so it never misses a step.
+/// late gets the history first, so it never misses a step; each step is told once (a step read back from
+/// the trace is not told again when the bus repeats it), and the end of the run once.
 #[derive(Clone)]
 pub struct Hub {
-    inner: Arc<Mutex<Vec<String>>>,
+    inner: Arc<Mutex<Told>>,
     tx: broadcast::Sender<(usize, String)>,
+}
+
+/// What a hub has told.
+#[derive(Default)]
+struct Told {
+    history: Vec<String>,
+    steps: BTreeSet<u32>,
+    finished: bool,
 }
 
 impl Default for Hub {
@@ -42,43 +64,75 @@ impl Hub {
         Self { inner: Arc::default(), tx }
     }
 
-    /// Publishes one update (a JSON object with a `type`) to every page, now and later.
-    pub fn send(&self, update: Value) {
+    fn told(&self) -> std::sync::MutexGuard<'_, Told> {
+        self.inner.lock().unwrap_or_else(|e| e.into_inner())
+    }
+
+    /// Publishes one update (a JSON object with a `type`) to every page, now and later. A `step` already
+    /// told is dropped (the end of the run, a step marked `finished`, is told once more, once); whether it
+    /// was sent.
+    pub fn send(&self, update: Value) -> bool {
+        let mut told = self.told();
+        if update["type"] == "step" {
+            let step = update["step"].as_u64().unwrap_or(0) as u32;
+            let finishing = update["finished"] == true;
+            if finishing {
+                if told.finished {
+                    return false;
+                }
+                told.finished = true;
+            } else if !told.steps.insert(step) {
+                return false;
+            }
+            told.steps.insert(step);
+        }
         let text = update.to_string();
-        let mut history = self.inner.lock().unwrap_or_else(|e| e.into_inner());
-        let seq = history.len();
-        history.push(text.clone());
+        let seq = told.history.len();
+        told.history.push(text.clone());
         // No page connected is fine: the history keeps it.
         let _ = self.tx.send((seq, text));
+        true
     }
 
     /// Updates so far.
     pub fn history(&self) -> Vec<String> {
-        self.inner.lock().unwrap_or_else(|e| e.into_inner()).clone()
+        self.told().history.clone()
+    }
+
+    /// The steps told so far.
+    pub fn steps(&self) -> BTreeSet<u32> {
+        self.told().steps.clone()
+    }
+
+    /// Whether the end of the run has been told.
+    pub fn finished(&self) -> bool {
+        self.told().finished
     }
 
     fn subscribe(&self) -> (Vec<String>, broadcast::Receiver<(usize, String)>) {
         // Under the lock, so no update falls between the snapshot and the subscription.
-        let history = self.inner.lock().unwrap_or_else(|e| e.into_inner());
-        (history.clone(), self.tx.subscribe())
+        let told = self.told();
+        (told.history.clone(), self.tx.subscribe())
     }
 }
 
-/// The updates a trace makes: per step, the events, then each desire-driven participant's state.
-pub fn updates_from_records(records: &[Record]) -> Vec<Value> {
+/// The updates a trace makes, step by step: per step, its desire-driven participants' initial states
+/// (step 1 only), the step's events, then each participant's state after it.
+pub fn step_groups(records: &[Record], facts: &RunFacts) -> Vec<(u32, Vec<Value>)> {
     let mut by_step: BTreeMap<u32, Vec<&Record>> = BTreeMap::new();
     for r in records {
         by_step.entry(r.step).or_default().push(r);
     }
-    let total = by_step.keys().max().copied().unwrap_or(0);
+    let total = facts.total_steps.unwrap_or_else(|| by_step.keys().max().copied().unwrap_or(0));
     let mut calls: BTreeMap<&str, u64> = BTreeMap::new();
     let mut out = Vec::new();
     for (step, rs) in &by_step {
+        let mut group = Vec::new();
         for r in rs.iter().filter(|r| r.step == 1) {
             if let (Some(initial), Some(expected), Some(d0)) =
                 (&r.initial_desires, &r.expected, r.initial_dissatisfaction)
             {
-                out.push(state_update(&r.agent, 0, "initial", readings(initial, expected), Some(d0), 0));
+                group.push(state_update(&r.agent, 0, "initial", readings(initial, expected, facts), Some(d0), 0));
             }
         }
         let entries: Vec<Value> = rs
@@ -86,26 +140,39 @@ pub fn updates_from_records(records: &[Record]) -> Vec<Value> {
             .map(|r| json!({"agent": r.agent, "action": r.action, "outcome": r.outcome, "failed": r.failed, "absent": r.absent}))
             .collect();
         let first = rs[0];
-        out.push(json!({"type": "step", "step": step, "total_steps": total, "start": first.start, "end": first.end,
-                        "entries": entries, "finished": false}));
+        group.push(json!({"type": "step", "step": step, "total_steps": total, "start": first.start, "end": first.end,
+                          "entries": entries, "finished": false}));
         for r in rs {
             let c = calls.entry(&r.agent).or_default();
             *c += r.llm.by_purpose.values().map(|u| u.calls).sum::<u64>();
             let desires = match (&r.desires, &r.expected) {
-                (Some(d), Some(e)) => readings(d, e),
+                (Some(d), Some(e)) => readings(d, e, facts),
                 _ => Value::Null,
             };
-            out.push(state_update(&r.agent, *step, "idle", desires, r.dissatisfaction, *c));
+            group.push(state_update(&r.agent, *step, "idle", desires, r.dissatisfaction, *c));
         }
+        out.push((*step, group));
     }
     out
 }
 
-fn readings(values: &BTreeMap<String, i32>, expected: &BTreeMap<String, f64>) -> Value {
+/// The updates a trace makes: [`step_groups`] one after another.
+pub fn updates_from_records(records: &[Record], facts: &RunFacts) -> Vec<Value> {
+    step_groups(records, facts).into_iter().flat_map(|(_, g)| g).collect()
+}
+
+fn readings(values: &BTreeMap<String, i32>, expected: &BTreeMap<String, f64>, facts: &RunFacts) -> Value {
     Value::Array(
         values
             .iter()
-            .map(|(d, v)| json!({"dimension": d, "value": v, "expected": expected.get(d).copied().unwrap_or(0.0)}))
+            .map(|(d, v)| {
+                let mut reading =
+                    json!({"dimension": d, "value": v, "expected": expected.get(d).copied().unwrap_or(0.0)});
+                if let Some(lower) = facts.lower_is_better.get(d) {
+                    reading["lower_is_better"] = json!(lower);
+                }
+                reading
+            })
             .collect(),
     )
 }
@@ -135,7 +202,10 @@ pub fn update_from_bus(key: &str, message: &Value) -> Option<Value> {
             let desires = message["desires"]["readings"].as_array().map(|rs| {
                 Value::Array(
                     rs.iter()
-                        .map(|r| json!({"dimension": r["dimension"], "value": r["value"], "expected": r["expected"]}))
+                        .map(|r| {
+                            json!({"dimension": r["dimension"], "value": r["value"], "expected": r["expected"],
+                                   "lower_is_better": r["lower_is_better"]})
+                        })
                         .collect(),
                 )
             });
@@ -155,9 +225,9 @@ pub fn update_from_bus(key: &str, message: &Value) -> Option<Value> {
 }
 
 /// Feeds the hub from a trace file (a finished run, or what a live run has written so far).
-pub fn feed_from_trace(hub: &Hub, path: &Path, finished: bool) -> Result<(), EvalError> {
+pub fn feed_from_trace(hub: &Hub, path: &Path, finished: bool, facts: &RunFacts) -> Result<(), EvalError> {
     let records = trace::read(path)?;
-    let mut updates = updates_from_records(&records);
+    let mut updates = updates_from_records(&records, facts);
     // As the GM does at the end: the last step's events again, marked finished, after everything else
     // (a page stops listening once it sees it).
     let last = updates.iter().rev().find(|u| u["type"] == "step").cloned();
@@ -171,14 +241,47 @@ pub fn feed_from_trace(hub: &Hub, path: &Path, finished: bool) -> Result<(), Eva
     Ok(())
 }
 
+/// Tells the steps below `below` that the hub has not told yet, read from the trace (with their
+/// participants' states, marked `past`: a page draws them on the curve and leaves its gauges as they are).
+/// How a step whose event went out before the page's subscription reached the router is still shown.
+/// Returns how many steps it told.
+pub fn fill_from_trace(hub: &Hub, path: &Path, below: u32, facts: &RunFacts) -> Result<usize, EvalError> {
+    let told = hub.steps();
+    let missing = |step: u32| step < below && !told.contains(&step);
+    if !(1..below).any(missing) || !path.is_file() {
+        return Ok(0);
+    }
+    let records = trace::read(path)?;
+    let mut filled = 0;
+    for (step, group) in step_groups(&records, facts) {
+        if !missing(step) {
+            continue;
+        }
+        for mut u in group {
+            if u["type"] == "state" {
+                u["past"] = json!(true);
+                hub.send(u);
+            } else if hub.send(u) {
+                filled += 1;
+            }
+        }
+    }
+    Ok(filled)
+}
+
+/// How often a live page's feed looks at the trace for steps the bus did not bring.
+const TRACE_LOOK: std::time::Duration = std::time::Duration::from_secs(2);
+
 /// Feeds the hub from the run's bus until `shutdown`: first what `trace` already holds (a run watched
 /// late), then its events and telemetry, and who comes and goes (liveliness tokens, so a restart shows as a
-/// participant gone and back).
+/// participant gone and back). A step the bus did not bring (its event went out while the subscription was
+/// still on its way to the router, before the trace held it) is read from the trace as soon as it is there.
 pub async fn feed_from_bus(
     hub: Hub,
     session: zenoh::Session,
     run: RunId,
     trace: Option<&Path>,
+    facts: RunFacts,
     shutdown: impl Future<Output = ()>,
 ) -> Result<(), EvalError> {
     let keys = RunKeys::new(run.clone());
@@ -189,15 +292,30 @@ pub async fn feed_from_bus(
     let alive = session.liveliness().declare_subscriber(&alive_key).history(true).await.map_err(zerr)?;
     // Subscribed first, so nothing falls between what the trace holds and what the bus says next.
     if let Some(path) = trace {
-        feed_from_trace(&hub, path, false)?;
+        feed_from_trace(&hub, path, false, &facts)?;
     }
     hub.send(json!({"type": "info", "text": format!("watching run {run} on the bus")}));
+    let mut look = tokio::time::interval(TRACE_LOOK);
+    let mut trace_len = None;
     tokio::pin!(shutdown);
     loop {
         let sample = tokio::select! {
             _ = &mut shutdown => break,
             s = events.recv_async() => s,
             s = states.recv_async() => s,
+            _ = look.tick() => {
+                // A gap below the newest step told is filled from the trace once the trace has grown.
+                if let (Some(path), Some(&newest)) = (trace, hub.steps().last()) {
+                    let len = std::fs::metadata(path).map(|m| m.len()).ok();
+                    if len != trace_len {
+                        trace_len = len;
+                        if let Err(e) = fill_from_trace(&hub, path, newest, &facts) {
+                            tracing::warn!(error = %e, "watch: the trace could not be read for missing steps");
+                        }
+                    }
+                }
+                continue;
+            }
             s = alive.recv_async() => {
                 if let Ok(s) = &s {
                     if let Some((_, role, name, instance)) = RunKeys::parse_alive(s.key_expr().as_str()) {
@@ -215,6 +333,15 @@ pub async fn feed_from_bus(
         match decode_to_json(&encoding, &bytes) {
             Ok(message) => {
                 if let Some(u) = update_from_bus(sample.key_expr().as_str(), &message) {
+                    if u["type"] == "step" {
+                        // The steps before this one come first, from the trace if the bus missed them.
+                        let step = u["step"].as_u64().unwrap_or(0) as u32;
+                        if let Some(path) = trace {
+                            if let Err(e) = fill_from_trace(&hub, path, step, &facts) {
+                                tracing::warn!(error = %e, "watch: the trace could not be read for missing steps");
+                            }
+                        }
+                    }
                     hub.send(u);
                 }
             }
@@ -225,17 +352,55 @@ pub async fn feed_from_bus(
     Ok(())
 }
 
-/// The `for=MS` of a query string: how long a page wants live updates before the stream ends (for
-/// snapshots: a headless browser dumps the page only once no request is open).
-fn window_of(query: Option<&str>) -> Option<std::time::Duration> {
-    query?
-        .split('&')
-        .find_map(|kv| kv.strip_prefix("for="))
-        .and_then(|v| v.parse::<u64>().ok())
-        .map(std::time::Duration::from_millis)
+/// A query string's value of `name` as a number (`for=MS`, `from=N`).
+fn query_number(query: Option<&str>, name: &str) -> Option<u64> {
+    let prefix = format!("{name}=");
+    query?.split('&').find_map(|kv| kv.strip_prefix(prefix.as_str())).and_then(|v| v.parse::<u64>().ok())
 }
 
-async fn events(hub: Hub, uri: axum::http::Uri) -> Sse<impl futures::Stream<Item = Result<Event, Infallible>>> {
+/// The `for=MS` of a query string: how long a page wants live updates before it is complete (for
+/// snapshots: a headless browser dumps or shoots the page once it has loaded).
+fn window_of(query: Option<&str>) -> Option<std::time::Duration> {
+    query_number(query, "for").map(std::time::Duration::from_millis)
+}
+
+/// One update as an inline script of the page (`</` escaped, so no text can end the script early).
+fn script(update: &str) -> String {
+    format!("<script>d2a({})</script>\n", update.replace("</", "<\\/"))
+}
+
+/// The live updates after the first `next`, as text, until the hub closes.
+fn live_after(
+    rx: broadcast::Receiver<(usize, String)>,
+    next: usize,
+) -> impl futures::Stream<Item = String> + Send + 'static {
+    futures::stream::unfold((rx, next), |(mut rx, next)| async move {
+        loop {
+            match rx.recv().await {
+                Ok((seq, _)) if seq < next => continue,
+                Ok((_, text)) => return Some((text, (rx, next))),
+                Err(broadcast::error::RecvError::Lagged(_)) => {
+                    let note = json!({"type": "info", "text": "the page fell behind; reload it for the full history"});
+                    return Some((note.to_string(), (rx, next)));
+                }
+                Err(broadcast::error::RecvError::Closed) => return None,
+            }
+        }
+    })
+}
+
+/// Whether an update is the end of the run (after it nothing more comes).
+fn ends_the_run(text: &str) -> bool {
+    serde_json::from_str::<Value>(text).is_ok_and(|u| u["type"] == "step" && u["finished"] == true)
+}
+
+/// The page. Its text holds every update so far, drawn by the page's script as it loads, so the page
+/// shows the run as it stands without waiting for anything. Without `for`, it then listens for live
+/// updates by server-sent events. With `?for=MS` the live updates come in the page's own text instead,
+/// for MS milliseconds or until the run ends, and only then is the page complete: how a headless browser
+/// (`chromium --headless --dump-dom`, `--screenshot`), which captures a page once it has loaded, captures
+/// a live run.
+async fn page(hub: Hub, uri: axum::http::Uri) -> axum::response::Response {
     use futures::StreamExt;
     let window = window_of(uri.query());
     let (history, rx) = hub.subscribe();
@@ -244,24 +409,56 @@ async fn events(hub: Hub, uri: axum::http::Uri) -> Sse<impl futures::Stream<Item
         window_ms = window.map(|w| w.as_millis() as u64),
         "a page subscribed to live updates"
     );
+    let (head, tail) = PAGE.split_once(UPDATES_MARKER).expect("the page has its updates marker");
+    let next = history.len();
+    let finished = history.iter().any(|h| ends_the_run(h));
+    let mut text = String::from(head);
+    for h in &history {
+        text.push_str(&script(h));
+    }
+    let Some(window) = window else {
+        text.push_str(&format!("<script>d2aLive({next})</script>\n"));
+        text.push_str(tail);
+        return Html(text).into_response();
+    };
+    text.push_str(&script(&json!({"type": "live"}).to_string()));
+    let end = format!("{}{tail}", script(&json!({"type": "end"}).to_string()));
+    let live: futures::stream::BoxStream<'static, String> = if finished {
+        futures::stream::empty().boxed()
+    } else {
+        // Up to and including the end of the run, within the window.
+        let until_end = live_after(rx, next).scan(false, |ended, u| {
+            let out = (!*ended).then(|| {
+                *ended = ends_the_run(&u);
+                u
+            });
+            futures::future::ready(out)
+        });
+        until_end.take_until(tokio::time::sleep(window)).map(|u| script(&u)).boxed()
+    };
+    let body = futures::stream::iter([text]).chain(live).chain(futures::stream::iter([end]));
+    let body = axum::body::Body::from_stream(body.map(Ok::<_, Infallible>));
+    ([("content-type", "text/html; charset=utf-8")], body).into_response()
+}
+
+async fn events(hub: Hub, uri: axum::http::Uri) -> Sse<impl futures::Stream<Item = Result<Event, Infallible>>> {
+    use futures::StreamExt;
+    let window = window_of(uri.query());
+    let from = query_number(uri.query(), "from").unwrap_or(0) as usize;
+    let (history, rx) = hub.subscribe();
+    tracing::info!(
+        history = history.len(),
+        from,
+        window_ms = window.map(|w| w.as_millis() as u64),
+        "a page subscribed to live updates"
+    );
     let next = history.len();
     let data = |v: Value| Ok(Event::default().data(v.to_string()));
-    // The history, then a marker (the page notes how much it had before live updates), then live updates.
-    let replay = futures::stream::iter(history.into_iter().map(|h| Ok(Event::default().data(h))))
+    // The history (after what the page's text held), then a marker (the page notes how much it had before
+    // live updates), then live updates.
+    let replay = futures::stream::iter(history.into_iter().skip(from).map(|h| Ok(Event::default().data(h))))
         .chain(futures::stream::iter([data(json!({"type": "live"}))]));
-    let live = futures::stream::unfold((rx, next), |(mut rx, next)| async move {
-        loop {
-            match rx.recv().await {
-                Ok((seq, _)) if seq < next => continue,
-                Ok((_, text)) => return Some((Ok(Event::default().data(text)), (rx, next))),
-                Err(broadcast::error::RecvError::Lagged(_)) => {
-                    let note = json!({"type": "info", "text": "the page fell behind; reload it for the full history"});
-                    return Some((Ok(Event::default().data(note.to_string())), (rx, next)));
-                }
-                Err(broadcast::error::RecvError::Closed) => return None,
-            }
-        }
-    });
+    let live = live_after(rx, next).map(|text| Ok(Event::default().data(text)));
     let live: futures::stream::BoxStream<'static, Result<Event, Infallible>> = match window {
         None => live.boxed(),
         Some(w) => {
@@ -283,8 +480,9 @@ pub async fn serve(
         .map_err(|e| EvalError::Watch(format!("cannot listen on 127.0.0.1:{port}: {e}")))?;
     let addr = listener.local_addr().map_err(|e| EvalError::Watch(e.to_string()))?;
     let history = hub.clone();
+    let pages = hub.clone();
     let app = axum::Router::new()
-        .route("/", get(|| async { Html(PAGE) }))
+        .route("/", get(move |uri: axum::http::Uri| page(pages.clone(), uri)))
         .route("/events", get(move |uri: axum::http::Uri| events(hub.clone(), uri)))
         .route(
             "/history.json",
@@ -312,7 +510,7 @@ mod tests {
         ]
         .join("\n");
         let records = trace::parse(Path::new("t"), &text).unwrap();
-        let updates = updates_from_records(&records);
+        let updates = updates_from_records(&records, &RunFacts::default());
         let types: Vec<&str> = updates.iter().map(|u| u["type"].as_str().unwrap()).collect();
         assert_eq!(types, ["state", "step", "state", "state", "step", "state"]);
         assert_eq!((updates[0]["step"].as_u64(), updates[0]["dissatisfaction"].as_f64()), (Some(0), Some(4.0)));
@@ -337,6 +535,53 @@ mod tests {
         assert_eq!(window_of(Some("x=1&for=20")), Some(std::time::Duration::from_millis(20)));
         assert_eq!(window_of(Some("for=soon")), None);
         assert_eq!(window_of(None), None);
+    }
+
+    #[test]
+    fn each_step_is_told_once_and_a_step_the_bus_missed_comes_from_the_trace_in_order() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("trace.jsonl");
+        let line = |step: u32| {
+            format!(
+                r#"{{"run":"r","step":{step},"agent":"Alice","kind":"d2a","start":"s{step}","end":"e","action":"a{step}","outcome":"o","desires":{{"hunger":3}},"expected":{{"hunger":2.0}},"dissatisfaction":1.0,"llm":{{}}}}"#
+            )
+        };
+        std::fs::write(&path, [line(1), line(2), line(3)].join("\n")).unwrap();
+        let facts = RunFacts { total_steps: Some(30), lower_is_better: [("hunger".to_owned(), true)].into() };
+        let hub = Hub::new();
+        feed_from_trace(&hub, &path, false, &facts).unwrap();
+        // Step 4 went out on the bus before the page's subscription; step 5 is the first it hears.
+        std::fs::write(&path, [line(1), line(2), line(3), line(4)].join("\n")).unwrap();
+        assert_eq!(fill_from_trace(&hub, &path, 5, &facts).unwrap(), 1);
+        assert!(hub.send(json!({"type": "step", "step": 5, "total_steps": 30, "entries": [], "finished": false})));
+        assert!(!hub.send(json!({"type": "step", "step": 5, "total_steps": 30, "entries": [], "finished": false})));
+        assert!(hub.send(json!({"type": "step", "step": 5, "total_steps": 30, "entries": [], "finished": true})));
+        assert!(!hub.send(json!({"type": "step", "step": 5, "total_steps": 30, "entries": [], "finished": true})));
+        let steps: Vec<(u64, bool)> = hub
+            .history()
+            .iter()
+            .map(|h| serde_json::from_str::<Value>(h).unwrap())
+            .filter(|u| u["type"] == "step")
+            .map(|u| {
+                assert_eq!(u["total_steps"], 30, "the run's own step count, not the trace's: {u}");
+                (u["step"].as_u64().unwrap(), u["finished"] == true)
+            })
+            .collect();
+        assert_eq!(steps, [(1, false), (2, false), (3, false), (4, false), (5, false), (5, true)]);
+        let filled_state = hub
+            .history()
+            .iter()
+            .map(|h| serde_json::from_str::<Value>(h).unwrap())
+            .find(|u| u["type"] == "state" && u["step"] == 4);
+        let filled_state = filled_state.expect("step 4's state");
+        assert_eq!(filled_state["past"], true, "a state read back late leaves the gauges alone");
+        assert_eq!(filled_state["desires"][0]["lower_is_better"], true);
+    }
+
+    #[test]
+    fn the_page_holds_the_updates_so_far_as_scripts_no_text_can_end() {
+        assert_eq!(script(r#"{"text":"</script><b>"}"#), "<script>d2a({\"text\":\"<\\/script><b>\"})</script>\n");
+        assert!(PAGE.contains(UPDATES_MARKER));
     }
 
     #[tokio::test(flavor = "multi_thread")]

@@ -65,7 +65,8 @@ const QUIET_CONFIG_DUMP: &str = "zenoh::api::session=info";
 
 /// Default log filter of `d2a` itself: this project's crates at info, nothing from zenoh or other libraries
 /// (their errors reach the user as our own messages, which say what to do).
-const DEFAULT_FILTER: &str = "off,d2a=info,launch=info,evaluation=info,bus_schema=info,llm=info,journal=info,scenario=info";
+const DEFAULT_FILTER: &str =
+    "off,d2a=info,launch=info,evaluation=info,bus_schema=info,llm=info,journal=info,scenario=info";
 
 /// Logs to stderr, filtered by `RUST_LOG` when set (zenoh's lines then come as asked), else by
 /// [`DEFAULT_FILTER`]. The child processes keep the common setup of `bus_schema::process::init_tracing`,
@@ -141,7 +142,10 @@ mod tests {
             source: std::io::Error,
         }
         let e = anyhow::Error::from(Read { source: io }).context("loading the scenario");
-        assert_eq!(render_error(&e), "loading the scenario: cannot read x.toml: No such file or directory (os error 2)");
+        assert_eq!(
+            render_error(&e),
+            "loading the scenario: cannot read x.toml: No such file or directory (os error 2)"
+        );
         let plain = anyhow::anyhow!("inner").context("outer");
         assert_eq!(render_error(&plain), "outer: inner");
     }

@@ -142,8 +142,10 @@ fn run_facts(run_dir: &Path) -> evaluation::watch::RunFacts {
     let meta: Option<serde_json::Value> =
         std::fs::read(run_dir.join("meta.json")).ok().and_then(|b| serde_json::from_slice(&b).ok());
     let total_steps = meta.as_ref().and_then(|m| m["steps"].as_u64()).map(|s| s as u32);
-    let scenario = meta.as_ref().and_then(|m| m["scenario_file"].as_str()).and_then(|f| scenario::load(Path::new(f)).ok());
-    let lower_is_better =
-        scenario.map(|s| s.dimensions.iter().map(|d| (d.name.clone(), d.lower_is_better)).collect()).unwrap_or_default();
+    let scenario =
+        meta.as_ref().and_then(|m| m["scenario_file"].as_str()).and_then(|f| scenario::load(Path::new(f)).ok());
+    let lower_is_better = scenario
+        .map(|s| s.dimensions.iter().map(|d| (d.name.clone(), d.lower_is_better)).collect())
+        .unwrap_or_default();
     evaluation::watch::RunFacts { total_steps, lower_is_better }
 }

@@ -137,7 +137,8 @@ impl ModelOptions {
             "embedded" => "the embedded model".to_owned(),
             other => {
                 let model = self.get("--model").map(|m| format!(" model {m:?}")).unwrap_or_default();
-                let url = self.get("--base-url").map_or_else(|| " at its default address".to_owned(), |u| format!(" at {u}"));
+                let url =
+                    self.get("--base-url").map_or_else(|| " at its default address".to_owned(), |u| format!(" at {u}"));
                 format!("{other}{model}{url}")
             }
         };
@@ -159,7 +160,14 @@ mod tests {
     #[test]
     fn the_runs_options_are_kept_and_the_command_line_overrides_them() {
         let run = ModelOptions::parse(&strings(&[
-            "--llm", "openai", "--base-url", "http://h:1/v1", "--model", "m", "--cache-dir", "runs/cache",
+            "--llm",
+            "openai",
+            "--base-url",
+            "http://h:1/v1",
+            "--model",
+            "m",
+            "--cache-dir",
+            "runs/cache",
         ]));
         assert_eq!(run.describe(), "openai model \"m\" at http://h:1/v1");
         let mut joined = run.clone();

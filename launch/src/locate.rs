@@ -113,9 +113,8 @@ impl RunMeta {
         };
         let run = RunId::new(field("run")?).map_err(|e| fail(e.to_string()))?;
         let secure = meta["secure"].as_bool().unwrap_or(false);
-        let llm_args = meta["llm_args"]
-            .as_array()
-            .map(|args| args.iter().filter_map(|a| a.as_str().map(str::to_owned)).collect());
+        let llm_args =
+            meta["llm_args"].as_array().map(|args| args.iter().filter_map(|a| a.as_str().map(str::to_owned)).collect());
         Ok(Self { run, endpoint: field("endpoint")?, status: field("status")?, secure, llm_args })
     }
 

@@ -455,8 +455,7 @@ fn resume_command(run: &RunId) -> String {
 
 /// `word` as a shell reads it back: as is when it holds nothing special, else in single quotes.
 fn shell_word(word: &str) -> String {
-    let plain = !word.is_empty()
-        && word.chars().all(|c| c.is_ascii_alphanumeric() || "-_./:=,+@%".contains(c));
+    let plain = !word.is_empty() && word.chars().all(|c| c.is_ascii_alphanumeric() || "-_./:=,+@%".contains(c));
     if plain {
         word.to_owned()
     } else {

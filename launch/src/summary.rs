@@ -162,7 +162,10 @@ fn listed(dir: &Path) -> Option<Listed> {
 /// The last step a run's trace holds (a running run's progress), if it has one.
 fn steps_in_trace(dir: &Path) -> Option<u32> {
     let text = std::fs::read_to_string(dir.join("trace.jsonl")).ok()?;
-    text.lines().filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok()?["step"].as_u64()).max().map(|s| s as u32)
+    text.lines()
+        .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok()?["step"].as_u64())
+        .max()
+        .map(|s| s as u32)
 }
 
 /// The table `d2a runs` prints.
@@ -223,8 +226,7 @@ mod tests {
         );
         std::fs::create_dir_all(out.path().join("cache")).unwrap();
         let runs = list_runs(out.path()).unwrap();
-        let got: Vec<(&str, &str, (Option<u32>, u32))> =
-            runs.iter().map(|r| (r.run.as_str(), r.status.as_str(), r.steps)).collect();
+        let got: Vec<_> = runs.iter().map(|r| (r.run.as_str(), r.status.as_str(), r.steps)).collect();
         assert_eq!(
             got,
             [("a", "finished", (Some(3), 3)), ("b", "interrupted", (Some(4), 10)), ("trial-1", "running", (None, 8))]

@@ -352,8 +352,8 @@ fn the_watch_page_grows_its_feed_as_steps_happen_and_shows_a_finished_run() {
 
     // The page in a browser: the same stream drawn. A headless browser on a live page sometimes hangs under
     // load (it is killed after 40 s); the run is held while a page opens and released for about three
-    // steps once it has subscribed, so a hang costs the run only those. Two hangs in a row leave the
-    // page's own drawing of live steps unchecked this time (the stream above is checked either way).
+    // steps once it has subscribed, so a hang costs the run only those. Two hangs in a row fail the test:
+    // the page's drawing of live steps is checked every time.
     let mut grown = None;
     for _ in 0..2 {
         while pages.try_recv().is_ok() {}
@@ -384,16 +384,13 @@ fn the_watch_page_grows_its_feed_as_steps_happen_and_shows_a_finished_run() {
         );
     }
     llm.release();
-    if let Some(grown) = grown {
-        assert!(attr(&grown, "<body", "data-growth").unwrap().contains(','), "the feed grew one step at a time");
-        assert!(grown.contains("class=\"gauge\""), "Alice's gauges are shown");
-        assert!(grown.contains("<b>Alice</b>: "), "the feed names who did what");
-        let calls = &grown[grown.find("id=\"calls\">").unwrap() + 11..];
-        let calls: u64 = calls[..calls.find('<').unwrap()].parse().unwrap();
-        assert!(calls > 0, "model calls so far");
-    } else {
-        eprintln!("two browsers hung on the live page; its drawing of live steps went unchecked");
-    }
+    let grown = grown.expect("two browsers in a row hung on the live page or saw no step arrive");
+    assert!(attr(&grown, "<body", "data-growth").unwrap().contains(','), "the feed grew one step at a time");
+    assert!(grown.contains("class=\"gauge\""), "Alice's gauges are shown");
+    assert!(grown.contains("<b>Alice</b>: "), "the feed names who did what");
+    let calls = &grown[grown.find("id=\"calls\">").unwrap() + 11..];
+    let calls: u64 = calls[..calls.find('<').unwrap()].parse().unwrap();
+    assert!(calls > 0, "model calls so far");
 
     let status = run.0.wait().unwrap();
     assert!(status.success(), "the run failed; see {}", out.path().join("run.log").display());
@@ -438,4 +435,121 @@ fn a_malformed_trace_line_is_reported_with_its_file_and_line() {
     assert!(!output.status.success());
     assert!(stderr.contains(&format!("{}:2: not a trace record", run.join("trace.jsonl").display())), "{stderr}");
     assert!(!dir.path().join("report.html").exists(), "no half report");
+}
+
+/// The README's headless command for a live page (the `--dump-dom` one), as written there.
+fn readme_dump_command() -> String {
+    let readme = std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("../README.md")).unwrap();
+    readme
+        .lines()
+        .find(|l| l.starts_with("chromium --headless") && l.contains("--dump-dom"))
+        .expect("the README's headless recipe for the live page")
+        .to_owned()
+}
+
+/// Runs the README's `--dump-dom` command as written (only the port changed to `url`'s) in a directory of
+/// its own, with a fresh home (Chromium's profile); the page it wrote, or None if it was still busy after
+/// `limit` (then killed).
+fn readme_dump(url: &str, limit: Duration) -> Option<String> {
+    let command = readme_dump_command().replace("http://127.0.0.1:8737/", url);
+    let dir = tempfile::tempdir().unwrap();
+    let mut child = KillOnDrop(
+        Command::new("sh")
+            .args(["-c", &command])
+            .current_dir(dir.path())
+            .env("HOME", dir.path())
+            .stdout(Stdio::null())
+            .stderr(Stdio::null())
+            .spawn()
+            .unwrap(),
+    );
+    let deadline = Instant::now() + limit;
+    while child.0.try_wait().unwrap().is_none() {
+        if Instant::now() > deadline {
+            return None;
+        }
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    Some(std::fs::read_to_string(dir.path().join("page.html")).unwrap_or_default())
+}
+
+/// The steps of the page's feed, in its order.
+fn feed_steps(page: &str) -> Vec<u32> {
+    page.split("<li data-step=\"").skip(1).filter_map(|s| s.split('"').next()?.parse().ok()).collect()
+}
+
+#[test]
+fn the_readme_command_on_a_page_opened_at_step_5_finds_every_step_once_and_a_finished_run_too() {
+    chromium();
+    let llm = ScriptedLlm::start_with_latency(Duration::from_millis(20));
+    let out = tempfile::tempdir().unwrap();
+    let endpoint = free_endpoint();
+    let mut run = KillOnDrop(
+        d2a()
+            .args(["run", SCENARIO, "--steps", "12", "--seed", "4", "--run-id", "late", "--out"])
+            .arg(out.path())
+            .args(["--llm", "openai", "--base-url", llm.url(), "--listen", &endpoint])
+            .stdout(Stdio::null())
+            .stderr(Stdio::piped())
+            .spawn()
+            .unwrap(),
+    );
+    let lines = test_support::procs::stderr_lines(run.0.stderr.take().unwrap());
+    // Held as step 5 begins, the run stays in it (no step resolves without the model) while the page opens.
+    test_support::procs::wait_for_line(&lines, "step 5/12 begins");
+    llm.hold();
+    std::thread::spawn(move || for _ in lines.iter() {});
+    let run_dir = out.path().join("late");
+    let (_watcher, url, pages) =
+        watch_signalling(&["--run-dir", run_dir.to_str().unwrap()], &out.path().join("watch.log"));
+    let page_url = url.clone();
+    let (done, browsed) = std::sync::mpsc::channel();
+    std::thread::spawn(move || {
+        let _ = done.send(readme_dump(&page_url, Duration::from_secs(240)));
+    });
+    pages.recv_timeout(Duration::from_secs(120)).expect("the README's command never opened the page");
+    llm.release();
+    let page = browsed.recv().unwrap().expect("the README's command did not finish once the run had");
+    assert!(run.0.wait().unwrap().success(), "the run failed");
+    assert_eq!(feed_steps(&page), (1..=12).collect::<Vec<u32>>(), "every step once, in order:\n{page}");
+    assert_eq!(attr(&page, "<body", "data-finished").as_deref(), Some("yes"), "the page saw the end");
+    let at_open: u32 = attr(&page, "<body", "data-steps-at-live").unwrap().parse().unwrap();
+    assert!(
+        (1..=4).contains(&at_open),
+        "opened in step 5, the page's text held the trace's steps (up to 4): {at_open}"
+    );
+    assert!(page.contains("of 12"), "the run's own step count");
+    assert_eq!(attr(&page, "id=\"curve\"", "data-max-x").as_deref(), Some("12"), "no x label past the run's steps");
+    assert!(page.contains("<span id=\"gm\"></span>"), "a finished run shows no live GM");
+    assert!(page.contains(">step (0: the initial values)<") && page.contains(">dissatisfaction<"), "axis titles");
+    assert!(page.contains("title=\"lower is better\"") && page.contains("title=\"higher is better\""), "gauge ways");
+    let history: Value = serde_json::from_str(&http_get(&format!("{url}history.json"))).expect("history.json is JSON");
+    let told: Vec<u64> = history
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter(|u| u["type"] == "step" && u["finished"] != true)
+        .map(|u| u["step"].as_u64().unwrap())
+        .collect();
+    assert_eq!(told, (1..=12).collect::<Vec<u64>>(), "the hub told each step once");
+
+    // The finished run, opened afterwards with the same command: complete at once, from the trace.
+    let (_finished, url, _) =
+        watch_signalling(&["--run-dir", run_dir.to_str().unwrap()], &out.path().join("watch2.log"));
+    let page = readme_dump(&url, Duration::from_secs(120)).expect("the README's command on a finished run");
+    assert_eq!(feed_steps(&page), (1..=12).collect::<Vec<u32>>(), "{page}");
+    assert_eq!(attr(&page, "<body", "data-finished").as_deref(), Some("yes"));
+    // And its screenshot, to look at.
+    dom_and_screenshot(&format!("{url}?for=3000"), "watch-readme-finished.png", "1200,1000");
+}
+
+/// The body of a GET to `url` (a plain HTTP/1.0 request, as the page's server answers it).
+fn http_get(url: &str) -> String {
+    let rest = url.trim_start_matches("http://");
+    let (address, path) = rest.split_at(rest.find('/').unwrap());
+    let mut stream = std::net::TcpStream::connect(address).unwrap();
+    write!(stream, "GET {path} HTTP/1.0\r\nHost: {address}\r\n\r\n").unwrap();
+    let mut text = String::new();
+    std::io::Read::read_to_string(&mut stream, &mut text).unwrap();
+    text.split_once("\r\n\r\n").map(|(_, body)| body.to_owned()).unwrap_or_default()
 }

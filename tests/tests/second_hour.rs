@@ -99,8 +99,9 @@ fn trace_steps(run_dir: &Path) -> Vec<u64> {
 fn a_run_whose_stdout_and_stderr_are_closed_at_once_runs_to_its_end() {
     let llm = ScriptedLlm::start();
     let out = tempfile::tempdir().unwrap();
-    let mut child =
-        KillOnDrop(run_command(&llm, out.path(), "closed", 3).stdout(Stdio::piped()).stderr(Stdio::piped()).spawn().unwrap());
+    let mut child = KillOnDrop(
+        run_command(&llm, out.path(), "closed", 3).stdout(Stdio::piped()).stderr(Stdio::piped()).spawn().unwrap(),
+    );
     // As `d2a run ... 2>&1 | head -0`: nobody reads, every write meets a closed pipe.
     drop(child.0.stdout.take());
     drop(child.0.stderr.take());
@@ -116,8 +117,9 @@ fn ctrl_c_after_its_console_went_away_is_an_interruption_not_a_panic() {
     // `d2a run ... 2>&1 | tee log`, and Ctrl-C: tee dies with the same signal, then d2a hears it.
     let llm = ScriptedLlm::start_with_latency(Duration::from_millis(50));
     let out = tempfile::tempdir().unwrap();
-    let mut child =
-        KillOnDrop(run_command(&llm, out.path(), "teed", 10).stdout(Stdio::piped()).stderr(Stdio::piped()).spawn().unwrap());
+    let mut child = KillOnDrop(
+        run_command(&llm, out.path(), "teed", 10).stdout(Stdio::piped()).stderr(Stdio::piped()).spawn().unwrap(),
+    );
     let lines = lines_of(&mut child, &out.path().join("teed.log"));
     line_with(&lines, "step 2/10 begins", &mut Vec::new());
     llm.hold();
@@ -135,7 +137,7 @@ fn ctrl_c_after_its_console_went_away_is_an_interruption_not_a_panic() {
 fn ctrl_c_interrupts_at_a_step_says_how_to_resume_and_the_resume_finishes_the_run() {
     let llm = ScriptedLlm::start_with_latency(Duration::from_millis(50));
     let out = tempfile::tempdir().unwrap();
-    let mut command = run_command(&llm, out.path(), "intr3", 10);
+    let command = run_command(&llm, out.path(), "intr3", 10);
     // The id is made up by d2a: the resume command must add it.
     let args: Vec<String> = command.get_args().map(|a| a.to_string_lossy().into_owned()).collect();
     let mut without_id = d2a();
@@ -253,7 +255,9 @@ fn a_missing_scenario_file_gives_its_reason_once() {
 fn a_join_with_the_run_directory_takes_the_runs_model_and_says_which() {
     let llm = ScriptedLlm::start_with_latency(Duration::from_millis(50));
     let out = tempfile::tempdir().unwrap();
-    let mut run = KillOnDrop(run_command(&llm, out.path(), "joined", 8).stdout(Stdio::null()).stderr(Stdio::piped()).spawn().unwrap());
+    let mut run = KillOnDrop(
+        run_command(&llm, out.path(), "joined", 8).stdout(Stdio::null()).stderr(Stdio::piped()).spawn().unwrap(),
+    );
     let lines = lines_of(&mut run, &out.path().join("run.log"));
     line_with(&lines, "step 2/8 begins", &mut Vec::new());
     // Held in step 2 while Dave comes in: he is admitted with steps left.
