@@ -109,16 +109,6 @@ pub async fn run_party(options: RunOptions, shutdown: impl Future<Output = ()>) 
             .context("the scenario name makes no valid run id; pass --run-id")?,
     };
     let run_dir = options.out.join(run.as_str());
-    // A finished run is said to be so, and nothing is started or written.
-    if let Some(trace) = finished_already(&run_dir) {
-        crate::say!(
-            "run {run} is finished already; its trace is {} (nothing was started, nothing changed; `d2a report {}` \
-             draws it, another --run-id starts a new run)",
-            trace.display(),
-            run_dir.display()
-        );
-        return Ok(trace);
-    }
     // A resume must be the same run; checked before anything is started or written.
     let resumed = crate::resume::existing_start(&run_dir)
         .with_context(|| format!("reading the journal of run {run} in {}", run_dir.display()))?;
@@ -126,6 +116,17 @@ pub async fn run_party(options: RunOptions, shutdown: impl Future<Output = ()>) 
         Some(start) => crate::resume::check_resume(start, options.seed, options.steps, &scenario_text)?,
         None => options.seed.unwrap_or_else(|| u64::from(uuid::Uuid::new_v4().as_fields().0)),
     };
+    // A finished run (given as it was made: anything else was refused above) is said to be so, and nothing
+    // is started or written.
+    if let Some(trace) = finished_already(&run_dir) {
+        crate::say!(
+            "run {run} (seed {seed}) is finished already; its trace is {} (nothing was started, nothing changed; `d2a report {}` \
+             draws it, another --run-id starts a new run)",
+            trace.display(),
+            run_dir.display()
+        );
+        return Ok(trace);
+    }
     if resumed.is_some() {
         crate::say!("run {run}: resuming from its journal (seed {seed})");
     }

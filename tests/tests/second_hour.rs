@@ -225,7 +225,7 @@ fn a_finished_run_given_again_is_said_finished_and_nothing_starts_or_changes() {
     let again = run_command(&llm, out.path(), "done", 2).output().unwrap();
     let err = stderr(&again);
     assert!(again.status.success(), "{err}");
-    assert!(err.contains(&format!("run done is finished already; its trace is {}", trace.display())), "{err}");
+    assert!(err.contains(&format!("run done (seed 5) is finished already; its trace is {}", trace.display())), "{err}");
     assert!(!err.contains("resuming") && !err.contains("router listening"), "nothing was started:\n{err}");
     assert_eq!(String::from_utf8_lossy(&again.stdout).trim(), trace.display().to_string());
     assert_eq!(llm.served(), served, "no model was asked");
