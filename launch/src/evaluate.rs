@@ -17,8 +17,8 @@ pub async fn report(dir: &Path, no_categories: bool, model: &EvaluatorArgs) -> a
         Some(Evaluator::new(model, &dir.join("cache")).context("setting up the evaluator's model")?)
     };
     let files = evaluation::report::report(dir, evaluator.as_ref()).await?;
-    eprintln!("report: {} figures; the same numbers in {}", files.figures, files.md.display());
-    println!("{}", files.html.display());
+    crate::say!("report: {} figures; the same numbers in {}", files.figures, files.md.display());
+    crate::out!("{}", files.html.display());
     Ok(())
 }
 
@@ -94,14 +94,14 @@ pub async fn judge(args: JudgeArgs) -> anyhow::Result<()> {
         match choice {
             Some(choice) => {
                 let options = args.model.with_model(&choice);
-                eprintln!(
+                crate::say!(
                     "judge: the style rewrite by {} (the agents' model unless --rewrite-llm says)",
                     options.label()
                 );
                 Some(Evaluator::new(&options, &cache).context("setting up the rewrite's model")?)
             }
             None => {
-                eprintln!(
+                crate::say!(
                     "judge: no run's meta.json says which model the agents used; the style rewrite by the judge's \
                      model ({}); --rewrite-llm names another, --no-rewrite turns it off",
                     judges[0].name
@@ -119,7 +119,7 @@ pub async fn judge(args: JudgeArgs) -> anyhow::Result<()> {
     }
     if let Some(agreement) = &results.agreement {
         for p in &agreement.pairs {
-            eprintln!(
+            crate::say!(
                 "judge: {} and {} agree on {} of {} comparisons; Cohen's kappa {}",
                 p.a,
                 p.b,
@@ -128,14 +128,14 @@ pub async fn judge(args: JudgeArgs) -> anyhow::Result<()> {
                 p.kappa.map_or("- (no common comparison)".into(), |k| format!("{k:.2}"))
             );
         }
-        eprintln!(
+        crate::say!(
             "judge: Krippendorff's alpha over all judges {}",
             agreement.alpha.map_or("- (nothing pairable)".into(), |a| format!("{a:.2}"))
         );
     }
     if let Some(dir) = &args.export_human {
         let q = evaluation::human_judges::export(&results, dir, args.human_pairs, args.seed)?;
-        eprintln!(
+        crate::say!(
             "judge: a questionnaire of {} pairs for people: {} (saves a CSV), or fill in {}; then `d2a judge {} \
              --import-human ANSWERS.csv...`",
             q.items,
@@ -145,9 +145,9 @@ pub async fn judge(args: JudgeArgs) -> anyhow::Result<()> {
         );
     }
     if out.parent() == Some(first.as_path()) {
-        eprintln!("judge: `d2a report {}` draws the heatmap", first.display());
+        crate::say!("judge: `d2a report {}` draws the heatmap", first.display());
     }
-    println!("{}", out.display());
+    crate::out!("{}", out.display());
     Ok(())
 }
 
@@ -156,8 +156,8 @@ fn print_pairs(who: &str, pairs: &[evaluation::judge::PairResult]) {
     for p in pairs {
         let setting = if p.setting.is_empty() { String::new() } else { format!("{}: ", p.setting) };
         match p.rates() {
-            None => eprintln!("{who}{setting}{} vs {}: no comparison made, so no rates", p.a, p.b),
-            Some([a_wins, ties, b_wins]) => eprintln!(
+            None => crate::say!("{who}{setting}{} vs {}: no comparison made, so no rates", p.a, p.b),
+            Some([a_wins, ties, b_wins]) => crate::say!(
                 "{who}{setting}{} vs {}: {} wins, {} ties, {} losses of {} ({:.0}% / {:.0}% / {:.0}%)",
                 p.a,
                 p.b,
@@ -171,7 +171,7 @@ fn print_pairs(who: &str, pairs: &[evaluation::judge::PairResult]) {
             ),
         }
         if p.unusable > 0 {
-            eprintln!(
+            crate::say!(
                 "{who}{setting}{} vs {}: {} of {} comparisons left out, the judge's answer out of format after its \
                  re-ask (not cached: a rerun asks them again)",
                 p.a,
@@ -196,7 +196,7 @@ fn import_human(judge_file: &Path, answers: &[PathBuf]) -> anyhow::Result<()> {
         .with_context(|| format!("writing {}", out.display()))?;
     let pct = |x: Option<f64>| x.map_or("-".to_owned(), |v| format!("{:.0}%", v * 100.0));
     for a in &consistency.annotators {
-        eprintln!(
+        crate::say!(
             "human {}: {} pairs; agrees with the model on naturalness {}, coherence {}, plausibility {}, overall {}",
             a.annotator,
             a.items,
@@ -207,7 +207,7 @@ fn import_human(judge_file: &Path, answers: &[PathBuf]) -> anyhow::Result<()> {
         );
     }
     for g in &consistency.groups {
-        eprintln!(
+        crate::say!(
             "human consensus {}: {} pairs, the model consistent on {}",
             g.consensus,
             g.items,
@@ -215,14 +215,14 @@ fn import_human(judge_file: &Path, answers: &[PathBuf]) -> anyhow::Result<()> {
         );
     }
     if !consistency.unknown_items.is_empty() {
-        eprintln!(
+        crate::say!(
             "human: {} answered pairs are not in {} and were left out: {}",
             consistency.unknown_items.len(),
             judge_file.display(),
             consistency.unknown_items.join(", ")
         );
     }
-    println!("{}", out.display());
+    crate::out!("{}", out.display());
     Ok(())
 }
 
@@ -245,6 +245,7 @@ pub async fn watch(
         (None, None) => None,
     };
     let finished = meta.as_ref().is_some_and(|m| m.finished());
+    let mut facts = run_dir.as_deref().map(run_facts).unwrap_or_default();
     let trace = run_dir.map(|d| d.join("trace.jsonl")).filter(|t| t.is_file());
     let hub = evaluation::watch::Hub::new();
     let (stop, stopped) = tokio::sync::oneshot::channel::<()>();
@@ -253,22 +254,42 @@ pub async fn watch(
     })
     .await?;
     let server = tokio::spawn(server);
-    println!("http://{addr}/");
+    crate::out!("http://{addr}/");
     if finished {
         let trace = trace.context("the run is finished but its directory holds no trace.jsonl")?;
-        evaluation::watch::feed_from_trace(&hub, &trace, true)?;
-        eprintln!("watch: run {run} is finished; showing it from {} (Ctrl-C stops the page)", trace.display());
+        evaluation::watch::feed_from_trace(&hub, &trace, true, &facts)?;
+        crate::say!("watch: run {run} is finished; showing it from {} (Ctrl-C stops the page)", trace.display());
         shutdown.await;
     } else {
         let session = crate::locate::connect(&target.endpoint, &target.security, wait, "watch").await?;
         // As `d2a tap`: a run id that no GM answers to (a typo, a run that never started) is an error
         // within --wait-secs, not a page that stays empty.
-        crate::locate::gm_status(&session, &run, &target.endpoint, wait, "watch").await?;
-        eprintln!("watch: run {run} at {} (Ctrl-C stops the page)", target.endpoint);
-        evaluation::watch::feed_from_bus(hub, session, run, trace.as_deref(), shutdown).await?;
+        let status = crate::locate::gm_status(&session, &run, &target.endpoint, wait, "watch").await?;
+        facts.total_steps = Some(status.total_steps);
+        crate::say!(
+            "watch: run {run} at {}, step {} of {} (Ctrl-C stops the page)",
+            target.endpoint,
+            status.step,
+            status.total_steps
+        );
+        evaluation::watch::feed_from_bus(hub, session, run, trace.as_deref(), facts, shutdown).await?;
     }
     let _ = stop.send(());
     // Open event streams would hold a graceful stop forever; a moment is enough for the rest.
     let _ = tokio::time::timeout(Duration::from_secs(1), server).await;
     Ok(())
+}
+
+/// What the run directory tells the page: the run's step count (meta.json) and which way each desire is
+/// good (the scenario meta.json names). What cannot be read is left for the bus to tell.
+fn run_facts(run_dir: &Path) -> evaluation::watch::RunFacts {
+    let meta: Option<serde_json::Value> =
+        std::fs::read(run_dir.join("meta.json")).ok().and_then(|b| serde_json::from_slice(&b).ok());
+    let total_steps = meta.as_ref().and_then(|m| m["steps"].as_u64()).map(|s| s as u32);
+    let scenario =
+        meta.as_ref().and_then(|m| m["scenario_file"].as_str()).and_then(|f| scenario::load(Path::new(f)).ok());
+    let lower_is_better = scenario
+        .map(|s| s.dimensions.iter().map(|d| (d.name.clone(), d.lower_is_better)).collect())
+        .unwrap_or_default();
+    evaluation::watch::RunFacts { total_steps, lower_is_better }
 }
