@@ -216,11 +216,11 @@ fn an_unusable_verdict_or_categorisation_is_left_out_said_so_and_asked_again_by_
     let dir = comparison_experiment(&llm, out.path());
     let dir_s = dir.display().to_string();
     // One call at a time, so the double's bad answers meet a first ask and its re-ask: comparisons 0 and 1.
-    // With the failure marks, which the double's judge reads (d2a wins every comparison it makes).
-    let judge_llm =
-        ["--judge-llm", "openai", "--judge-base-url", llm.url(), "--judge-concurrency", "1", "--mark-failed"];
+    let judge_llm = ["--judge-llm", "openai", "--judge-base-url", llm.url(), "--judge-concurrency", "1"];
     llm.inject_for("judge", (0..4).map(|_| Fault::BadContent));
-    let output = d2a().args([&["judge", &dir_s, "-k", "4"][..], &judge_llm].concat()).output().unwrap();
+    // With the failure marks, which the double's judge reads (d2a wins every comparison it makes).
+    let output =
+        d2a().args([&["judge", &dir_s, "-k", "4", "--mark-failed"][..], &judge_llm].concat()).output().unwrap();
     let stderr = String::from_utf8_lossy(&output.stderr);
     assert!(output.status.success(), "the judge finishes past unusable verdicts:\n{stderr}");
     assert!(stderr.contains("2 of 4 comparisons left out"), "{stderr}");
@@ -234,7 +234,7 @@ fn an_unusable_verdict_or_categorisation_is_left_out_said_so_and_asked_again_by_
 
     // A rerun asks the two again (their bad answers were not cached) and the others come from the cache.
     let judged_before = llm.seen().iter().filter(|s| s.schema == "judge").count();
-    d2a_ok(&[&["judge", &dir_s, "-k", "4"][..], &judge_llm].concat());
+    d2a_ok(&[&["judge", &dir_s, "-k", "4", "--mark-failed"][..], &judge_llm].concat());
     assert_eq!(llm.seen().iter().filter(|s| s.schema == "judge").count(), judged_before + 2);
     let results: Value = serde_json::from_slice(&std::fs::read(dir.join("judge.json")).unwrap()).unwrap();
     assert_eq!(
