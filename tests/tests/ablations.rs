@@ -4,16 +4,9 @@
 
 use serde_json::Value;
 use std::path::Path;
+use test_support::experiments::{d2a_ok, scripted_experiment, OUTDOOR};
 use test_support::procs::{d2a, free_endpoint};
 use test_support::scripted_llm::ScriptedLlm;
-
-const SCENARIO: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../scenarios/outdoor-party.toml");
-
-fn d2a_ok(args: &[&str]) -> String {
-    let output = d2a().args(args).output().unwrap();
-    assert!(output.status.success(), "d2a {args:?} failed:\n{}", String::from_utf8_lossy(&output.stderr));
-    String::from_utf8_lossy(&output.stdout).into_owned()
-}
 
 /// How many candidates Alice weighed at each step of a trace.
 fn candidates(trace: &Path) -> Vec<usize> {
@@ -30,21 +23,13 @@ fn candidates(trace: &Path) -> Vec<usize> {
 fn a_variant_runs_with_its_option_and_is_drawn_beside_its_kind() {
     let llm = ScriptedLlm::start();
     let out = tempfile::tempdir().unwrap();
-    let spec = out.path().join("abl.toml");
-    std::fs::write(
-        &spec,
-        format!(
-            "scenario = {SCENARIO:?}\nagent = \"Alice\"\nkinds = [\"d2a\"]\nsettings = [\"random-8\"]\ntrials = 1\n\
-             steps = 2\n\n[[variants]]\nname = \"d2a-w1\"\nkind = \"d2a\"\nargs = [\"--width\", \"1\"]\n"
-        ),
-    )
-    .unwrap();
-    let endpoint = free_endpoint();
-    let out_s = out.path().display().to_string();
-    let args =
-        ["experiment", spec.to_str().unwrap(), "--run-id", "abl", "--out", &out_s, "--llm", "openai", "--base-url"];
-    d2a_ok(&[&args[..], &[llm.url(), "--listen", &endpoint]].concat());
-    let dir = out.path().join("abl");
+    let dir = scripted_experiment(
+        &llm,
+        out.path(),
+        "abl",
+        "agent = \"Alice\"\nkinds = [\"d2a\"]\nsettings = [\"random-8\"]\ntrials = 1\nsteps = 2\n\n[[variants]]\n\
+         name = \"d2a-w1\"\nkind = \"d2a\"\nargs = [\"--width\", \"1\"]\n",
+    );
     let plain = candidates(&dir.join("random-8/d2a/trial-1/trace.jsonl"));
     let narrow = candidates(&dir.join("random-8/d2a-w1/trial-1/trace.jsonl"));
     assert_eq!(plain, vec![3, 3], "D2A weighs three candidates a step");
@@ -58,15 +43,18 @@ fn a_variant_runs_with_its_option_and_is_drawn_beside_its_kind() {
     assert!(md.lines().any(|l| l.starts_with("| d2a-w1 |")), "a line of its own in the tables:\n{md}");
 
     // A variant that sets something other than the ablations' options is refused before anything runs.
+    let spec = out.path().join("bad.toml");
     std::fs::write(
         &spec,
         format!(
-            "scenario = {SCENARIO:?}\nagent = \"Alice\"\nsettings = [\"random-8\"]\n\n[[variants]]\nname = \"d2a-x\"\n\
+            "scenario = {OUTDOOR:?}\nagent = \"Alice\"\nsettings = [\"random-8\"]\n\n[[variants]]\nname = \"d2a-x\"\n\
              kind = \"d2a\"\nargs = [\"--initial\", \"fixed:5\"]\n"
         ),
     )
     .unwrap();
-    let output = d2a().args([&args[..], &[llm.url(), "--listen", &endpoint]].concat()).output().unwrap();
+    let (out_s, endpoint) = (out.path().display().to_string(), free_endpoint());
+    let args = ["experiment", spec.to_str().unwrap(), "--out", &out_s, "--llm", "openai", "--base-url", llm.url()];
+    let output = d2a().args([&args[..], &["--listen", &endpoint]].concat()).output().unwrap();
     let stderr = String::from_utf8_lossy(&output.stderr);
     assert!(!output.status.success() && stderr.contains("--initial is not one of"), "{stderr}");
 }

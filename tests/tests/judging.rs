@@ -4,49 +4,10 @@
 //! a questionnaire for people whose answers come back as the paper's consistency table.
 
 use serde_json::Value;
-use std::path::{Path, PathBuf};
-use test_support::procs::{d2a, free_endpoint};
+use std::path::Path;
+use test_support::experiments::d2a_ok;
+use test_support::procs::d2a;
 use test_support::scripted_llm::ScriptedLlm;
-
-const SCENARIO: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../scenarios/outdoor-party.toml");
-
-/// Runs `d2a ARGS`, which must succeed; returns (stdout, stderr).
-fn d2a_ok(args: &[&str]) -> (String, String) {
-    let output = d2a().args(args).output().unwrap();
-    let stderr = String::from_utf8_lossy(&output.stderr).into_owned();
-    assert!(output.status.success(), "d2a {args:?} failed:\n{stderr}");
-    (String::from_utf8_lossy(&output.stdout).into_owned(), stderr)
-}
-
-/// A scripted comparison (D2A and LLMob, fixed-12, 2 trials of 2 steps) below `out`; LLMob's first plan
-/// needs a swimming pool the party lacks, so its sequences hold a failed action.
-fn comparison(llm: &ScriptedLlm, out: &Path) -> PathBuf {
-    let spec = out.join("cmp.toml");
-    std::fs::write(
-        &spec,
-        format!(
-            "scenario = {SCENARIO:?}\nagent = \"Alice\"\nkinds = [\"d2a\", \"llmob\"]\nsettings = [\"fixed-12\"]\n\
-             trials = 2\nsteps = 2\n"
-        ),
-    )
-    .unwrap();
-    let endpoint = free_endpoint();
-    d2a_ok(&[
-        "experiment",
-        spec.to_str().unwrap(),
-        "--run-id",
-        "cmp",
-        "--out",
-        out.to_str().unwrap(),
-        "--llm",
-        "openai",
-        "--base-url",
-        llm.url(),
-        "--listen",
-        &endpoint,
-    ]);
-    out.join("cmp")
-}
 
 /// The user message of each judging request the double received since `from`.
 fn judged_prompts(llm: &ScriptedLlm, from: usize) -> Vec<String> {
@@ -73,7 +34,7 @@ fn read(path: &Path) -> Value {
 fn the_judge_sees_the_agents_models_rewrite_of_the_plain_actions_under_the_whole_rubric() {
     let llm = ScriptedLlm::start();
     let out = tempfile::tempdir().unwrap();
-    let dir = comparison(&llm, out.path());
+    let dir = test_support::experiments::comparison(&llm, out.path());
     let dir_s = dir.display().to_string();
     let before = llm.served();
     // No rewrite option: the rewrite is the default, by the agents' model that the trials' meta.json name.
@@ -145,7 +106,7 @@ fn the_judge_sees_the_agents_models_rewrite_of_the_plain_actions_under_the_whole
 fn failure_marks_and_the_plain_sequences_are_one_switch_away() {
     let llm = ScriptedLlm::start();
     let out = tempfile::tempdir().unwrap();
-    let dir = comparison(&llm, out.path());
+    let dir = test_support::experiments::comparison(&llm, out.path());
     let dir_s = dir.display().to_string();
     let judge = ["--judge-llm", "openai", "--judge-base-url", llm.url()];
     let before = llm.served();
@@ -164,7 +125,7 @@ fn failure_marks_and_the_plain_sequences_are_one_switch_away() {
 fn a_questionnaire_answered_as_the_model_did_agrees_fully() {
     let llm = ScriptedLlm::start();
     let out = tempfile::tempdir().unwrap();
-    let dir = comparison(&llm, out.path());
+    let dir = test_support::experiments::comparison(&llm, out.path());
     let dir_s = dir.display().to_string();
     let questions = out.path().join("questions");
     let judge = ["--judge-llm", "openai", "--judge-base-url", llm.url()];

@@ -106,48 +106,16 @@ fn attr(dom: &str, marker: &str, attr: &str) -> Option<String> {
     Some(tag[from..from + tag[from..].find('"')?].to_owned())
 }
 
+/// `d2a ARGS`, which must succeed; its stdout.
 fn d2a_ok(args: &[&str]) -> String {
-    let output = d2a().args(args).output().unwrap();
-    assert!(output.status.success(), "d2a {args:?} failed:\n{}", String::from_utf8_lossy(&output.stderr));
-    String::from_utf8_lossy(&output.stdout).into_owned()
-}
-
-/// Runs a scripted comparison experiment (D2A and LLMob, fixed-12, 2 trials of 2 steps) below `out`; returns
-/// its directory.
-fn comparison_experiment(llm: &ScriptedLlm, out: &Path) -> PathBuf {
-    let spec = out.join("cmp.toml");
-    std::fs::write(
-        &spec,
-        format!(
-            "scenario = {SCENARIO:?}\nagent = \"Alice\"\nkinds = [\"d2a\", \"llmob\"]\nsettings = [\"fixed-12\"]\n\
-             trials = 2\nsteps = 2\n"
-        ),
-    )
-    .unwrap();
-    let out_dir = out.display().to_string();
-    let endpoint = free_endpoint();
-    d2a_ok(&[
-        "experiment",
-        spec.to_str().unwrap(),
-        "--run-id",
-        "cmp",
-        "--out",
-        &out_dir,
-        "--llm",
-        "openai",
-        "--base-url",
-        llm.url(),
-        "--listen",
-        &endpoint,
-    ]);
-    out.join("cmp")
+    test_support::experiments::d2a_ok(args).0
 }
 
 #[test]
 fn the_report_of_a_comparison_shows_every_figure_the_sequences_and_the_heatmap() {
     let llm = ScriptedLlm::start();
     let out = tempfile::tempdir().unwrap();
-    let dir = comparison_experiment(&llm, out.path());
+    let dir = test_support::experiments::comparison(&llm, out.path());
     let dir_s = dir.display().to_string();
     let judge_llm = ["--judge-llm", "openai", "--judge-base-url", llm.url()];
 
@@ -213,7 +181,7 @@ fn an_unusable_verdict_or_categorisation_is_left_out_said_so_and_asked_again_by_
     use test_support::scripted_llm::Fault;
     let llm = ScriptedLlm::start();
     let out = tempfile::tempdir().unwrap();
-    let dir = comparison_experiment(&llm, out.path());
+    let dir = test_support::experiments::comparison(&llm, out.path());
     let dir_s = dir.display().to_string();
     // One call at a time, so the double's bad answers meet a first ask and its re-ask: comparisons 0 and 1.
     let judge_llm = ["--judge-llm", "openai", "--judge-base-url", llm.url(), "--judge-concurrency", "1"];
