@@ -69,6 +69,26 @@ mod tests {
     }
 
     #[test]
+    fn the_plain_goal_is_read_checked_and_defaulted() {
+        let text =
+            std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/../scenarios/outdoor-party.toml")).unwrap();
+        let line = text.lines().find(|l| l.starts_with("plain_goal = ")).expect("the outdoor party has one");
+        assert_eq!(
+            parse(&text).unwrap().plain_goal_of("Alice"),
+            "Alice wants to enjoy the party in a comfortable way, and also satisfy her desires."
+        );
+        let without = text.replace(line, "");
+        assert_eq!(
+            parse(&without).unwrap().plain_goal_of("Alice"),
+            "Alice wants to spend the day here and choose proper actions."
+        );
+        for bad in [r#""  ""#, r#""{who} wants to dance""#, r#""{name wants to dance""#] {
+            let e = parse(&text.replace(line, &format!("plain_goal = {bad}"))).unwrap_err().to_string();
+            assert!(e.contains("key `plain_goal`"), "{bad}: {e}");
+        }
+    }
+
+    #[test]
     fn one_seed_furnishes_one_house_and_another_seed_another() {
         let (a, again, b) = (random_house().furnished(1), random_house().furnished(1), random_house().furnished(2));
         assert_eq!(a.facilities, again.facilities);

@@ -31,6 +31,11 @@ pub struct Scenario {
     /// "Alice is at the party, she has just arrived"); a participant's own `arrival` replaces it.
     #[serde(default = "default_arrival")]
     pub arrival: String,
+    /// The goal the baselines are given, with `{name}` for the participant: the plain one the reference gives
+    /// them ("Alice wants to live in the house and choose proper actions"), without D2A's "satisfy your
+    /// desires in every dimension" (that framing is D2A's own, `[d2a] goal`).
+    #[serde(default = "default_plain_goal")]
+    pub plain_goal: String,
     /// Options of the desire-driven agents.
     #[serde(default)]
     pub d2a: D2aOptions,
@@ -60,6 +65,10 @@ pub struct Room {
 
 fn default_arrival() -> String {
     "{name} has just arrived.".into()
+}
+
+fn default_plain_goal() -> String {
+    "{name} wants to spend the day here and choose proper actions.".into()
 }
 
 impl Scenario {
@@ -92,6 +101,11 @@ impl Scenario {
     pub fn arrival_of(&self, name: &str) -> String {
         let own = self.participant(name).map(|p| p.arrival.as_str()).filter(|a| !a.trim().is_empty());
         own.unwrap_or(&self.arrival).replace("{name}", name)
+    }
+
+    /// The plain goal of `name` (a baseline's), its `{name}` filled in.
+    pub fn plain_goal_of(&self, name: &str) -> String {
+        self.plain_goal.replace("{name}", name)
     }
 
     /// The participant of that name.
@@ -268,8 +282,11 @@ pub enum AgentKind {
     D2a,
     /// Background agent acting in character from goal, profile and backstory.
     Npc,
-    /// Baseline: reasons about what it observes, then acts (ReAct).
+    /// Baseline: reasons, then acts, from the place, its goal and the time alone, as the reference's ReAct.
     React,
+    /// Baseline: ReAct that also remembers the day (what it did and observed): not the reference's form, an
+    /// option to measure what memory alone gives ReAct.
+    ReactMemory,
     /// Baseline: keeps a prioritised task list made from its goal (BabyAGI).
     Babyagi,
     /// Baseline: habits and a motivation from its profile, a daily plan, re-planned when needed (LLMob).
@@ -280,8 +297,15 @@ pub enum AgentKind {
 
 impl AgentKind {
     /// Every kind, as `d2a run --agent NAME=KIND` accepts them.
-    pub const ALL: [AgentKind; 6] =
-        [AgentKind::D2a, AgentKind::Npc, AgentKind::React, AgentKind::Babyagi, AgentKind::Llmob, AgentKind::Human];
+    pub const ALL: [AgentKind; 7] = [
+        AgentKind::D2a,
+        AgentKind::Npc,
+        AgentKind::React,
+        AgentKind::ReactMemory,
+        AgentKind::Babyagi,
+        AgentKind::Llmob,
+        AgentKind::Human,
+    ];
 
     /// The kind as written in scenario files and traces.
     pub fn as_str(self) -> &'static str {
@@ -289,6 +313,7 @@ impl AgentKind {
             Self::D2a => "d2a",
             Self::Npc => "npc",
             Self::React => "react",
+            Self::ReactMemory => "react-memory",
             Self::Babyagi => "babyagi",
             Self::Llmob => "llmob",
             Self::Human => "human",

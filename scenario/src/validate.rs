@@ -40,6 +40,14 @@ fn rules(s: &Scenario, broken: &mut Broken) {
     for (i, _) in s.facilities.iter().enumerate().filter(|(_, f)| f.trim().is_empty()) {
         broken.add(format!("facilities[{i}]"), "must not be empty");
     }
+    let placeholders = s.plain_goal.matches('{').count();
+    if s.plain_goal.trim().is_empty() {
+        broken.add("plain_goal", "must not be empty");
+    } else if placeholders != s.plain_goal.matches("{name}").count()
+        || s.plain_goal.matches('}').count() != placeholders
+    {
+        broken.add("plain_goal", "the only placeholder it may hold is {name}");
+    }
     if !(1..=24 * 60).contains(&s.step_minutes) {
         broken.add("step_minutes", "must be between 1 and 1440");
     }
@@ -62,6 +70,10 @@ fn rules(s: &Scenario, broken: &mut Broken) {
         }
         if !dims.insert(d.name.as_str()) {
             broken.add(format!("dimensions[{i}].name"), format!("{:?} is listed twice", d.name));
+        }
+        if d.name == "analysis" {
+            broken
+                .add(format!("dimensions[{i}].name"), "\"analysis\" is taken: an imagination's analysis has that key");
         }
         if d.description.trim().is_empty() {
             broken.add(format!("dimensions[{i}].description"), "must not be empty");
