@@ -44,6 +44,10 @@ pub enum Purpose {
     Schedule,
     /// An LLMob baseline deciding whether to re-plan.
     Replan,
+    /// A BabyAGI baseline explaining why its last action did or did not succeed.
+    Analyze,
+    /// An LLMob baseline acting on its plan and what is happening now.
+    Act,
 }
 
 impl Purpose {
@@ -69,6 +73,8 @@ impl Purpose {
             Self::Motivation => "motivation",
             Self::Schedule => "schedule",
             Self::Replan => "replan",
+            Self::Analyze => "analyze",
+            Self::Act => "act",
         }
     }
 }
