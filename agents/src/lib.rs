@@ -1,5 +1,5 @@
 //! The participant processes: the desire-driven agent (D2A), the NPC agent, the paper's baselines (ReAct,
-//! BabyAGI, LLMob) and a human player, and the bus loop that carries their turns and actions.
+//! BabyAGI, LLMob, and a ReAct that remembers the day) and a human player, and the bus loop that carries their turns and actions.
 //!
 //! A participant is a [`Mind`] (what it thinks) inside the [`runner`] (how it talks to the GM). The runner
 //! is the same for every kind of participant, so adding a kind means adding a module under [`minds`] and
@@ -106,7 +106,7 @@ impl Mind {
         let mut mind = match me.kind {
             AgentKind::D2a => Mind::D2a(Box::new(d2a::D2aMind::new(scenario, me, llm, seed, draws))),
             AgentKind::Npc => Mind::Npc(Box::new(npc::NpcMind::new(scenario, me.clone(), llm))),
-            AgentKind::React | AgentKind::Babyagi | AgentKind::Llmob => {
+            AgentKind::React | AgentKind::ReactMemory | AgentKind::Babyagi | AgentKind::Llmob => {
                 Mind::Baseline(Box::new(minds::baseline::Baseline::new(me.kind, scenario, me, llm, seed, draws)))
             }
             AgentKind::Human => {

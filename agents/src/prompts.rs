@@ -13,6 +13,7 @@ const TEMPLATES: &[(&str, &str)] = &[
     ("propose", include_str!("../prompts/propose.j2")),
     ("imagine", include_str!("../prompts/imagine.j2")),
     ("select", include_str!("../prompts/select.j2")),
+    ("event", include_str!("../prompts/event.j2")),
     ("rate", include_str!("../prompts/rate.j2")),
     ("check", include_str!("../prompts/check.j2")),
     ("reflect", include_str!("../prompts/reflect.j2")),
@@ -22,6 +23,9 @@ const TEMPLATES: &[(&str, &str)] = &[
     ("summarize", include_str!("../prompts/summarize.j2")),
     ("observed", include_str!("../prompts/observed.j2")),
     ("react", include_str!("../prompts/react.j2")),
+    ("baseline_system", include_str!("../prompts/baseline_system.j2")),
+    ("babyagi_habits", include_str!("../prompts/babyagi_habits.j2")),
+    ("babyagi_analyze", include_str!("../prompts/babyagi_analyze.j2")),
     ("babyagi_init", include_str!("../prompts/babyagi_init.j2")),
     ("babyagi_create", include_str!("../prompts/babyagi_create.j2")),
     ("babyagi_prioritize", include_str!("../prompts/babyagi_prioritize.j2")),
@@ -29,6 +33,7 @@ const TEMPLATES: &[(&str, &str)] = &[
     ("llmob_motivation", include_str!("../prompts/llmob_motivation.j2")),
     ("llmob_plan", include_str!("../prompts/llmob_plan.j2")),
     ("llmob_replan", include_str!("../prompts/llmob_replan.j2")),
+    ("llmob_act", include_str!("../prompts/llmob_act.j2")),
 ];
 
 fn env() -> &'static Environment<'static> {
@@ -68,7 +73,8 @@ mod tests {
             options => Vec::<String>::new(), backstory => vec!["b"], plan => "", labels => vec!["1. alone"],
             example => "{}", traits => vec!["Alice is extremely sociable"], summary => "s", lines => vec!["l"],
             max_chars => 100, slotted => false, tasks => vec!["t"], current => "c", result => "r", count => 3,
-            habits => "h", motivation => "m", situation => vec!["s"],
+            habits => "h", motivation => "m", situation => vec!["s"], observed => vec!["o"],
+            analyses => vec!["a"], remembers => true, others => vec!["Bob waves"],
         };
         for (name, _) in TEMPLATES {
             let text = render(name, &ctx).unwrap();

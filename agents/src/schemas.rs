@@ -4,15 +4,21 @@
 use llm::Schema;
 use serde_json::json;
 
-/// One imagined state sentence per desire dimension.
+/// The key of an imagination's analysis, which comes before the imagined states.
+pub const ANALYSIS_KEY: &str = "analysis";
+
+/// An imagination (the paper's "first analyze how your desires change, then output the states"): the
+/// analysis first, with room to think, then one imagined state sentence per desire dimension.
 pub fn imagine(dimensions: &[&str]) -> Schema {
-    let properties: serde_json::Map<String, serde_json::Value> = dimensions
-        .iter()
-        .map(|d| (d.to_string(), json!({"type": "string", "minLength": 3, "maxLength": 90})))
-        .collect();
+    let mut properties = serde_json::Map::new();
+    properties.insert(ANALYSIS_KEY.into(), json!({"type": "string", "minLength": 10, "maxLength": 1200}));
+    for d in dimensions {
+        properties.insert(d.to_string(), json!({"type": "string", "minLength": 3, "maxLength": 200}));
+    }
+    let required: Vec<&str> = std::iter::once(ANALYSIS_KEY).chain(dimensions.iter().copied()).collect();
     Schema::new(
         "imagine",
-        json!({"type": "object", "additionalProperties": false, "required": dimensions, "properties": properties}),
+        json!({"type": "object", "additionalProperties": false, "required": required, "properties": properties}),
     )
 }
 
@@ -53,13 +59,22 @@ pub fn npc_act() -> Schema {
     )
 }
 
-/// A ReAct step: the thought, then the action.
+/// A ReAct step: the thought, then the action (in detail, as the reference asks).
 pub fn react() -> Schema {
     Schema::new(
         "react",
         json!({"type": "object", "additionalProperties": false, "required": ["thought", "action"],
-               "properties": {"thought": {"type": "string", "maxLength": 300},
-                              "action": {"type": "string", "minLength": 5, "maxLength": 200}}}),
+               "properties": {"thought": {"type": "string", "maxLength": 600},
+                              "action": {"type": "string", "minLength": 5, "maxLength": 400}}}),
+    )
+}
+
+/// An LLMob act: the action for the step, from the plan and what is happening now.
+pub fn act() -> Schema {
+    Schema::new(
+        "act",
+        json!({"type": "object", "additionalProperties": false, "required": ["action"],
+               "properties": {"action": {"type": "string", "minLength": 5, "maxLength": 300}}}),
     )
 }
 
@@ -73,13 +88,13 @@ pub fn tasks(min: usize, max: usize) -> Schema {
     )
 }
 
-/// An LLMob schedule: `count` activities, one per step, in order.
-pub fn schedule(count: usize) -> Schema {
+/// An LLMob plan for the rest of the day: 1 to `most` lines, one per hour ("[09:00 - 10:00] ...").
+pub fn schedule(most: usize) -> Schema {
     Schema::new(
         "schedule",
         json!({"type": "object", "additionalProperties": false, "required": ["plan"],
-               "properties": {"plan": {"type": "array", "minItems": count, "maxItems": count,
-                                       "items": {"type": "string", "minLength": 5, "maxLength": 160}}}}),
+               "properties": {"plan": {"type": "array", "minItems": 1, "maxItems": most,
+                                       "items": {"type": "string", "minLength": 5, "maxLength": 200}}}}),
     )
 }
 

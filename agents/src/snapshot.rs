@@ -1,5 +1,5 @@
 //! A participant's state on disk, so a restarted process resumes where it was: its memory, its desire
-//! values and descriptions, its plan, and its last answer (repeated, not re-thought, if the GM asks again).
+//! values and descriptions, its plan (and a baseline's habits, tasks and analyses), and its last answer (repeated, not re-thought, if the GM asks again).
 //!
 //! Kept in an append-only journal (`<state-dir>/<name>.journal`): one checksummed record per answer, synced
 //! before the answer is sent. A torn last record (a crash mid-write) is cut off on open and the one before it
@@ -26,10 +26,12 @@ pub struct MindState {
     pub plan: String,
     /// BabyAGI's task list, highest priority first.
     pub tasks: Vec<String>,
-    /// LLMob's habits (what it would likely do) and its motivation.
+    /// The habits a baseline's model wrote (what it would likely do): LLMob's and BabyAGI's.
     pub habits: String,
-    /// LLMob's motivation for the day.
+    /// LLMob's motivation.
     pub motivation: String,
+    /// BabyAGI's earlier actions, each with the analysis of why it did or did not succeed.
+    pub analyses: Vec<String>,
 }
 
 impl MindState {
@@ -54,8 +56,9 @@ pub struct Snapshot {
 }
 
 impl journal::Record for Snapshot {
-    // Unchanged since the unversioned journal layout, whose frames read as format 1.
-    const FORMAT: u16 = 1;
+    // 1: the unversioned journal layout. 2: BabyAGI's analyses, its habits, and LLMob's plan as lines of a
+    // rest-of-day plan (a journal of format 1 is refused with an error naming both formats).
+    const FORMAT: u16 = 2;
 }
 
 /// One participant's journal of snapshots.
