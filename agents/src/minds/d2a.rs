@@ -4,7 +4,8 @@
 //! Each turn: settle the previous outcome into the values (rating, reasonableness check, reflection and
 //! retry), remember what happened (folding older memories into a summary when they outgrow the budget),
 //! decay, describe every value in words, propose N activities, imagine the desire state after each (in
-//! parallel), select one. Every call sees the agent's profile p: its environment, profile, goal and one
+//! parallel; an analysis of how each desire would change first, then the states), select one (seeing the
+//! analyses and the states). Every call sees the agent's profile p: its environment, profile, goal and one
 //! line per trait ("Alice is extremely sociable"), so it can tell how far each desire is from its target.
 //! What it proposed, imagined, chose and rated goes into the answer's [`bus_schema::Reasoning`], and so into the trace.
 
@@ -217,7 +218,11 @@ impl D2aMind {
 
         let dims: Vec<&str> = self.tracker.values.desires.iter().map(|d| d.dimension.name.as_str()).collect();
         let imagine_schema = schemas::imagine(&dims);
-        let keys = format!("{{{}}}", dims.iter().map(|d| format!("\"{d}\": \"...\"")).collect::<Vec<_>>().join(", "));
+        let keys = format!(
+            "{{\"{}\": \"...\", {}}}",
+            schemas::ANALYSIS_KEY,
+            dims.iter().map(|d| format!("\"{d}\": \"...\"")).collect::<Vec<_>>().join(", ")
+        );
         let imagining = phase.counter("imagining", candidates.len());
         let imagining = &imagining;
         // None for a candidate whose imagination is unusable even after the re-ask: it is weighed without
@@ -229,7 +234,8 @@ impl D2aMind {
             let dims = &dims;
             async move {
                 let messages = self.tracker.ask(prompt?)?;
-                let answer = self.llm.json(Purpose::Imagine, messages, schema, 28 * dims.len() as u32 + 30).await;
+                // Room for the analysis (about 250 tokens) before the states.
+                let answer = self.llm.json(Purpose::Imagine, messages, schema, 40 * dims.len() as u32 + 300).await;
                 imagining.tick();
                 match answer {
                     Ok(states) => Ok(Some(states)),
@@ -259,9 +265,14 @@ impl D2aMind {
             .collect();
         let candidates_ctx: Vec<_> = records
             .iter()
-            .map(|c| {
+            .zip(&imagined)
+            .map(|(c, states)| {
+                let analysis = states.as_ref().and_then(|s| s.get(schemas::ANALYSIS_KEY)).map_or("", |a| a.trim());
+                if !analysis.is_empty() {
+                    tracing::info!(step = turn.step, activity = %c.activity, %analysis, "imagined");
+                }
                 let states: Vec<_> = c.imagined.iter().map(|(d, text)| json!({"dimension": d, "text": text})).collect();
-                json!({"activity": c.activity, "states": states})
+                json!({"activity": c.activity, "analysis": analysis, "states": states})
             })
             .collect();
         phase.set("selecting");
