@@ -24,6 +24,13 @@ struct Rating {
     value: i64,
 }
 
+/// What a rating judges: the agent's own outcome and what else it observed in those minutes.
+#[derive(Clone, Copy)]
+struct Event<'a> {
+    outcome: &'a Outcome,
+    others: &'a [String],
+}
+
 #[derive(Deserialize)]
 struct YesNo {
     answer: String,
@@ -266,19 +273,26 @@ impl ValueTracker {
         let mut reasoning = Reasoning::default();
         if turn.step > 1 {
             if let Some(outcome) = &turn.last_outcome {
-                reasoning.updates = self.settle(outcome, turn.step).await?;
+                reasoning.updates = self.settle(outcome, &turn.perceptions, turn.step).await?;
             }
         }
         Ok((reasoning, self.bare_report()))
     }
 
-    /// Settles an outcome into every value at the start of step `step`; returns how each was rated.
-    pub async fn settle(&mut self, outcome: &Outcome, step: u32) -> Result<Vec<ValueUpdateRecord>, AgentError> {
+    /// Settles an outcome into every value at the start of step `step`, with what else the agent observed in
+    /// those minutes (`others`: what it perceived of the others, their actions toward it included, as the
+    /// reference rates against everything observed in the step); returns how each was rated.
+    pub async fn settle(
+        &mut self,
+        outcome: &Outcome,
+        others: &[String],
+        step: u32,
+    ) -> Result<Vec<ValueUpdateRecord>, AgentError> {
         let retries = self.scenario.d2a.value_update_retries;
         let ahead = (self.describe_ahead && self.scenario.d2a.description == DescriptionMode::Llm).then_some(step);
         let counter = self.phase.counter("value update", self.values.desires.len());
         let updated = try_join_all(self.values.desires.iter().map(|d| async {
-            let update = self.update_one(d, outcome, retries, ahead).await;
+            let update = self.update_one(d, outcome, others, retries, ahead).await;
             counter.tick();
             update
         }))
@@ -300,6 +314,7 @@ impl ValueTracker {
         &self,
         d: &DesireState,
         outcome: &Outcome,
+        others: &[String],
         retries: u32,
         describe_ahead: Option<u32>,
     ) -> Result<(ValueUpdateRecord, Vec<((String, i32), String)>), AgentError> {
@@ -309,7 +324,8 @@ impl ValueTracker {
         let mut record =
             ValueUpdateRecord { dimension: d.dimension.name.clone(), previous, value: previous, attempts: Vec::new() };
         for round in 0..=retries {
-            let (value, reason) = self.rate(d, outcome, &reflections).await?;
+            let event = Event { outcome, others };
+            let (value, reason) = self.rate(d, event, &reflections).await?;
             let key = |v: i32| (d.dimension.name.clone(), v);
             let to_describe =
                 describe_ahead.map(|step| self.values.decayed(d, value, self.seed, &self.name, step)).filter(|&v| {
@@ -318,21 +334,27 @@ impl ValueTracker {
             let reasonable = match to_describe {
                 Some(v) => {
                     let (reasonable, text) = futures::future::try_join(
-                        self.reasonable(d, outcome, previous, value),
+                        self.reasonable(d, event, previous, value),
                         self.describe_value(d, v),
                     )
                     .await?;
                     described.push((key(v), text));
                     reasonable
                 }
-                None => self.reasonable(d, outcome, previous, value).await?,
+                None => self.reasonable(d, event, previous, value).await?,
             };
             let mut attempt = RatingAttempt { value, reason, reasonable, reflection: None };
             record.value = value;
             if !reasonable && round < retries {
-                let reflection = self.reflect(d, outcome, previous, value).await?;
-                attempt.reflection = Some(reflection.clone());
-                reflections.push(reflection);
+                let reflection = self.reflect(d, event, previous, value).await?;
+                // The re-rater is told which value was rejected, as the reference prefixes each reason.
+                reflections.push(format!(
+                    "After \"{}\", {} updated from {previous} to {value} is not reasonable because: {}",
+                    outcome.action,
+                    d.dimension.name,
+                    reflection.trim()
+                ));
+                attempt.reflection = Some(reflection);
             }
             record.attempts.push(attempt);
             if reasonable {
@@ -342,20 +364,20 @@ impl ValueTracker {
         Ok((record, described))
     }
 
-    fn event_context(&self, d: &DesireState, outcome: &Outcome) -> minijinja::Value {
+    fn event_context(&self, d: &DesireState, event: Event<'_>) -> minijinja::Value {
         context! { anchor => d.dimension.description, name => self.name, dimension => d.dimension.name,
-        action => outcome.action, outcome => outcome.text }
+        action => event.outcome.action, outcome => event.outcome.text, others => event.others }
     }
 
     async fn rate(
         &self,
         d: &DesireState,
-        outcome: &Outcome,
+        event: Event<'_>,
         reflections: &[String],
     ) -> Result<(i32, String), AgentError> {
         let prompt = render(
             "rate",
-            context! { ..self.event_context(d, outcome), ..context! { previous => d.value, reflections => reflections } },
+            context! { ..self.event_context(d, event), ..context! { previous => d.value, reflections => reflections } },
         )?;
         let schema = schemas::value_update();
         let rating = self
@@ -382,13 +404,13 @@ impl ValueTracker {
     async fn reasonable(
         &self,
         d: &DesireState,
-        outcome: &Outcome,
+        event: Event<'_>,
         previous: i32,
         current: i32,
     ) -> Result<bool, AgentError> {
         let prompt = render(
             "check",
-            context! { ..self.event_context(d, outcome), ..context! { previous => previous, current => current } },
+            context! { ..self.event_context(d, event), ..context! { previous => previous, current => current } },
         )?;
         let schema = schemas::check();
         let answer = self
@@ -410,13 +432,13 @@ impl ValueTracker {
     async fn reflect(
         &self,
         d: &DesireState,
-        outcome: &Outcome,
+        event: Event<'_>,
         previous: i32,
         current: i32,
     ) -> Result<String, AgentError> {
         let prompt = render(
             "reflect",
-            context! { ..self.event_context(d, outcome), ..context! { previous => previous, current => current } },
+            context! { ..self.event_context(d, event), ..context! { previous => previous, current => current } },
         )?;
         Ok(self.llm.text(Purpose::Reflect, self.ask_about_values(prompt)?, 80).await?)
     }
