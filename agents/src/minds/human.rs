@@ -1,7 +1,9 @@
-//! A human player (section 6.3.2's human annotators, live): a person at a terminal plays a participant. Each
-//! turn shows the time, what the participant perceives and, in a desire-driven role, how it feels (the value
-//! system keeps its desires as it does a baseline's, and here shows their descriptions), then reads the action
-//! from the terminal. With a time-out, a turn nobody answers lets the party go on: the participant stays put.
+//! A human player (section 6.3.2's human annotators, live): a person at a terminal plays a participant. The
+//! first screen shows the place, as the paper's annotators had the environment description: its text, every
+//! facility and who is present (`?` or `look` shows it again at any turn). Each turn shows the time, what the
+//! participant perceives and, in a desire-driven role, how it feels (the value system keeps its desires as it
+//! does a baseline's, and here shows their descriptions), then reads the action from the terminal. With a
+//! time-out, a turn nobody answers lets the party go on: the participant stays put.
 
 use crate::error::AgentError;
 use crate::memory::{observe, Memory};
@@ -34,7 +36,12 @@ pub struct HumanMind {
     memory: Memory,
     input: Lines<BufReader<Stdin>>,
     timeout: Option<Duration>,
+    /// Whether this process has shown the place yet (a restarted player sees it again).
+    shown_place: bool,
 }
+
+/// What a player types to see the place again.
+pub const LOOK: [&str; 2] = ["?", "look"];
 
 impl HumanMind {
     /// A player for `me`.
@@ -53,6 +60,7 @@ impl HumanMind {
             scenario,
             input: BufReader::new(tokio::io::stdin()).lines(),
             timeout: options.timeout,
+            shown_place: false,
         }
     }
 
@@ -74,18 +82,29 @@ impl HumanMind {
         self.tracker.decay(turn.step);
         self.tracker.describe().await?;
         let acted_on = Some(self.tracker.report());
+        if !self.shown_place {
+            say(&self.place());
+            self.shown_place = true;
+        }
         say(&self.screen(turn));
         self.tracker.phase().set("waiting for the player");
-        let typed = match self.timeout {
-            Some(limit) => tokio::time::timeout(limit, self.input.next_line()).await.ok(),
-            None => Some(self.input.next_line().await),
-        };
-        let line = match typed {
-            Some(Ok(Some(line))) => line.trim().to_owned(),
-            Some(Ok(None)) | Some(Err(_)) => String::new(), // no terminal input (closed): stay put
-            None => {
-                say("(no answer in time)");
-                String::new()
+        // One deadline for the turn: looking at the place does not buy more time.
+        let deadline = self.timeout.map(|limit| tokio::time::Instant::now() + limit);
+        let line = loop {
+            let typed = match deadline {
+                Some(at) => tokio::time::timeout_at(at, self.input.next_line()).await.ok(),
+                None => Some(self.input.next_line().await),
+            };
+            match typed {
+                Some(Ok(Some(line))) if LOOK.contains(&line.trim().to_lowercase().as_str()) => {
+                    say(&format!("{}\n> ", self.place()));
+                }
+                Some(Ok(Some(line))) => break line.trim().to_owned(),
+                Some(Ok(None)) | Some(Err(_)) => break String::new(), // no terminal input (closed): stay put
+                None => {
+                    say("(no answer in time)");
+                    break String::new();
+                }
             }
         };
         let mut text = if line.is_empty() { format!("{} stays put", self.name) } else { line };
@@ -95,6 +114,19 @@ impl HumanMind {
         }
         self.memory.remember(format!("[{}] {} chose to: {}", turn.start, self.name, text));
         Ok(Decision { text, settled, acted_on, reasoning: Some(reasoning) })
+    }
+
+    /// The place as the annotators had it: the environment, every facility, and who is present.
+    fn place(&self) -> String {
+        let mut s = format!(
+            "\n== Where you are ==\n{}\nWhat there is here (nothing else exists):\n",
+            self.scenario.environment
+        );
+        for f in &self.scenario.facilities {
+            s.push_str(&format!("- {f}\n"));
+        }
+        s.push_str(&format!("People present: {}.", self.tracker.roster().join(", ")));
+        s
     }
 
     fn screen(&self, turn: &Turn) -> String {
@@ -118,7 +150,7 @@ impl HumanMind {
             s.push_str(&format!("- {}: {}\n", f.dimension, f.text));
         }
         s.push_str(&format!(
-            "What does {} do for the next {} minutes? (only what the place offers; Enter to stay put)\n> ",
+            "What does {} do for the next {} minutes? (only what the place offers; ? or look to see the place; Enter to stay put)\n> ",
             self.name, turn.step_minutes
         ));
         s
