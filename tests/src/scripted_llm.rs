@@ -313,6 +313,8 @@ fn from_ollama(body: Value) -> Value {
             "value_update"
         } else if props.get("answer").is_some() {
             "check"
+        } else if props.get("action").is_some() && message(&body, "system").contains("You are simulating") {
+            "act"
         } else if props.get("action").is_some() {
             "npc_act"
         } else if props.get("feasible").is_some() {
@@ -393,6 +395,12 @@ const PLACES: [(&str, &str); 6] = [
 ];
 /// How the double's reflections start, so tests can find them in later prompts.
 pub const REFLECTION: &str = "REFLECTION:";
+/// How the double's imagination analyses start, so tests can find them in selection prompts.
+pub const ANALYSIS: &str = "ANALYSIS:";
+/// How the double's BabyAGI analyses (why an action did or did not succeed) start.
+pub const WHY: &str = "WHY:";
+/// What the double's LLMob does when its act prompt holds no plan.
+pub const LLMOB_UNPLANNED: &str = "Alice looks around the party without a plan";
 
 /// Words by which the double's evaluator puts an activity in one of the paper's six categories.
 pub const CATEGORY_WORDS: [(&str, &str); 8] = [
@@ -459,7 +467,11 @@ fn answer(body: &Value) -> String {
             let wanted = if user.contains("It is 09:00 AM") { "Charlie" } else { "juice" };
             let feeling = if activity.contains(wanted) { FAVOURED } else { "about the same as now" };
             let props = schema["properties"].as_object().cloned().unwrap_or_default();
-            let states: serde_json::Map<String, Value> = props.keys().map(|k| (k.clone(), json!(feeling))).collect();
+            let analysis = format!("{ANALYSIS} doing \"{activity}\" would move some desires and leave the rest");
+            let states: serde_json::Map<String, Value> = props
+                .keys()
+                .map(|k| (k.clone(), json!(if k == "analysis" { analysis.as_str() } else { feeling })))
+                .collect();
             Value::Object(states).to_string()
         }
         "select" => {
@@ -561,15 +573,30 @@ fn answer(body: &Value) -> String {
             json!({"tasks": tasks}).to_string()
         }
         "schedule" => {
-            let count = schema["properties"]["plan"]["minItems"].as_u64().unwrap_or(3) as usize;
+            // An hourly plan for the rest of the day, its first hour as the time asks.
             let first = if user.contains("It is 09:00 AM") { LLMOB_FIRST } else { LLMOB_REPLANNED };
-            let plan: Vec<String> = std::iter::once(first.to_owned())
-                .chain((1..count).map(|i| format!("Enjoy the party, part {i}")))
-                .collect();
+            let plan = [
+                format!("[09:00 - 10:00] {first}"),
+                "[10:00 - 11:00] Enjoy the party, part 1".to_owned(),
+                "[11:00 - 12:00] Enjoy the party, part 2".to_owned(),
+            ];
             json!({"plan": plan}).to_string()
+        }
+        "act" => {
+            // LLMob acts on the first line of the plan its prompt holds.
+            let action = between(&user, "plan for the rest of the day:\n", "\n")
+                .filter(|l| l.starts_with('['))
+                .and_then(|l| l.split_once("] "))
+                .map_or(LLMOB_UNPLANNED.to_owned(), |(_, a)| a.to_owned());
+            json!({"action": action}).to_string()
         }
         "replan" => json!({"answer": if user.contains("is not available here") { "a" } else { "b" }}).to_string(),
         "" if user.contains("would likely do the following") => format!("{HABITS} dance and chat."),
+        "" if user.contains("habits here") => format!("{HABITS} greets people first, then finds a drink."),
+        "" if user.contains("why the action did or did not succeed") => {
+            let action = between(&user, "action: ", "\n").unwrap_or("");
+            format!("{WHY} \"{action}\" went as the place allowed.")
+        }
         "" if user.contains("motivation for the rest of the day") => format!("{MOTIVATION} to enjoy the party."),
         "" if user.contains("memory of the day") => {
             // Keeps the oldest thing it knows (the summary's start, or the first folded line) and adds the newest.

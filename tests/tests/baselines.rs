@@ -1,7 +1,8 @@
 //! The paper's baselines (ReAct, BabyAGI, LLMob) as participant kinds, each its own process under the same
 //! turn protocol, against the scripted test double: the order of each one's prompts, BabyAGI's list after a
 //! result, LLMob re-planning when an outcome contradicts its plan, the hidden desire tracker (its values
-//! in the trace, nothing of it in the baseline's prompts), and the state surviving a SIGKILL.
+//! in the trace, nothing of it in the baseline's prompts), and the state surviving a SIGKILL. What each
+//! kind's prompts show and leave out (the reference's framing) is tests/tests/fairness.rs's.
 
 use bus_schema::{decode_sample, Action};
 use serde_json::Value;
@@ -9,7 +10,8 @@ use std::path::Path;
 use test_support::party::{HandMadeParty, OUTDOOR};
 use test_support::procs::{d2a, free_endpoint};
 use test_support::scripted_llm::{
-    ScriptedLlm, Seen, BABYAGI_FIRST, BABYAGI_NEW_TASK, HABITS, LLMOB_FIRST, LLMOB_REPLANNED, MOTIVATION, REACT_FIRST,
+    ScriptedLlm, Seen, BABYAGI_FIRST, BABYAGI_NEW_TASK, HABITS, LLMOB_FIRST, LLMOB_REPLANNED, LLMOB_UNPLANNED,
+    MOTIVATION, REACT_FIRST, WHY,
 };
 
 fn run(llm: &ScriptedLlm, out: &Path, kind: &str, steps: u32) -> Vec<Value> {
@@ -126,35 +128,37 @@ fn babyagi_makes_prioritises_and_extends_its_task_list_from_each_result() {
     let kinds: Vec<(&str, bool)> = own.iter().map(|s| (s.schema.as_str(), user(s).contains("last task:"))).collect();
     assert_eq!(
         kinds,
-        [("tasks", false), ("tasks", false), ("tasks", true), ("tasks", false)],
-        "step 1: a first list, then its order; step 2: new tasks from the result, then the order again"
+        [("", false), ("tasks", false), ("tasks", false), ("", false), ("tasks", true), ("tasks", false)],
+        "step 1: habits, a first list, then its order; step 2: the analysis of the last action, new tasks \
+         from the result, then the order again"
     );
-    // Prioritising put the juice first; the first task done is the top one.
+    // The first list is as long as the model made it (the double's has four), put in order: the juice first.
+    assert!(user(own[2]).matches(". ").count() >= 4, "{}", user(own[2]));
     assert_eq!(alice(&trace, 1)["action"], BABYAGI_FIRST[1]);
     // The result of step 1 made a new task, which the second prioritisation lists; the done task is gone.
-    let reorder = user(own[3]);
+    let reorder = user(own[5]);
     assert!(reorder.contains(BABYAGI_NEW_TASK), "the list changed after the result:\n{reorder}");
     assert!(!reorder.contains(BABYAGI_FIRST[1]), "the task done is no longer pending:\n{reorder}");
-    assert!(user(own[2]).contains("Its result: Alice does it: Get a fresh orange juice"), "{}", user(own[2]));
+    assert!(user(own[4]).contains("Its result:\n- Alice does it: Get a fresh orange juice"), "{}", user(own[4]));
+    assert!(user(own[4]).contains(WHY), "creation sees the analysis: {}", user(own[4]));
     assert_hidden(&own);
     assert_tracked(&trace, "babyagi");
 }
 
-/// A model that keeps copying the schedule's placeholders (as the embedded 135M one did in the paper's
-/// experiment) leaves LLMob without a plan for that step, not without a process: it stays put, plans again
-/// the next step, and the run goes on with no restart.
+/// A model that keeps copying the plan's placeholders (as the embedded 135M one did in the paper's
+/// experiment) leaves LLMob without a plan for that step, not without a process: it acts without one,
+/// plans again the next step, and the run goes on with no restart.
 #[test]
-fn llmob_without_a_usable_schedule_stays_put_and_plans_again_next_step() {
+fn llmob_without_a_usable_plan_acts_without_one_and_plans_again_next_step() {
     let llm = ScriptedLlm::start();
-    let placeholder =
-        r#"{"plan": ["<the activity from 09:00 AM>", "<the activity from 09:20 AM>", "<the activity from 09:40 AM>"]}"#;
-    // The first schedule and its re-ask (every schedule call the client makes for step 1).
+    let placeholder = r#"{"plan": ["[HH:MM - HH:MM] ...", "<the activity from 10:00>"]}"#;
+    // The first plan and its re-ask (every schedule call the client makes for step 1).
     llm.inject_for("schedule", (0..2).map(|_| test_support::scripted_llm::Fault::Content(placeholder.to_owned())));
     let out = tempfile::tempdir().unwrap();
     let trace = run(&llm, out.path(), "llmob", 2);
-    assert_eq!(alice(&trace, 1)["action"], "Alice stays put", "no plan, no activity from it");
+    assert_eq!(alice(&trace, 1)["action"], LLMOB_UNPLANNED, "no plan: the act call saw none");
     assert_eq!(alice(&trace, 2)["action"], LLMOB_REPLANNED, "planned again at step 2, from the double's script");
-    assert_went_on_without_restart(&out.path().join("llmob"), "no usable schedule from the model");
+    assert_went_on_without_restart(&out.path().join("llmob"), "no usable plan from the model");
 }
 
 /// ReAct with no usable action after the re-ask stays put for the step; the run goes on, no restart.
@@ -198,7 +202,7 @@ fn llmob_replans_when_an_outcome_contradicts_its_plan() {
             other => other.to_owned(),
         })
         .collect();
-    assert_eq!(purposes, ["habits", "motivation", "schedule", "replan", "motivation", "schedule"]);
+    assert_eq!(purposes, ["habits", "motivation", "schedule", "act", "motivation", "replan", "schedule", "act"]);
     // Its plan wanted a swim; the party has no pool, so the outcome failed and it re-planned.
     assert_eq!(alice(&trace, 1)["action"], LLMOB_FIRST);
     assert_eq!(alice(&trace, 1)["failed"], true);
@@ -234,8 +238,11 @@ async fn a_babyagi_killed_after_its_first_task_resumes_with_its_task_list() {
 
     let calls = alice_calls(&llm);
     let own = own_calls(&calls);
-    let firsts = own.iter().filter(|s| s.schema == "tasks" && user(s).contains("list 4 things")).count();
+    let firsts = own.iter().filter(|s| s.schema == "tasks" && user(s).contains("suggest the things")).count();
     assert_eq!(firsts, 1, "the restarted BabyAGI did not start a new list");
+    let habits = own.iter().filter(|s| s.schema.is_empty() && user(s).contains("habits here")).count();
+    assert_eq!(habits, 1, "the restarted BabyAGI kept its habits");
+    assert!(own.iter().filter(|s| s.schema == "tasks").all(|s| s.body.to_string().contains(HABITS)));
     let create = own.iter().find(|s| user(s).contains("last task:")).expect("step 2 made new tasks");
     assert!(user(create).contains(&format!("last task: {}", BABYAGI_FIRST[1])), "{}", user(create));
     for t in [BABYAGI_FIRST[0], BABYAGI_FIRST[2], BABYAGI_FIRST[3]] {

@@ -1,5 +1,6 @@
 //! A human player through a pseudo-terminal: `d2a play` runs Alice in a terminal (`script` gives it a real
-//! tty), shows the turn and her desires, and the action typed in reaches the trace; a turn left unanswered
+//! tty), shows the place with its facilities first (and again on `look`), the turn and her desires, and the
+//! action typed in reaches the trace; a turn left unanswered
 //! past the time-out lets the party go on with Alice staying put. The GM, Bob and Charlie are processes of a
 //! hand-made party; the model is the scripted test double.
 
@@ -12,7 +13,12 @@ use test_support::scripted_llm::ScriptedLlm;
 
 /// Reads the terminal's output until `needle` has appeared; returns everything read so far.
 fn read_until(chunks: &mpsc::Receiver<Vec<u8>>, screen: &mut String, needle: &str) {
-    while !screen.contains(needle) {
+    read_until_seen(chunks, screen, needle, 1);
+}
+
+/// Reads the terminal's output until `needle` has appeared `times` times in all.
+fn read_until_seen(chunks: &mpsc::Receiver<Vec<u8>>, screen: &mut String, needle: &str, times: usize) {
+    while screen.matches(needle).count() < times {
         let chunk = chunks.recv().unwrap_or_else(|_| panic!("the terminal closed before {needle:?}:\n{screen}"));
         screen.push_str(&String::from_utf8_lossy(&chunk));
     }
@@ -61,7 +67,16 @@ fn an_action_typed_in_reaches_the_trace_and_a_time_out_keeps_the_party_going() {
     assert!(screen.contains("== 09:00 AM - 09:20 AM (step 1 of 2) =="), "{screen}");
     assert!(screen.contains("Alice is at the party and has just arrived."), "her starting observation: {screen}");
     assert!(screen.contains("- social connectivity: feels steady and calm"), "her desires in words: {screen}");
+    // The first screen shows the place as the paper's annotators had it: the environment and its facilities.
+    const FACILITY: &str = "- Juice bars serve freshly squeezed juices at Central Park";
+    assert!(screen.contains("Central Park hosts the Enjoy Your Life party event."), "the environment: {screen}");
+    assert!(screen.contains(FACILITY) && screen.contains("- Photo booths with fun props"), "the facilities: {screen}");
+    assert!(screen.contains("People present: Alice, Bob, Charlie."), "{screen}");
     let mut keys = terminal.0.stdin.take().unwrap();
+    // `look` shows the place again, and the turn still waits for the action.
+    keys.write_all(b"look\n").unwrap();
+    keys.flush().unwrap();
+    read_until_seen(&chunks, &mut screen, FACILITY, 2);
     keys.write_all(b"Dance with Charlie on the dance floor\n").unwrap();
     keys.flush().unwrap();
     // Step 2: nobody types; past the time-out Alice stays put and the run ends.
