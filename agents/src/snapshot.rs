@@ -89,3 +89,69 @@ impl SnapshotFile {
         Ok(())
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A snapshot of the first format (before BabyAGI's analyses), as an older build journaled it.
+    #[derive(Serialize, Deserialize)]
+    struct FirstFormat {
+        answered: Option<Action>,
+        memory: Vec<String>,
+        summary: String,
+        tracker: Option<TrackerState>,
+        plan: String,
+        tasks: Vec<String>,
+        habits: String,
+        motivation: String,
+    }
+
+    impl journal::Record for FirstFormat {
+        const FORMAT: u16 = 1;
+    }
+
+    #[test]
+    fn a_journal_of_the_first_format_is_refused_and_left_as_it_was() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("Alice.journal");
+        {
+            let (mut old, _, _) = Journal::<FirstFormat>::open(&path).unwrap();
+            let plan = r#"{"from_step":1,"activities":["Swim"]}"#.to_owned();
+            old.append(&FirstFormat {
+                answered: None,
+                memory: vec!["[09:00 AM] Alice chose to: swim".into()],
+                summary: String::new(),
+                tracker: None,
+                plan,
+                tasks: Vec::new(),
+                habits: "h".into(),
+                motivation: "m".into(),
+            })
+            .unwrap();
+        }
+        let before = std::fs::read(&path).unwrap();
+        match SnapshotFile::open(dir.path(), "Alice") {
+            Err(AgentError::Journal(journal::JournalError::Format { found: 1, expected: 2, .. })) => {}
+            Err(e) => panic!("refused for another reason: {e}"),
+            Ok(_) => panic!("a journal of format 1 was read as format 2"),
+        }
+        assert_eq!(std::fs::read(&path).unwrap(), before, "the journal is left as it was");
+    }
+
+    #[test]
+    fn a_snapshot_with_analyses_comes_back_whole() {
+        let dir = tempfile::tempdir().unwrap();
+        let mind = MindState {
+            habits: "Alice is likely to greet people first.".into(),
+            analyses: vec!["Action: swim. Analysis: there is no pool.".into()],
+            plan: "[09:00 - 10:00] Rest\n[10:00 - 11:00] Dance".into(),
+            ..MindState::default()
+        };
+        SnapshotFile::open(dir.path(), "Alice")
+            .unwrap()
+            .save(&Snapshot { answered: None, mind: mind.clone() })
+            .unwrap();
+        assert_eq!(SnapshotFile::open(dir.path(), "Alice").unwrap().last().map(|s| &s.mind), Some(&mind));
+    }
+}
