@@ -9,7 +9,7 @@ use crate::messages::*;
 use serde::{de::DeserializeOwned, Serialize};
 
 /// Bumped whenever any message type changes shape; peers of another version are refused, not misread.
-pub const SCHEMA_VERSION: u16 = 5;
+pub const SCHEMA_VERSION: u16 = 6;
 
 /// Largest message accepted by [`decode`]; bigger payloads are refused before any parsing.
 pub const MAX_MESSAGE_BYTES: usize = 1 << 20;
@@ -119,7 +119,7 @@ mod tests {
 
     #[test]
     fn encoding_names_the_type_and_version() {
-        assert_eq!(Turn::encoding(), "application/x-bincode;d2a.Turn.v5");
+        assert_eq!(Turn::encoding(), "application/x-bincode;d2a.Turn.v6");
         assert_eq!(type_name_of(&Turn::encoding()), Some("Turn"));
         assert_eq!(type_name_of("text/plain"), None);
     }

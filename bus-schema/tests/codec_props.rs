@@ -17,9 +17,18 @@ fn text() -> impl Strategy<Value = String> {
     ".{0,40}"
 }
 fn usage() -> impl Strategy<Value = PurposeUsage> {
-    (text(), any::<u64>(), any::<u64>(), any::<u64>(), any::<u64>()).prop_map(|(purpose, calls, p, c, ms)| {
-        PurposeUsage { purpose, calls, prompt_tokens: p, completion_tokens: c, millis: ms }
-    })
+    (text(), any::<u64>(), any::<u64>(), any::<u64>(), any::<u64>(), any::<[u64; 3]>()).prop_map(
+        |(purpose, calls, p, c, ms, [asks, reasked, fell_back])| PurposeUsage {
+            purpose,
+            calls,
+            prompt_tokens: p,
+            completion_tokens: c,
+            millis: ms,
+            asks,
+            reasked,
+            fell_back,
+        },
+    )
 }
 fn report() -> impl Strategy<Value = DesireReport> {
     (prop::collection::vec((text(), 0i32..=10, -20.0f64..20.0, any::<bool>(), text()), 0..4), -100.0f64..100.0)

@@ -54,6 +54,9 @@ pub struct Record {
     /// Language-model use of this participant in this step.
     #[serde(default)]
     pub llm: Usage,
+    /// The GM's language-model use resolving this participant's action (absent in traces of older builds).
+    #[serde(default)]
+    pub gm: Usage,
 }
 
 /// The `llm` field of a record.

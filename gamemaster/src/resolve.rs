@@ -107,6 +107,8 @@ pub async fn resolve(
         agent => agent.as_str(), action => action, world => situation.world, settled => settled },
     )?;
     let schema = schema();
+    // Its own accounting: resolutions of one step run at once, and each trace record shows its own.
+    let llm = llm.scoped();
     let answer = llm
         .json_checked(
             Purpose::Resolve,
@@ -126,11 +128,18 @@ pub async fn resolve(
         }
         Err(e) => return Err(e.into()),
     };
+    let mut usage = llm.usage();
+    if judgement.fallback && !usage.iter().any(|u| u.purpose == Purpose::Resolve.as_str() && u.fell_back > 0) {
+        // A fallback the client did not see (it passed an answer the GM could not use) counts all the same.
+        llm.count_fallback(Purpose::Resolve);
+        usage = llm.usage();
+    }
     let note = WorldNote {
         agent: agent.clone(),
         place: fact(&judgement.place),
         holding: (!judgement.fallback).then(|| fact(&judgement.holding)),
         change: fact(&judgement.change),
+        usage,
     };
     Ok((to_outcome(window.step, agent, action, judgement), note))
 }

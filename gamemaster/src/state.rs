@@ -64,7 +64,8 @@ pub enum GmRecord {
 
 impl journal::Record for GmRecord {
     // 2: `Started` holds the seed and the scenario's hash.
-    const FORMAT: u16 = 2;
+    // 3: usage counts re-asks and fallbacks (in actions and in each resolution's note).
+    const FORMAT: u16 = 3;
 }
 
 /// What the GM must do next.
@@ -94,6 +95,8 @@ struct StepData {
     actions: BTreeMap<ParticipantName, Action>,
     absent: Vec<ParticipantName>,
     outcomes: BTreeMap<ParticipantName, Outcome>,
+    /// The GM's model use resolving each participant's action.
+    resolving: BTreeMap<ParticipantName, Vec<PurposeUsage>>,
 }
 
 /// The run, as derived from its records.
@@ -340,6 +343,7 @@ impl RunState {
                 self.world.apply(&at, outcomes, notes);
                 let data = self.steps.entry(*step).or_default();
                 data.outcomes = outcomes.iter().map(|o| (o.agent.clone(), o.clone())).collect();
+                data.resolving = notes.iter().map(|n| (n.agent.clone(), n.usage.clone())).collect();
                 self.begin(*step + 1);
             }
         }
@@ -413,6 +417,7 @@ impl RunState {
             let Some(outcome) = data.outcomes.get(name) else { continue };
             let settled = next.and_then(|n| n.actions.get(name));
             let mut record = self.record(step, name, turn, Some(outcome), Some(action));
+            record.gm = data.resolving.get(name).map(|u| UsageSummary::from_usage(u)).unwrap_or_default();
             record.set_desires(settled.and_then(|a| a.settled.as_ref()), action.acted_on.as_ref());
             if step == 1 {
                 record.set_initial(action.settled.as_ref());
@@ -463,6 +468,7 @@ impl RunState {
             candidates: None,
             value_updates: None,
             llm: action.map(|a| UsageSummary::from_usage(&a.usage)).unwrap_or_default(),
+            gm: UsageSummary::default(),
         }
     }
 }

@@ -21,6 +21,12 @@ pub struct UsageSummary {
     pub completion_tokens: u64,
     /// Milliseconds waiting for the model.
     pub millis: u64,
+    /// Answers asked for.
+    pub asks: u64,
+    /// Answers re-asked because the first was unusable.
+    pub reasked: u64,
+    /// Answers still unusable after the re-ask (the caller fell back).
+    pub fell_back: u64,
     /// The same, per purpose.
     pub by_purpose: BTreeMap<String, PurposeUsage>,
 }
@@ -35,8 +41,8 @@ impl UsageSummary {
             total.add(u);
             by_purpose.insert(u.purpose.clone(), u.clone());
         }
-        let PurposeUsage { calls, prompt_tokens, completion_tokens, millis, .. } = total;
-        Self { calls, prompt_tokens, completion_tokens, millis, by_purpose }
+        let PurposeUsage { calls, prompt_tokens, completion_tokens, millis, asks, reasked, fell_back, .. } = total;
+        Self { calls, prompt_tokens, completion_tokens, millis, asks, reasked, fell_back, by_purpose }
     }
 }
 
@@ -98,6 +104,9 @@ pub struct TraceRecord {
     pub value_updates: Option<Vec<ValueUpdateRecord>>,
     /// Language-model use of this participant for this step.
     pub llm: UsageSummary,
+    /// The GM's language-model use resolving this participant's action (its re-asks and fallbacks say
+    /// whether the outcome is the model's or the GM's stock "goes ahead").
+    pub gm: UsageSummary,
 }
 
 /// One proposed activity as the trace shows it.
@@ -230,6 +239,9 @@ mod tests {
             prompt_tokens: u64::MAX,
             completion_tokens: u64::MAX,
             millis: u64::MAX,
+            asks: u64::MAX,
+            reasked: u64::MAX,
+            fell_back: u64::MAX,
         };
         let s = UsageSummary::from_usage(&[huge("a"), huge("b")]);
         assert_eq!((s.calls, s.prompt_tokens, s.completion_tokens, s.millis), (u64::MAX, u64::MAX, u64::MAX, u64::MAX));

@@ -5,7 +5,7 @@
 //! every resolution exactly the world the dead one would have. Each resolution is shown what matters to it:
 //! the people its action involves (the actor and anyone it names) first, and the events that mention them.
 
-use bus_schema::{Outcome, ParticipantName};
+use bus_schema::{Outcome, ParticipantName, PurposeUsage};
 use scenario::Scenario;
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
@@ -29,12 +29,15 @@ pub struct WorldNote {
     pub holding: Option<String>,
     /// A lasting change to the place the action caused (empty: none).
     pub change: String,
+    /// How the model served this resolution (calls, re-asks, fallbacks). Not part of the world: it goes
+    /// to the actor's trace record, so every run shows how well the GM's model served it.
+    pub usage: Vec<PurposeUsage>,
 }
 
 impl WorldNote {
     /// A note that changes nothing (an empty action, a resolution that says nothing of the world).
     pub fn unchanged(agent: ParticipantName) -> Self {
-        Self { agent, place: String::new(), holding: None, change: String::new() }
+        Self { agent, place: String::new(), holding: None, change: String::new(), usage: Vec::new() }
     }
 }
 

@@ -12,6 +12,7 @@ pub mod preflight;
 pub mod progress;
 pub mod resume;
 pub mod run;
+pub mod served;
 pub mod supervise;
 pub mod tap;
 

@@ -3,7 +3,7 @@
 //! count is refused with the directory untouched; a resume without `--seed` takes the journal's.
 //!
 //! The launcher links no GM logic, so it reads the record through a mirror of the GM's first record
-//! variant (`gamemaster::state::GmRecord::Started`, always variant 0 of format 2); the resume tests fail if
+//! variant (`gamemaster::state::GmRecord::Started`, always variant 0 of format 3); the resume tests fail if
 //! the two drift apart.
 
 use bus_schema::RunId;
@@ -37,7 +37,7 @@ impl serde::Serialize for FirstRecord {
 }
 
 impl journal::Record for FirstRecord {
-    const FORMAT: u16 = 2;
+    const FORMAT: u16 = 3;
 }
 
 /// Why a run directory cannot be resumed as asked.

@@ -336,7 +336,7 @@ pub async fn run_party(options: RunOptions, shutdown: impl Future<Output = ()>) 
     let trace = run_dir.join("trace.jsonl");
     match outcome {
         Ok(()) => {
-            write_meta(meta("finished", &children, &restarts))?;
+            write_meta(crate::served::report(&trace, meta("finished", &children, &restarts), options.show_progress))?;
             if !trace.exists() {
                 bail!("the GM finished but wrote no trace at {}", trace.display());
             }

@@ -5,7 +5,7 @@ use crate::cache::CompletionCache;
 use crate::error::LlmError;
 use crate::parse::extract_json;
 use crate::request::{ChatMessage, ChatRequest, Purpose, Schema};
-use crate::usage::Accounting;
+use crate::usage::{Accounting, Served};
 use backon::{ExponentialBuilder, Retryable};
 use bus_schema::PurposeUsage;
 use serde::de::DeserializeOwned;
@@ -41,6 +41,9 @@ pub struct ClientOptions {
     pub replay: bool,
     /// Smallest backoff between retries (tests shorten it).
     pub min_backoff: Duration,
+    /// The backend is a small model (the embedded default): callers that have prompts and schemas shaped
+    /// for one (shorter, with a worked example, grammar-constrained) use them; capable servers keep theirs.
+    pub small_model: bool,
 }
 
 impl Default for ClientOptions {
@@ -56,6 +59,7 @@ impl Default for ClientOptions {
             cache_unusable: true,
             replay: false,
             min_backoff: Duration::from_millis(250),
+            small_model: false,
         }
     }
 }
@@ -84,9 +88,26 @@ impl LlmClient {
         self.backend.id()
     }
 
+    /// Whether callers should use their prompts for small models (see [`ClientOptions::small_model`]).
+    pub fn small_model(&self) -> bool {
+        self.options.small_model
+    }
+
     /// Usage totals since the client was made.
     pub fn usage(&self) -> Vec<PurposeUsage> {
         self.accounting.snapshot()
+    }
+
+    /// A clone whose [`usage`](Self::usage) counts only its own calls, from now on (they still count in
+    /// this client's totals): for one task among several in flight at once, e.g. one resolution of a step.
+    pub fn scoped(&self) -> Self {
+        Self { accounting: Arc::new(Accounting::child_of(self.accounting.clone())), ..self.clone() }
+    }
+
+    /// Counts an answer of `purpose` that the caller could not use although the client passed it (a rule
+    /// only the caller can check): a fallback like one after a failed re-ask.
+    pub fn count_fallback(&self, purpose: Purpose) {
+        self.accounting.served(purpose.as_str(), Served::FellBack);
     }
 
     /// A prose answer.
@@ -97,6 +118,7 @@ impl LlmClient {
         max_tokens: u32,
     ) -> Result<String, LlmError> {
         let request = self.request(purpose, messages, None, max_tokens);
+        self.accounting.served(purpose.as_str(), Served::Asked);
         let (answer, fresh) = self.complete(&request).await?;
         self.remember(fresh.as_deref(), &answer);
         Ok(answer.text.trim().to_owned())
@@ -126,6 +148,7 @@ impl LlmClient {
         check: impl Fn(&T) -> Result<(), String>,
     ) -> Result<T, LlmError> {
         let mut request = self.request(purpose, messages, Some(schema.clone()), max_tokens);
+        self.accounting.served(purpose.as_str(), Served::Asked);
         let mut last = (String::new(), String::new());
         // Cached once the call is over: a re-asked call caches both answers, and one still unusable after the
         // re-ask caches its two bad answers too (unless `cache_unusable` is off), so a rerun and `--replay`
@@ -145,6 +168,7 @@ impl LlmClient {
                     tracing::warn!(purpose = purpose.as_str(), attempt, %reason, "answer not in the requested format");
                     answered.push((fresh, answer.clone()));
                     if attempt == 0 {
+                        self.accounting.served(purpose.as_str(), Served::Reasked);
                         request.messages.push(ChatMessage::assistant(answer.text.clone()));
                         request.messages.push(ChatMessage::user(format!(
                             "That answer could not be used: {reason}. Reply again with only a JSON object that \
@@ -161,6 +185,7 @@ impl LlmClient {
                 self.remember(key.as_deref(), earlier);
             }
         }
+        self.accounting.served(purpose.as_str(), Served::FellBack);
         Err(LlmError::Malformed { purpose: purpose.as_str(), reason: last.0, answer: last.1 })
     }
 

@@ -143,6 +143,7 @@ impl LlmArgs {
             seed: Some(seed),
             cache: self.cache_dir.clone().map(CompletionCache::new),
             replay: self.replay,
+            small_model: self.backend == BackendKind::Embedded,
             ..ClientOptions::default()
         };
         Ok(LlmClient::new(backend, options))

@@ -25,4 +25,4 @@ pub use ollama::OllamaBackend;
 pub use openai::{OpenAiBackend, StructuredFormat, MAX_BODY_BYTES};
 pub use parse::{content_problem, extract_json, is_placeholder, placeholder_fragment};
 pub use request::{ChatMessage, ChatRequest, Purpose, Role, Schema};
-pub use usage::{usage_delta, Accounting};
+pub use usage::{usage_delta, Accounting, Served};

@@ -419,6 +419,7 @@ async fn overflowing_usage_counters_saturate() {
         prompt_tokens: u64::MAX,
         completion_tokens: u64::MAX,
         millis: u64::MAX,
+        ..Default::default()
     };
     let (_party, trace) = party_with_odd_bob("overflow", |a| a.usage = vec![huge("npc-act"), huge("reflect")]).await;
     for r in bob(&trace) {
@@ -543,7 +544,7 @@ async fn a_gm_journal_with_a_record_of_an_unknown_version_is_refused_and_left_un
     let output = gm.output().unwrap();
     let stderr = String::from_utf8_lossy(&output.stderr);
     assert!(!output.status.success(), "the GM refuses the journal: {stderr}");
-    assert!(stderr.contains("format 99") && stderr.contains("format 2"), "{stderr}");
+    assert!(stderr.contains("format 99") && stderr.contains("format 3"), "{stderr}");
     assert_eq!(std::fs::read(&path).unwrap(), bytes, "the journal is byte-identical");
 }
 

@@ -55,6 +55,18 @@ pub struct PurposeUsage {
     pub completion_tokens: u64,
     /// Wall time spent waiting for the model, in milliseconds.
     pub millis: u64,
+    /// Answers the callers asked for (each counted once, however often it was re-asked or retried): what
+    /// the re-asks and fallbacks below are out of.
+    #[serde(default)]
+    pub asks: u64,
+    /// Structured answers unusable at the first ask (not the schema, a copied placeholder, ...) and so asked
+    /// again once with the reason.
+    #[serde(default)]
+    pub reasked: u64,
+    /// Answers still unusable after the re-ask, or that the caller could not use: the caller fell back on a
+    /// default of its own (the GM on "goes ahead as attempted", an agent on a stock answer) or stopped.
+    #[serde(default)]
+    pub fell_back: u64,
 }
 
 impl PurposeUsage {
@@ -64,5 +76,8 @@ impl PurposeUsage {
         self.prompt_tokens = self.prompt_tokens.saturating_add(other.prompt_tokens);
         self.completion_tokens = self.completion_tokens.saturating_add(other.completion_tokens);
         self.millis = self.millis.saturating_add(other.millis);
+        self.asks = self.asks.saturating_add(other.asks);
+        self.reasked = self.reasked.saturating_add(other.reasked);
+        self.fell_back = self.fell_back.saturating_add(other.fell_back);
     }
 }
