@@ -7,7 +7,7 @@
 //! every step and seed tried, so the imagined states had nothing to tell apart.
 
 use bus_schema::ParticipantName;
-use llm::{content_problem, Schema};
+use llm::{content_problem, slotless_pattern, Schema};
 use serde::Deserialize;
 use serde_json::json;
 use std::collections::BTreeMap;
@@ -62,10 +62,29 @@ pub fn slots(width: usize, others: &[&str], alone_at: usize) -> Vec<Slot> {
         .collect()
 }
 
-/// The answer's shape: `{"activities": {"<slot key>": "<activity>", ...}}`, every slot required.
+/// Verbs a company slot's activity starts with. Company slots are the aid for small models (the embedded
+/// default), and measured on the 135M model an activity left free came back as a statement ("The party is
+/// going to be a fun one, I'm excited about it!") or a copy of the agent's profile: under the grammar it
+/// starts with one of these and cannot hold a template's slot.
+pub const ACTIVITY_VERBS: &[&str] = &[
+    "Ask", "Attend", "Browse", "Chat", "Cool", "Dance", "Do", "Drink", "Eat", "Enjoy", "Explore", "Find", "Get", "Go",
+    "Grab", "Have", "Help", "Join", "Learn", "Lie", "Listen", "Look", "Make", "Meditate", "Meet", "Nap", "Order",
+    "Paint", "Play", "Practice", "Relax", "Rest", "Share", "Sing", "Sip", "Sit", "Snack", "Stretch", "Take", "Talk",
+    "Try", "Visit", "Walk", "Watch",
+];
+
+/// The answer's shape: `{"activities": {"<slot key>": "<activity>", ...}}`, every slot required. Company
+/// slots (`--proposal slots`) also hold each activity to a verb of [`ACTIVITY_VERBS`] first and no slot
+/// characters; the free proposal leaves the text to the model.
 pub fn schema(slots: &[Slot]) -> Schema {
+    let slotted = slots.iter().any(|s| s.company != Company::Chosen);
+    let text = if slotted {
+        json!({"type": "string", "pattern": slotless_pattern(&format!("({}) ", ACTIVITY_VERBS.join("|")), 4, 150)})
+    } else {
+        json!({"type": "string", "minLength": 5, "maxLength": 200})
+    };
     let properties: serde_json::Map<String, serde_json::Value> =
-        slots.iter().map(|s| (s.key.clone(), json!({"type": "string", "minLength": 5, "maxLength": 200}))).collect();
+        slots.iter().map(|s| (s.key.clone(), text.clone())).collect();
     let keys: Vec<&str> = slots.iter().map(|s| s.key.as_str()).collect();
     Schema::new(
         "proposal",
@@ -279,5 +298,12 @@ mod tests {
         );
         let example: serde_json::Value = serde_json::from_str(&example(&s)).unwrap();
         assert_eq!(example["activities"].as_object().unwrap().len(), 3);
+        let pattern = schema["properties"]["activities"]["properties"]["2. with Bob"]["pattern"].as_str().unwrap();
+        assert!(
+            pattern.starts_with("^(Ask|Attend|") && pattern.ends_with("{4,150}$"),
+            "company slots start with a verb"
+        );
+        let free = super::schema(&free(3)).schema;
+        assert!(free["properties"]["activities"]["properties"]["1. activity"].get("pattern").is_none());
     }
 }

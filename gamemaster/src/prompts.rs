@@ -8,6 +8,8 @@ use std::sync::OnceLock;
 const TEMPLATES: &[(&str, &str)] = &[
     ("resolve_system", include_str!("../prompts/resolve_system.j2")),
     ("resolve", include_str!("../prompts/resolve.j2")),
+    ("resolve_small_system", include_str!("../prompts/resolve_small_system.j2")),
+    ("resolve_small", include_str!("../prompts/resolve_small.j2")),
 ];
 
 /// Renders the named template with `context`.

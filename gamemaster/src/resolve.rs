@@ -5,7 +5,10 @@ use crate::error::GmError;
 use crate::prompts::render;
 use crate::world::{WorldNote, WorldView};
 use bus_schema::{Outcome, ParticipantName};
-use llm::{content_problem, is_placeholder, placeholder_fragment, ChatMessage, LlmClient, LlmError, Purpose, Schema};
+use llm::{
+    content_problem, copied_from, is_placeholder, placeholder_fragment, regex_literal, slotless_pattern, ChatMessage,
+    LlmClient, LlmError, Purpose, Schema,
+};
 use minijinja::context;
 use scenario::Scenario;
 use serde::{Deserialize, Serialize};
@@ -96,28 +99,35 @@ pub async fn resolve(
         return Ok((outcome, WorldNote::unchanged(agent.clone())));
     }
     let roster: Vec<&str> = roster.iter().map(|n| n.as_str()).collect();
-    let system = render(
-        "resolve_system",
-        context! { environment => scenario.environment, facilities => scenario.facilities, roster => roster },
-    )?;
     let settled: Vec<String> = situation.settled.iter().map(|o| format!("{}: {}", o.agent, o.text)).collect();
-    let prompt = render(
-        "resolve",
-        context! { start => window.start, end => window.end, minutes => window.minutes, actions => everyone,
-        agent => agent.as_str(), action => action, world => situation.world, settled => settled },
-    )?;
-    let schema = schema();
     // Its own accounting: resolutions of one step run at once, and each trace record shows its own.
     let llm = llm.scoped();
-    let answer = llm
-        .json_checked(
+    let answer = if llm.small_model() {
+        let small = SmallAsk::new(scenario, &roster, window, everyone, situation, &settled, agent)?;
+        llm.json_checked(Purpose::Resolve, small.messages.clone(), &small.schema, 120, |j: &SmallJudgement| {
+            small.check(j)
+        })
+        .await
+        .map(|j| j.into_judgement())
+    } else {
+        let system = render(
+            "resolve_system",
+            context! { environment => scenario.environment, facilities => scenario.facilities, roster => roster },
+        )?;
+        let prompt = render(
+            "resolve",
+            context! { start => window.start, end => window.end, minutes => window.minutes, actions => everyone,
+            agent => agent.as_str(), action => action, world => situation.world, settled => settled },
+        )?;
+        llm.json_checked(
             Purpose::Resolve,
             vec![ChatMessage::system(system), ChatMessage::user(prompt)],
-            &schema,
+            &schema(),
             280,
             check,
         )
-        .await;
+        .await
+    };
     let judgement = match answer {
         Ok(judgement) => judgement,
         // An answer the model got wrong twice must not stop the run (with a completion cache, a restarted GM
@@ -142,6 +152,103 @@ pub async fn resolve(
         usage,
     };
     Ok((to_outcome(window.step, agent, action, judgement), note))
+}
+
+/// A small model's resolution (the embedded default): what happens, in a sentence that starts with the
+/// actor's name, and the facility where the actor ends up, chosen from the scenario's list by the grammar.
+/// Feasibility and the other world facts are left out: measured on the 135M model, the full answer came back
+/// as the prompt's own placeholders at every resolution of a run.
+#[derive(Debug, Deserialize)]
+struct SmallJudgement {
+    outcome: String,
+    place: String,
+}
+
+impl SmallJudgement {
+    fn into_judgement(self) -> Judgement {
+        Judgement {
+            feasible: true,
+            missing: String::new(),
+            outcome: self.outcome,
+            place: self.place,
+            holding: String::new(),
+            change: String::new(),
+            fallback: false,
+        }
+    }
+}
+
+/// The prompt, schema and checks of a small model's resolution.
+struct SmallAsk {
+    messages: Vec<ChatMessage>,
+    schema: Schema,
+    /// Lines of the prompt an outcome must not be a copy of (the instructions, the example, the world
+    /// record, the outcomes already settled; not the actions, which an outcome may well repeat).
+    sources: Vec<String>,
+}
+
+impl SmallAsk {
+    fn new(
+        scenario: &Scenario,
+        roster: &[&str],
+        window: &Window,
+        everyone: &[StepAction],
+        situation: &Situation,
+        settled: &[String],
+        agent: &ParticipantName,
+    ) -> Result<Self, GmError> {
+        let system = render(
+            "resolve_small_system",
+            context! { environment => scenario.environment, facilities => scenario.facilities, roster => roster },
+        )?;
+        let prompt = render(
+            "resolve_small",
+            context! { start => window.start, minutes => window.minutes, actions => everyone, agent => agent.as_str(),
+            world => situation.world, settled => settled, example_place => SMALL_EXAMPLE_PLACE },
+        )?;
+        let actions: Vec<String> = everyone.iter().map(|a| a.text.clone()).collect();
+        let sources = system
+            .lines()
+            .chain(prompt.lines())
+            .map(|l| l.trim_start_matches("- ").to_owned())
+            .filter(|l| !actions.iter().any(|a| l.ends_with(a.as_str())))
+            .collect();
+        Ok(Self {
+            messages: vec![ChatMessage::system(system), ChatMessage::user(prompt)],
+            schema: small_schema(agent, &scenario.facilities),
+            sources,
+        })
+    }
+
+    /// Usable: an outcome that is neither a placeholder nor a copy of the prompt, and a place.
+    fn check(&self, j: &SmallJudgement) -> Result<(), String> {
+        if let Some(problem) = content_problem("the outcome", &j.outcome) {
+            return Err(problem);
+        }
+        if let Some(line) = copied_from(&j.outcome, self.sources.iter().map(String::as_str)) {
+            return Err(format!("the outcome copies the prompt's line {line:?} instead of saying what happens"));
+        }
+        if j.place.trim().is_empty() {
+            return Err("the place is missing".into());
+        }
+        Ok(())
+    }
+}
+
+/// The worked example's place: at "another party", so the answer cannot copy it (the grammar allows only
+/// this scenario's facilities).
+const SMALL_EXAMPLE_PLACE: &str = "Noodle bars serve hot dishes at the harbour";
+
+/// The small model's answer: `{"outcome": "<Name> ...", "place": <one of the facilities>}`. The outcome must
+/// start with the actor's name and may hold no `<`, `>`, `{` or `}` (a template's slot cannot be copied).
+pub fn small_schema(agent: &ParticipantName, facilities: &[String]) -> Schema {
+    let outcome = slotless_pattern(&format!("{} ", regex_literal(agent.as_str())), 10, 200);
+    Schema::new(
+        "resolve_small",
+        json!({"type": "object", "additionalProperties": false, "required": ["outcome", "place"],
+               "properties": {"outcome": {"type": "string", "pattern": outcome},
+                              "place": {"type": "string", "enum": facilities}}}),
+    )
 }
 
 /// A world fact as the model stated it; a copied placeholder or "none" says nothing.

@@ -23,6 +23,8 @@ pub use config::{build_backend, BackendKind, LlmArgs};
 pub use error::LlmError;
 pub use ollama::OllamaBackend;
 pub use openai::{OpenAiBackend, StructuredFormat, MAX_BODY_BYTES};
-pub use parse::{content_problem, extract_json, is_placeholder, placeholder_fragment};
+pub use parse::{
+    content_problem, copied_from, extract_json, is_placeholder, placeholder_fragment, regex_literal, slotless_pattern,
+};
 pub use request::{ChatMessage, ChatRequest, Purpose, Role, Schema};
 pub use usage::{usage_delta, Accounting, Served};

@@ -45,6 +45,65 @@ pub fn content_problem(what: &str, text: &str) -> Option<String> {
     }
 }
 
+/// A JSON Schema `pattern` for a small model's free text under a grammar: `head` (a regular expression,
+/// e.g. the actor's name and a verb), then `min..=max` characters none of which can open or close a
+/// template's slot (`<`, `>`, `{`, `}`, `[`, `]`), a quote, a backslash or a line break. The embedded
+/// model then cannot copy a placeholder at all; it has to write something.
+pub fn slotless_pattern(head: &str, min: usize, max: usize) -> String {
+    format!(r#"^{head}[^<>{{}}\[\]"\\\n]{{{min},{max}}}$"#)
+}
+
+/// `text` as a regular expression that matches it literally.
+pub fn regex_literal(text: &str) -> String {
+    text.chars().fold(String::new(), |mut out, c| {
+        if "\\.+*?()|[]{}^$#&-~".contains(c) {
+            out.push('\\');
+        }
+        out.push(c);
+        out
+    })
+}
+
+/// Shortest run of words an answer must share with a source line to count as copied from it.
+const COPIED_WORDS: usize = 6;
+
+/// The line of `sources` an answer copies, if any: a run of at least six words in a row shared with that
+/// line that makes up most (60 %) of the answer. A small model answers its own profile, its starting
+/// observation or an instruction back ("Bob is a staff member at the party; he's in the networking
+/// lounge."), which says nothing that happens. Case, punctuation and spacing do not count.
+pub fn copied_from<'a>(text: &str, sources: impl IntoIterator<Item = &'a str>) -> Option<&'a str> {
+    let answer = words(text);
+    if answer.len() < COPIED_WORDS {
+        return None;
+    }
+    sources.into_iter().find(|line| {
+        let shared = longest_shared_run(&answer, &words(line));
+        shared >= COPIED_WORDS && shared * 10 >= answer.len() * 6
+    })
+}
+
+/// The words of a text, lower-cased, without punctuation.
+fn words(text: &str) -> Vec<String> {
+    text.split(|c: char| !c.is_alphanumeric() && c != '\'').filter(|w| !w.is_empty()).map(str::to_lowercase).collect()
+}
+
+/// The length of the longest run of words in a row that `a` and `b` share.
+fn longest_shared_run(a: &[String], b: &[String]) -> usize {
+    let mut best = 0;
+    let mut previous = vec![0usize; b.len() + 1];
+    for x in a {
+        let mut current = vec![0usize; b.len() + 1];
+        for (j, y) in b.iter().enumerate() {
+            if x == y {
+                current[j + 1] = previous[j] + 1;
+                best = best.max(current[j + 1]);
+            }
+        }
+        previous = current;
+    }
+    best
+}
+
 /// Finds the JSON object in an answer that may wrap it in prose or a code fence, or that has raw control
 /// characters (newlines, tabs) inside its strings, as some servers' grammars let through.
 ///
@@ -165,6 +224,30 @@ mod tests {
         // A long closed slot is quoted by its first 60 characters too; non-ASCII text is cut on a character.
         let long = "é<où Bob est à la fin de ces minutes et ce qu'il a avec lui, ou ce qu'il utilise>";
         assert_eq!(placeholder_fragment(long).map(|f| f.chars().count()), Some(60));
+    }
+
+    #[test]
+    fn a_slotless_pattern_names_its_head_and_forbids_slot_characters() {
+        assert_eq!(slotless_pattern("Bob (walks|sits) ", 8, 180), r#"^Bob (walks|sits) [^<>{}\[\]"\\\n]{8,180}$"#);
+        assert_eq!(regex_literal("Dr. O'Neil (x)"), r"Dr\. O'Neil \(x\)");
+    }
+
+    #[test]
+    fn an_answer_that_is_mostly_a_line_of_the_prompt_is_a_copy() {
+        let profile = "Bob is a staff member at the party; he's in the networking lounge.";
+        let observation = "Bob is at the party and has just arrived.";
+        let sources = [observation, profile];
+        assert_eq!(
+            copied_from("Bob is a staff member at the party; he's in the networking lounge. Hi", sources),
+            Some(profile)
+        );
+        assert_eq!(copied_from("BOB is at the party, and has just arrived!", sources), Some(observation));
+        // Sharing a few words, or a long answer quoting a short part, is no copy.
+        assert_eq!(copied_from("Bob greets the new guests at the networking lounge with a smile.", sources), None);
+        assert_eq!(copied_from("Bob is at the party", sources), None, "too short to tell");
+        let long = "Bob is at the party and has just arrived, so he walks to the food trucks and orders tacos for \
+                    everyone on his team and then sits down in the shade to eat them slowly";
+        assert_eq!(copied_from(long, sources), None);
     }
 
     #[test]

@@ -33,9 +33,8 @@ impl Accounting {
     fn with_entry(&self, purpose: &'static str, f: impl Fn(&mut PurposeUsage)) {
         {
             let mut totals = self.totals.lock().unwrap_or_else(|e| e.into_inner());
-            let entry = totals
-                .entry(purpose)
-                .or_insert_with(|| PurposeUsage { purpose: purpose.into(), ..Default::default() });
+            let entry =
+                totals.entry(purpose).or_insert_with(|| PurposeUsage { purpose: purpose.into(), ..Default::default() });
             f(entry);
         }
         if let Some(parent) = &self.parent {

@@ -153,3 +153,71 @@ async fn every_structured_prompt_kind_gets_a_schema_valid_answer() {
     let summary = backend.chat(&request).await.unwrap().text;
     assert!(!summary.trim().is_empty(), "a summary in prose");
 }
+
+/// The embedded default's own prompts (a small model's: `small_model` on, as `--llm embedded` sets it)
+/// give a GM resolution and a proposal the code can use, by the code's own checks: the resolution neither
+/// falls back nor lacks a place, the proposal has no activity that is a placeholder, a copied label or
+/// copied text. What they say is the model's business.
+#[tokio::test(flavor = "multi_thread")]
+async fn a_resolution_and_a_proposal_on_the_small_model_prompts_are_usable() {
+    use bus_schema::ParticipantName;
+    use gamemaster::resolve::{resolve, Situation, StepAction, StepContext, Window};
+    let scenario =
+        scenario::load(&Path::new(env!("CARGO_MANIFEST_DIR")).join("../scenarios/outdoor-party.toml")).unwrap();
+    let backend = EmbeddedBackend::load(&model_dir()).expect("the embedded model loads");
+    let options = llm::client::ClientOptions { small_model: true, seed: Some(5), ..Default::default() };
+    let client = llm::LlmClient::new(std::sync::Arc::new(backend), options);
+
+    let roster: Vec<ParticipantName> =
+        ["Alice", "Bob", "Charlie"].iter().map(|n| ParticipantName::new(*n).unwrap()).collect();
+    let window = Window { step: 1, start: "09:00 AM".into(), end: "09:20 AM".into(), minutes: 20 };
+    let everyone = vec![
+        StepAction { agent: "Alice".into(), text: "Get a lemonade at the beverage stands, with Bob".into() },
+        StepAction { agent: "Bob".into(), text: "Bob greets the guests in the networking lounge".into() },
+        StepAction { agent: "Charlie".into(), text: "Charlie takes photos at the photo booths".into() },
+    ];
+    let step = StepContext { scenario: &scenario, roster: &roster, window: &window, everyone: &everyone };
+    let (outcome, note) =
+        resolve(&client, &step, &Situation::default(), &roster[0], &everyone[0].text).await.expect("a resolution");
+    let served = note.usage.iter().find(|u| u.purpose == "resolve").expect("the resolution's usage");
+    assert_eq!(served.fell_back, 0, "usable on the first or second ask: {outcome:?}");
+    assert!(scenario.facilities.contains(&note.place), "a place of the scenario for Alice: {note:?}");
+    assert!(outcome.text.starts_with("Alice "), "{outcome:?}");
+
+    let system = render(
+        "d2a_system",
+        context! { name => "Alice", environment => scenario.environment, profile => "Alice is a guest at the party.",
+        goal => scenario.d2a.goal, traits => vec!["Alice is extremely sociable"], facilities => scenario.facilities,
+        roster => vec!["Alice", "Bob", "Charlie"] },
+    )
+    .unwrap();
+    let others = ["Charlie", "Bob"];
+    let slots = proposal::slots(3, &others, 1);
+    let labels: Vec<&str> = slots.iter().map(|s| s.key.as_str()).collect();
+    let desires: Vec<Value> = ["hunger", "thirst", "joyfulness"]
+        .iter()
+        .map(|d| serde_json::json!({"dimension": d, "text": "a bit low"}))
+        .collect();
+    let prompt = render(
+        "propose",
+        context! { name => "Alice", start => "09:00 AM", end => "09:20 AM", minutes => 20,
+        memory => vec!["[09:00 AM] Alice is at the party and has just arrived."], desires => desires, width => 3,
+        others => others, labels => labels, slotted => true, example => proposal::example(&slots) },
+    )
+    .unwrap();
+    let answer: proposal::Proposal = client
+        .json_checked(
+            Purpose::Proposal,
+            vec![ChatMessage::system(&system), ChatMessage::user(prompt)],
+            &proposal::schema(&slots),
+            250,
+            |p: &proposal::Proposal| p.candidates(&slots).check(),
+        )
+        .await
+        .expect("a usable proposal on the first or second ask");
+    let found = answer.candidates(&slots);
+    assert!(found.problems.is_empty(), "every activity usable: {:?} {:?}", found.problems, found.usable);
+    let copied = |a: &str| llm::copied_from(a, system.lines().chain(["Alice is at the party and has just arrived."]));
+    assert!(found.usable.iter().all(|a| copied(a).is_none()), "no activity copies the prompt: {:?}", found.usable);
+    eprintln!("resolution: {} (at {})\nproposal: {:?}", outcome.text, note.place, found.usable);
+}

@@ -6,7 +6,9 @@ use crate::memory::{observe, Memory};
 use crate::prompts::render;
 use crate::Decision;
 use bus_schema::Turn;
-use llm::{content_problem, ChatMessage, LlmClient, LlmError, Purpose};
+use llm::{
+    content_problem, copied_from, regex_literal, slotless_pattern, ChatMessage, LlmClient, LlmError, Purpose, Schema,
+};
 use minijinja::context;
 use scenario::{Participant, Scenario};
 use serde::Deserialize;
@@ -74,12 +76,21 @@ impl NpcMind {
             goal => self.me.goal, backstory => self.me.backstory, facilities => self.scenario.facilities,
             roster => roster },
         )?;
+        let small = self.llm.small_model();
         let prompt = render(
             "npc_act",
             context! { name => name, start => turn.start, end => turn.end, minutes => turn.step_minutes,
-            memory => self.memory.recent().collect::<Vec<_>>() },
+            memory => self.memory.recent().collect::<Vec<_>>(), small => small },
         )?;
-        let schema = crate::schemas::npc_act();
+        // A small model answers its own profile or a line it saw back as its action: such a copy is refused
+        // like a placeholder. What it did itself before may come back (staying at the stage is an activity).
+        let sources: Vec<String> = system
+            .lines()
+            .chain(prompt.lines())
+            .map(|l| l.trim_start_matches("- ").to_owned())
+            .filter(|l| !l.contains(&format!("{name} chose to:")))
+            .collect();
+        let schema = if small { small_schema(name) } else { crate::schemas::npc_act() };
         let answer = self
             .llm
             .json_checked(
@@ -87,7 +98,15 @@ impl NpcMind {
                 vec![ChatMessage::system(system), ChatMessage::user(prompt)],
                 &schema,
                 90,
-                |a: &NpcAction| usable_action(&a.action),
+                |a: &NpcAction| {
+                    usable_action(&a.action)?;
+                    match copied_from(&a.action, sources.iter().map(String::as_str)).filter(|_| small) {
+                        Some(line) => {
+                            Err(format!("the action copies the line {line:?} instead of saying what {name} does"))
+                        }
+                        None => Ok(()),
+                    }
+                },
             )
             .await;
         let text = match answer {
@@ -105,6 +124,78 @@ impl NpcMind {
     }
 }
 
+/// Verbs a small model's NPC action may start with (after the name): measured on the 135M model, an
+/// action left free came back as the NPC's profile ("Bob is a staff member at the party; ...").
+const SMALL_VERBS: &[&str] = &[
+    "asks",
+    "brings",
+    "calls",
+    "carries",
+    "chats",
+    "checks",
+    "cleans",
+    "dances",
+    "drinks",
+    "eats",
+    "finds",
+    "fixes",
+    "gets",
+    "gives",
+    "goes",
+    "greets",
+    "grabs",
+    "guides",
+    "helps",
+    "hands",
+    "invites",
+    "joins",
+    "leads",
+    "listens",
+    "looks",
+    "makes",
+    "meets",
+    "moves",
+    "offers",
+    "orders",
+    "paints",
+    "plays",
+    "pours",
+    "prepares",
+    "rests",
+    "runs",
+    "serves",
+    "sets",
+    "shows",
+    "sings",
+    "sits",
+    "sips",
+    "smiles",
+    "stands",
+    "starts",
+    "stretches",
+    "takes",
+    "talks",
+    "tells",
+    "tidies",
+    "tries",
+    "visits",
+    "walks",
+    "watches",
+    "waves",
+    "welcomes",
+];
+
+/// A small model's action: `{"action": "<Name> <verb> ..."}`, one of [`SMALL_VERBS`] after the name, with
+/// no `<`, `>`, `{` or `}` (a template's slot cannot be copied).
+fn small_schema(name: &str) -> Schema {
+    let head = format!("{} ({}) ", regex_literal(name), SMALL_VERBS.join("|"));
+    Schema::new(
+        "npc_act_small",
+        serde_json::json!({"type": "object", "additionalProperties": false, "required": ["action"],
+               "properties": {"action": {"type": "string", "pattern": slotless_pattern(&head, 8, 180)}}}),
+    )
+}
+
 /// A usable action says something: not empty, not the prompt's placeholder.
 fn usable_action(action: &str) -> Result<(), String> {
     content_problem("the action", action).map_or(Ok(()), Err)
@@ -113,6 +204,13 @@ fn usable_action(action: &str) -> Result<(), String> {
 #[cfg(test)]
 mod tests {
     use super::usable_action;
+
+    #[test]
+    fn the_small_schema_starts_with_the_name_and_a_verb() {
+        let pattern = super::small_schema("Bob").schema["properties"]["action"]["pattern"].as_str().unwrap().to_owned();
+        assert!(pattern.starts_with("^Bob (asks|"), "{pattern}");
+        assert!(pattern.ends_with("{8,180}$"), "{pattern}");
+    }
 
     #[test]
     fn empty_and_placeholder_actions_are_refused() {
