@@ -77,7 +77,9 @@ impl ServedCounts {
 
 fn add_all(into: &mut BTreeMap<String, PurposeUsage>, from: &BTreeMap<String, PurposeUsage>) {
     for (purpose, u) in from {
-        into.entry(purpose.clone()).or_insert_with(|| PurposeUsage { purpose: purpose.clone(), ..Default::default() }).add(u);
+        into.entry(purpose.clone())
+            .or_insert_with(|| PurposeUsage { purpose: purpose.clone(), ..Default::default() })
+            .add(u);
     }
 }
 
@@ -125,10 +127,14 @@ mod tests {
     #[test]
     fn counts_sum_over_steps_and_name_only_troubled_purposes() {
         let resolve = |reasked, fell| {
-            format!(r#"{{"resolve":{{"purpose":"resolve","calls":2,"prompt_tokens":1,"completion_tokens":1,"millis":1,"asks":1,"reasked":{reasked},"fell_back":{fell}}}}}"#)
+            format!(
+                r#"{{"resolve":{{"purpose":"resolve","calls":2,"prompt_tokens":1,"completion_tokens":1,"millis":1,"asks":1,"reasked":{reasked},"fell_back":{fell}}}}}"#
+            )
         };
         let proposal = |reasked| {
-            format!(r#"{{"proposal":{{"purpose":"proposal","calls":1,"prompt_tokens":1,"completion_tokens":1,"millis":1,"asks":1,"reasked":{reasked},"fell_back":0}},"select":{{"purpose":"select","calls":1,"prompt_tokens":1,"completion_tokens":1,"millis":1,"asks":1}}}}"#)
+            format!(
+                r#"{{"proposal":{{"purpose":"proposal","calls":1,"prompt_tokens":1,"completion_tokens":1,"millis":1,"asks":1,"reasked":{reasked},"fell_back":0}},"select":{{"purpose":"select","calls":1,"prompt_tokens":1,"completion_tokens":1,"millis":1,"asks":1}}}}"#
+            )
         };
         let text = [
             line("Alice", &proposal(1), &resolve(1, 1)),
