@@ -182,7 +182,7 @@ impl SmallJudgement {
 struct SmallAsk {
     messages: Vec<ChatMessage>,
     schema: Schema,
-    /// Lines of the prompt an outcome must not be a copy of (the instructions, the example, the world
+    /// Lines of the prompt an outcome must not be a copy of (the instructions, the world
     /// record, the outcomes already settled; not the actions, which an outcome may well repeat).
     sources: Vec<String>,
 }
@@ -204,7 +204,7 @@ impl SmallAsk {
         let prompt = render(
             "resolve_small",
             context! { start => window.start, minutes => window.minutes, actions => everyone, agent => agent.as_str(),
-            world => situation.world, settled => settled, example_place => SMALL_EXAMPLE_PLACE },
+            world => situation.world, settled => settled },
         )?;
         let actions: Vec<String> = everyone.iter().map(|a| a.text.clone()).collect();
         let sources = system
@@ -234,10 +234,6 @@ impl SmallAsk {
         Ok(())
     }
 }
-
-/// The worked example's place: at "another party", so the answer cannot copy it (the grammar allows only
-/// this scenario's facilities).
-const SMALL_EXAMPLE_PLACE: &str = "Noodle bars serve hot dishes at the harbour";
 
 /// The small model's answer: `{"outcome": "<Name> ...", "place": <one of the facilities>}`. The outcome must
 /// start with the actor's name and may hold no `<`, `>`, `{` or `}` (a template's slot cannot be copied).
