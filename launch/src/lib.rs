@@ -13,6 +13,7 @@ pub mod preflight;
 pub mod progress;
 pub mod resume;
 pub mod run;
+pub mod served;
 pub mod summary;
 pub mod supervise;
 pub mod tap;

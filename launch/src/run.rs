@@ -363,7 +363,8 @@ pub async fn run_party(options: RunOptions, shutdown: impl Future<Output = ()>) 
     };
     match outcome {
         Ok(()) => {
-            meta_file.settle(ended("finished", &children, &restarts))?;
+            // How the model served the run goes to meta.json here, and to the console in the summary below.
+            meta_file.settle(crate::served::report(&trace, ended("finished", &children, &restarts), false))?;
             if !trace.exists() {
                 bail!("the GM finished but wrote no trace at {}", trace.display());
             }

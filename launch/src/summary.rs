@@ -25,13 +25,18 @@ pub struct RunEnd<'a> {
 /// The end-of-run summary, one line each; a trace that cannot be read is said instead of its numbers.
 pub fn lines(end: &RunEnd<'_>) -> Vec<String> {
     let mut out = vec![format!("run {} finished in {}", end.run, wall_time(end.wall))];
-    match evaluation::trace::read(end.trace) {
-        Ok(records) => out.extend(trace_lines(&records)),
+    let records = evaluation::trace::read(end.trace);
+    match &records {
+        Ok(records) => out.extend(trace_lines(records)),
         Err(e) => out.push(format!("  (its trace could not be read for a summary: {e})")),
     }
     out.push(format!("  restarts: {}", restarts_line(end.restarts)));
-    if let Some(line) = fallback_line(end.run_dir) {
-        out.push(format!("  {line}"));
+    if let Ok(records) = &records {
+        let served = crate::served::ServedCounts::from_records(records).lines();
+        if !served.is_empty() {
+            out.push("  how the model served it:".to_owned());
+            out.extend(served.into_iter().map(|l| format!("    {l}")));
+        }
     }
     out.push(format!("  trace: {}", end.trace.display()));
     let dir = end.run_dir.display();
@@ -64,13 +69,6 @@ pub fn trace_lines(records: &[Record]) -> Vec<String> {
         format!("  absences: {}", if absent.is_empty() { "none".to_owned() } else { absent.join("; ") }),
         format!("  model calls: {calls} ({})", per.join(", ")),
     ]
-}
-
-/// The fallbacks and re-asks of the run's model calls, per purpose, once the usage records carry them (the
-/// first-run issue's counts are added to the trace's usage by its own change): until then, nothing to say.
-/// This is the one place that line goes.
-pub fn fallback_line(_run_dir: &Path) -> Option<String> {
-    None
 }
 
 fn restarts_line(restarts: &[RestartRecord]) -> String {
