@@ -7,8 +7,8 @@
 use bus_schema::{decode_sample, Action};
 use serde_json::Value;
 use std::path::Path;
-use test_support::party::{HandMadeParty, OUTDOOR};
-use test_support::procs::{d2a, free_endpoint};
+use test_support::party::{HandMadeParty, OUTDOOR, STALL};
+use test_support::procs::{d2a, free_endpoint, within};
 use test_support::scripted_llm::{
     ScriptedLlm, Seen, BABYAGI_FIRST, BABYAGI_NEW_TASK, HABITS, LLMOB_FIRST, LLMOB_REPLANNED, LLMOB_UNPLANNED,
     MOTIVATION, REACT_FIRST, WHY,
@@ -225,11 +225,14 @@ async fn a_babyagi_killed_after_its_first_task_resumes_with_its_task_list() {
     let _bob = party.agent("Bob", "bob", &[]);
     let _charlie = party.agent("Charlie", "charlie", &[]);
     let mut alice = party.agent("Alice", "alice-1", &as_baby);
-    loop {
-        if decode_sample::<Action>(&alice_acts.recv_async().await.unwrap()).unwrap().id.step == 1 {
-            break;
+    within(STALL, "Alice's step-1 action", async {
+        loop {
+            if decode_sample::<Action>(&alice_acts.recv_async().await.unwrap()).unwrap().id.step == 1 {
+                break;
+            }
         }
-    }
+    })
+    .await;
     alice.0.kill().unwrap();
     alice.0.wait().unwrap();
     let _alice2 = party.agent("Alice", "alice-2", &as_baby);
