@@ -272,6 +272,25 @@ pub async fn report(dir: &Path, evaluator: Option<&Evaluator>) -> Result<ReportF
         }
     }
 
+    // Word clouds (the paper's appendix): each kind's words, to see the range of what it does.
+    page.heading(2, "Word clouds");
+    page.para("The words of each kind's actions over all its trials (stop words and the agent's own name left out), each drawn larger the more often it is used.");
+    for (k, ts) in &groups {
+        let actions: Vec<&str> =
+            ts.iter().flat_map(|t| records_of(t, &k.agent)).filter(|r| !r.absent).map(|r| r.action.as_str()).collect();
+        let words = crate::wordcloud::top_words(&crate::wordcloud::word_counts(&actions, &[&k.agent]), 60);
+        if words.is_empty() {
+            continue;
+        }
+        let setting = if k.setting.is_empty() { String::new() } else { format!(" ({})", k.setting) };
+        let label = k.label(many);
+        let svg = crate::wordcloud::svg(&format!("{label}{setting}"), &words, 520, 340);
+        page.figure(&format!("wordcloud {label}{setting}"), &format!("The words of {label}'s actions{setting}."), &svg);
+        let header: Vec<String> = ["word", "uses"].iter().map(|s| s.to_string()).collect();
+        let rows: Vec<Vec<String>> = words.iter().take(10).map(|(w, n)| vec![w.clone(), n.to_string()]).collect();
+        page.table(&header, &rows);
+    }
+
     // Action categories.
     page.heading(2, "Action categories");
     let mut eval_usage = Vec::new();
@@ -434,6 +453,33 @@ pub async fn report(dir: &Path, evaluator: Option<&Evaluator>) -> Result<ReportF
                         ties,
                         b_wins,
                         p.unusable.to_string(),
+                    ]
+                })
+                .collect();
+            page.table(&header, &rows);
+        }
+        if let Some(agreement) = &results.agreement {
+            page.heading(3, "How far the judges agree");
+            let names: Vec<String> = results.judges.iter().map(|j| format!("{} ({})", j.name, j.model)).collect();
+            page.para(&format!(
+                "Judges: {}. Cohen's kappa for each pair over the comparisons both made; Krippendorff's alpha over all: {}.",
+                names.join(", "),
+                agreement.alpha.map_or("- (nothing pairable)".to_owned(), |a| format!("{a:.2}"))
+            ));
+            let header: Vec<String> = ["judge", "judge", "common comparisons", "same result", "kappa"]
+                .iter()
+                .map(|s| s.to_string())
+                .collect();
+            let rows: Vec<Vec<String>> = agreement
+                .pairs
+                .iter()
+                .map(|p| {
+                    vec![
+                        p.a.clone(),
+                        p.b.clone(),
+                        p.common.to_string(),
+                        p.observed.map_or("-".to_owned(), |o| format!("{:.0}%", o * 100.0)),
+                        p.kappa.map_or("-".to_owned(), |k| format!("{k:.2}")),
                     ]
                 })
                 .collect();

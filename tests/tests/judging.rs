@@ -100,6 +100,16 @@ fn the_judge_sees_the_agents_models_rewrite_of_the_plain_actions_under_the_whole
     assert_eq!(agreement["pairs"][0]["kappa"].as_f64(), Some(1.0), "{agreement}");
     assert_eq!(agreement["alpha"].as_f64(), Some(1.0), "{agreement}");
     assert!(stderr.contains("openai and second agree on 100% of 4 comparisons"), "{stderr}");
+
+    // The report says it too, beside the heatmap, and draws each kind's word cloud.
+    d2a_ok(&["report", &dir_s, "--no-categories"]);
+    let md = std::fs::read_to_string(dir.join("report.md")).unwrap();
+    assert!(md.contains("How far the judges agree") && md.contains("| openai | second | 4 | 100% | 1.00 |"), "{md}");
+    let html = std::fs::read_to_string(dir.join("report.html")).unwrap();
+    assert!(
+        html.contains("data-figure=\"wordcloud d2a (fixed-12)\"")
+            && html.contains("data-figure=\"wordcloud llmob (fixed-12)\"")
+    );
 }
 
 #[test]

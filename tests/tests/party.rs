@@ -61,16 +61,41 @@ fn three_steps_as_four_processes_watched_by_a_tap() {
     let tap_err = stderr_lines(tap.0.stderr.take().unwrap());
     wait_for_line(&tap_err, "tap: subscribed");
 
-    let trace_path = run_party(&llm, out.path(), run_id, 3, &["--connect", &endpoint]);
+    // The tap's lines as they come, so the test can see a phase while it lasts.
+    let (line_tx, lines) = std::sync::mpsc::channel::<String>();
+    let tap_stdout = tap.0.stdout.take().unwrap();
+    let reader = std::thread::spawn(move || {
+        for line in std::io::BufRead::lines(std::io::BufReader::new(tap_stdout)).map_while(Result::ok) {
+            let _ = line_tx.send(line);
+        }
+    });
+    // "selecting" lasts one call, which the instant double answers at once: the phase can be replaced before
+    // Alice's state loop reads it. Hold the run from her first selection until the tap has seen the phase.
+    llm.hold_from("select");
+    let alice_state = format!("d2a/{run_id}/state/Alice");
+    let (trace_path, mut tapped) = std::thread::scope(|scope| {
+        let party = scope.spawn(|| run_party(&llm, out.path(), run_id, 3, &["--connect", &endpoint]));
+        let mut tapped: Vec<Value> = Vec::new();
+        let deadline = std::time::Instant::now() + STALL;
+        loop {
+            let left = deadline.saturating_duration_since(std::time::Instant::now());
+            let line = lines.recv_timeout(left).expect("stalled: no \"thinking: selecting\" from Alice on the tap");
+            let sample: Value = serde_json::from_str(&line).expect("tap prints JSON lines");
+            let selecting = sample["key"] == alice_state && sample["message"]["phase"] == "thinking: selecting";
+            tapped.push(sample);
+            if selecting {
+                break;
+            }
+        }
+        llm.release();
+        (party.join().expect("the party ran"), tapped)
+    });
 
     // The tap exits by itself once the GM announces the end.
-    let tap_out =
-        std::mem::replace(&mut tap.0, std::process::Command::new("true").spawn().unwrap()).wait_with_output().unwrap();
-    assert!(tap_out.status.success());
-    let tapped: Vec<Value> = String::from_utf8_lossy(&tap_out.stdout)
-        .lines()
-        .map(|l| serde_json::from_str(l).expect("tap prints JSON lines"))
-        .collect();
+    let tap_status = std::mem::replace(&mut tap.0, std::process::Command::new("true").spawn().unwrap()).wait().unwrap();
+    assert!(tap_status.success());
+    reader.join().unwrap();
+    tapped.extend(lines.try_iter().map(|l| serde_json::from_str::<Value>(&l).expect("tap prints JSON lines")));
     let event_steps: BTreeSet<u64> = tapped
         .iter()
         .filter(|s| s["key"] == format!("d2a/{run_id}/event") && s["message"]["finished"] == false)
