@@ -7,11 +7,16 @@ use serde_json::json;
 /// The key of an imagination's analysis, which comes before the imagined states.
 pub const ANALYSIS_KEY: &str = "analysis";
 
+/// The longest string any schema asks for. llama.cpp's grammar parser refuses a string of more than about
+/// 1000 characters (its limit on repetitions), and llama-cpp-python's server then drops the connection
+/// for good (measured: 900 is served, 1200 closes the server); a longer analysis gains little.
+pub const LONGEST_STRING: usize = 900;
+
 /// An imagination (the paper's "first analyze how your desires change, then output the states"): the
 /// analysis first, with room to think, then one imagined state sentence per desire dimension.
 pub fn imagine(dimensions: &[&str]) -> Schema {
     let mut properties = serde_json::Map::new();
-    properties.insert(ANALYSIS_KEY.into(), json!({"type": "string", "minLength": 10, "maxLength": 1200}));
+    properties.insert(ANALYSIS_KEY.into(), json!({"type": "string", "minLength": 10, "maxLength": LONGEST_STRING}));
     for d in dimensions {
         properties.insert(d.to_string(), json!({"type": "string", "minLength": 3, "maxLength": 200}));
     }
@@ -101,4 +106,45 @@ pub fn schedule(most: usize) -> Schema {
 /// (a) change the plan or (b) keep it.
 pub fn replan() -> Schema {
     Schema::new("replan", check().schema)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Every `maxLength` in `value`, however deep.
+    fn max_lengths(value: &serde_json::Value, out: &mut Vec<u64>) {
+        match value {
+            serde_json::Value::Object(map) => {
+                out.extend(map.get("maxLength").and_then(|v| v.as_u64()));
+                map.values().for_each(|v| max_lengths(v, out));
+            }
+            serde_json::Value::Array(items) => items.iter().for_each(|v| max_lengths(v, out)),
+            _ => {}
+        }
+    }
+
+    #[test]
+    fn no_schema_asks_for_a_string_llama_cpp_cannot_parse() {
+        let all = [
+            imagine(&["hunger", "thirst"]),
+            select(3),
+            value_update(),
+            check(),
+            npc_act(),
+            react(),
+            act(),
+            tasks(1, 4),
+            schedule(12),
+            replan(),
+        ];
+        for schema in all {
+            let mut lengths = Vec::new();
+            max_lengths(&schema.schema, &mut lengths);
+            assert!(lengths.iter().all(|n| *n <= LONGEST_STRING as u64), "{}: {lengths:?}", schema.name);
+        }
+        let mut lengths = Vec::new();
+        max_lengths(&imagine(&["hunger"]).schema, &mut lengths);
+        assert!(lengths.contains(&(LONGEST_STRING as u64)), "the analysis has the most room");
+    }
 }
