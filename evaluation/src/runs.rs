@@ -24,7 +24,8 @@ pub struct Trial {
 /// What a curve is drawn for: one desire-driven participant played as one kind, in one setting.
 #[derive(Debug, Clone, PartialEq, Eq, PartialOrd, Ord, Hash)]
 pub struct GroupKey {
-    /// The experiment setting (`random-8`, `fixed-12`), empty for plain runs.
+    /// The experiment setting (`random-8`, `fixed-12`; `paper/random-8` below a directory of several
+    /// experiments), empty for plain runs.
     pub setting: String,
     /// The participant.
     pub agent: String,
@@ -67,8 +68,10 @@ impl Collection {
             let run_dir = path.parent().unwrap_or(dir).to_owned();
             let rel = run_dir.strip_prefix(dir).unwrap_or(&run_dir);
             let parts: Vec<String> = rel.components().map(|c| c.as_os_str().to_string_lossy().into_owned()).collect();
-            // `<setting>/<kind>/trial-k` is how `d2a experiment SPEC` lays trials out.
-            let setting = if parts.len() >= 3 { parts[parts.len() - 3].clone() } else { String::new() };
+            // `<setting>/<kind>/trial-k` is how `d2a experiment SPEC` lays trials out; below a directory of
+            // several experiments (`d2a reproduce`) the setting keeps the experiment's name
+            // (`outdoor/random-8`), so that the same setting of two experiments is never one curve.
+            let setting = if parts.len() >= 3 { parts[..parts.len() - 2].join("/") } else { String::new() };
             let arm = (parts.len() >= 3).then(|| parts[parts.len() - 2].clone());
             let label = if parts.is_empty() {
                 dir.file_name().map_or(".".to_owned(), |n| n.to_string_lossy().into_owned())
@@ -163,5 +166,17 @@ mod tests {
         let kinds: Vec<(String, usize)> =
             collection.groups().into_iter().map(|(k, trials)| (k.kind, trials.len())).collect();
         assert_eq!(kinds, vec![("d2a".to_owned(), 3), ("d2a-w1".to_owned(), 2)]);
+    }
+
+    #[test]
+    fn the_same_setting_of_two_experiments_stays_two_settings() {
+        let root = tempfile::tempdir().unwrap();
+        write_trace(&root.path().join("paper/random-8/d2a/trial-1"), "d2a");
+        write_trace(&root.path().join("outdoor/random-8/d2a/trial-1"), "d2a");
+        let all = Collection::load(root.path()).unwrap();
+        assert_eq!(all.trials.keys().collect::<Vec<_>>(), ["outdoor/random-8", "paper/random-8"]);
+        // One experiment on its own keeps the bare setting.
+        let one = Collection::load(&root.path().join("paper")).unwrap();
+        assert_eq!(one.trials.keys().collect::<Vec<_>>(), ["random-8"]);
     }
 }
