@@ -13,6 +13,7 @@ pub mod human_judges;
 pub mod judge;
 pub mod metrics;
 pub mod model;
+pub mod paper;
 pub mod report;
 pub mod runs;
 pub mod trace;

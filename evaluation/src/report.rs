@@ -7,8 +7,9 @@ use crate::categories::{self, CATEGORIES};
 use crate::error::EvalError;
 use crate::figures::{self, Line, Panel};
 use crate::judge::{win_matrix, JudgeResults, JUDGE_FILE};
-use crate::metrics::{GroupCurves, Point};
+use crate::metrics::{GroupCurves, Point, LOWER_IS_BETTER};
 use crate::model::Evaluator;
+use crate::paper::{self, Made, PaperItem};
 use crate::runs::{records_of, Collection, GroupKey};
 use crate::usage;
 use bus_schema::PurposeUsage;
@@ -28,6 +29,14 @@ pub struct ReportFiles {
     pub figures: usize,
 }
 
+/// How the report draws what it draws.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct ReportOptions {
+    /// Draw every desire as its value; by default the paper's case-study orientation (hunger, thirst and
+    /// sleepiness as 10 minus the value, so that higher is better in every panel).
+    pub raw_desires: bool,
+}
+
 /// HTML-escapes text.
 pub fn escape(text: &str) -> String {
     text.replace('&', "&amp;").replace('<', "&lt;").replace('>', "&gt;").replace('"', "&quot;")
@@ -37,6 +46,10 @@ struct Page {
     html: String,
     md: String,
     figures: usize,
+    /// The paper's items the experiments below say they make.
+    items: Vec<PaperItem>,
+    /// Item id -> the report's figures (or tables) that are it.
+    made: BTreeMap<String, Vec<String>>,
 }
 
 impl Page {
@@ -48,16 +61,37 @@ impl Page {
         let _ = writeln!(self.html, "<p>{}</p>", escape(text));
         let _ = writeln!(self.md, "{text}\n");
     }
-    fn figure(&mut self, name: &str, caption: &str, svg: &str) {
+    /// The paper's items that are the report's figure `made` of `setting` (and of line `line`, for
+    /// figures of one kind).
+    fn tags(&self, made: Made, setting: &str, line: Option<&str>) -> Vec<PaperItem> {
+        self.items.iter().filter(|i| i.is(made, setting, line)).cloned().collect()
+    }
+
+    /// Notes that `name` is each of `tags`; returns how the caption names them ("" for none).
+    fn mark(&mut self, name: &str, tags: &[PaperItem]) -> String {
+        for t in tags {
+            self.made.entry(t.id.clone()).or_default().push(name.to_owned());
+        }
+        tags.iter().map(|t| format!("{} of the paper: {}. ", t.number, t.caption)).collect()
+    }
+
+    fn figure(&mut self, name: &str, caption: &str, svg: &str, tags: &[PaperItem]) {
         self.figures += 1;
+        let paper = self.mark(name, tags);
+        let ids: Vec<&str> = tags.iter().map(|t| t.id.as_str()).collect();
+        let (attr, strong) = if ids.is_empty() {
+            (String::new(), String::new())
+        } else {
+            (format!(" data-paper=\"{}\"", escape(&ids.join(" "))), format!("<strong>{}</strong>", escape(&paper)))
+        };
         let _ = writeln!(
             self.html,
-            "<figure class=\"figure\" data-figure=\"{}\">{svg}<figcaption>{}</figcaption></figure>",
+            "<figure class=\"figure\" data-figure=\"{}\"{attr}>{svg}<figcaption>{strong}{}</figcaption></figure>",
             escape(name),
             escape(caption)
         );
         // Named, setting included: the table that follows in report.md says nothing of its setting itself.
-        let _ = writeln!(self.md, "_Figure {name}: {caption} (in report.html)_\n");
+        let _ = writeln!(self.md, "_Figure {name}: {paper}{caption} (in report.html)_\n");
     }
     fn table(&mut self, header: &[String], rows: &[Vec<String>]) {
         self.html.push_str("<table><thead><tr>");
@@ -145,12 +179,18 @@ async fn assign_categories(evaluator: &Evaluator, actions: Vec<String>) -> Resul
 }
 
 /// Writes `DIR/report.html` and `DIR/report.md`. With an evaluator, every action gets its categories from
-/// it; without, the category section says it was skipped.
-pub async fn report(dir: &Path, evaluator: Option<&Evaluator>) -> Result<ReportFiles, EvalError> {
+/// it; without, the category section says it was skipped. The paper's items the experiments below name
+/// (see [`paper`]) are listed first and carry the paper's numbers where they are drawn.
+pub async fn report(
+    dir: &Path,
+    evaluator: Option<&Evaluator>,
+    options: &ReportOptions,
+) -> Result<ReportFiles, EvalError> {
     let collection = Collection::load(dir)?;
     let groups = collection.groups();
     let many = collection.many_agents();
-    let mut page = Page { html: String::new(), md: String::new(), figures: 0 };
+    let items = paper::items(dir)?;
+    let mut page = Page { html: String::new(), md: String::new(), figures: 0, items, made: BTreeMap::new() };
     let title = format!("D2A report: {}", dir.display());
     let _ = writeln!(page.md, "# {title}");
     let trials: usize = collection.trials.values().map(Vec::len).sum();
@@ -161,6 +201,8 @@ pub async fn report(dir: &Path, evaluator: Option<&Evaluator>) -> Result<ReportF
         dir.display(),
         groups.len()
     ));
+    // The list of the paper's items goes here once the page knows which it drew.
+    let index_at = (page.html.len(), page.md.len());
     let settings: Vec<String> = collection.trials.keys().cloned().collect();
     let curves: BTreeMap<&GroupKey, GroupCurves> = groups
         .iter()
@@ -179,11 +221,38 @@ pub async fn report(dir: &Path, evaluator: Option<&Evaluator>) -> Result<ReportF
         let lines: Vec<Line> =
             in_setting.iter().map(|(k, c)| Line { label: k.label(many), points: &c.total }).collect();
         let svg = figures::curves(&format!("Dissatisfaction per step{name}"), "dissatisfaction", &lines)?;
+        let tags = page.tags(Made::Dissatisfaction, setting, None);
         page.figure(
             &format!("dissatisfaction{name}"),
             "Total dissatisfaction per step from delta^0, mean and spread across trials, one line per agent kind.",
             &svg,
+            &tags,
         );
+        // The paper's items of only some lines (an ablation's panel): a figure each.
+        let subsets: Vec<PaperItem> = page
+            .items
+            .iter()
+            .filter(|i| i.figure == Made::Dissatisfaction && &i.setting == setting && !i.lines.is_empty())
+            .cloned()
+            .collect();
+        for item in subsets {
+            let lines: Vec<Line> = in_setting
+                .iter()
+                .filter(|(k, _)| item.lines.contains(&k.kind))
+                .map(|(k, c)| Line { label: k.label(many), points: &c.total })
+                .collect();
+            if lines.is_empty() {
+                continue;
+            }
+            let title = format!("Dissatisfaction per step{name}: {}", item.lines.join(", "));
+            let svg = figures::curves(&title, "dissatisfaction", &lines)?;
+            page.figure(
+                &format!("dissatisfaction {}{name}", item.id),
+                &format!("Total dissatisfaction per step of {} only.", item.lines.join(", ")),
+                &svg,
+                std::slice::from_ref(&item),
+            );
+        }
         let steps: Vec<u32> = {
             let mut s: Vec<u32> = in_setting.iter().flat_map(|(_, c)| c.total.iter().map(|p| p.step)).collect();
             s.sort_unstable();
@@ -219,12 +288,14 @@ pub async fn report(dir: &Path, evaluator: Option<&Evaluator>) -> Result<ReportF
             })
             .collect();
         let svg = figures::panels(&format!("Dissatisfaction per dimension{name}"), &panels, None)?;
+        let tags = page.tags(Made::Dimensions, setting, None);
         page.figure(
             &format!("dimensions{name}"),
             "Dissatisfaction per desire dimension per step, one line per agent kind (bars: one standard \
              deviation across trials; the kinds set a little apart, so none hides another); every panel on the \
              same scale.",
             &svg,
+            &tags,
         );
         let header = vec!["kind".to_owned(), "dimension".to_owned(), "delta^0".to_owned(), "last step".to_owned()];
         let rows: Vec<Vec<String>> = in_setting
@@ -237,25 +308,46 @@ pub async fn report(dir: &Path, evaluator: Option<&Evaluator>) -> Result<ReportF
             .collect();
         page.table(&header, &rows);
         for (k, c) in &in_setting {
-            let panels: Vec<Panel> = c
+            // The paper's orientation: a desire where lower is better drawn as 10 minus its value.
+            let drawn: Vec<(String, Vec<Point>, Option<f64>)> = c
                 .desires
                 .iter()
-                .map(|(d, pts)| Panel {
-                    title: d.clone(),
+                .map(|(d, pts)| {
+                    let expected = c.expected.get(d).copied();
+                    if options.raw_desires || !LOWER_IS_BETTER.contains(&d.as_str()) {
+                        (d.clone(), pts.clone(), expected)
+                    } else {
+                        let flipped = pts.iter().map(|p| Point { mean: 10.0 - p.mean, ..p.clone() }).collect();
+                        (format!("{d} (10 - value)"), flipped, expected.map(|e| 10.0 - e))
+                    }
+                })
+                .collect();
+            let panels: Vec<Panel> = drawn
+                .iter()
+                .map(|(title, pts, reference)| Panel {
+                    title: title.clone(),
                     lines: vec![Line { label: format!("{} value", k.label(many)), points: pts }],
-                    reference: c.expected.get(d).copied(),
+                    reference: *reference,
                 })
                 .collect();
             let label = k.label(many);
             let svg =
                 figures::panels(&format!("Desire values of {} as {}{name}", k.agent, k.kind), &panels, Some(10.5))?;
+            let orientation = if options.raw_desires {
+                "every desire as its value (--raw-desires), so for hunger, thirst and sleepiness lower is better"
+            } else {
+                "hunger, thirst and sleepiness drawn as 10 minus the value, as the paper does, so that higher is \
+                 better in every panel (--raw-desires draws the values)"
+            };
+            let tags = page.tags(Made::Desires, setting, Some(&k.kind));
             page.figure(
                 &format!("desires {label}{name}"),
                 &format!(
                     "Each desire's value per step ({label}; bars: one standard deviation across trials), dashed: \
-                     its expected value; every panel on the same scale."
+                     its expected value; every panel on the same scale; {orientation}."
                 ),
                 &svg,
+                &tags,
             );
         }
     }
@@ -285,7 +377,13 @@ pub async fn report(dir: &Path, evaluator: Option<&Evaluator>) -> Result<ReportF
         let setting = if k.setting.is_empty() { String::new() } else { format!(" ({})", k.setting) };
         let label = k.label(many);
         let svg = crate::wordcloud::svg(&format!("{label}{setting}"), &words, 520, 340);
-        page.figure(&format!("wordcloud {label}{setting}"), &format!("The words of {label}'s actions{setting}."), &svg);
+        let tags = page.tags(Made::Wordclouds, &k.setting, Some(&k.kind));
+        page.figure(
+            &format!("wordcloud {label}{setting}"),
+            &format!("The words of {label}'s actions{setting}."),
+            &svg,
+            &tags,
+        );
         let header: Vec<String> = ["word", "uses"].iter().map(|s| s.to_string()).collect();
         let rows: Vec<Vec<String>> = words.iter().take(10).map(|(w, n)| vec![w.clone(), n.to_string()]).collect();
         page.table(&header, &rows);
@@ -349,10 +447,12 @@ pub async fn report(dir: &Path, evaluator: Option<&Evaluator>) -> Result<ReportF
                 }
                 let name = if setting.is_empty() { String::new() } else { format!(" ({setting})") };
                 let svg = figures::bars(&format!("Action categories{name}"), &CATEGORIES, &series)?;
+                let tags = page.tags(Made::Categories, setting, None);
                 page.figure(
                     &format!("categories{name}"),
                     "Share of actions per category, per agent kind (an action may be in several).",
                     &svg,
+                    &tags,
                 );
                 let header: Vec<String> = ["kind", "actions"]
                     .iter()
@@ -395,11 +495,13 @@ pub async fn report(dir: &Path, evaluator: Option<&Evaluator>) -> Result<ReportF
     }
     page.table(&header, &rows);
 
-    // The judge, when it ran.
-    let judge_path = dir.join(JUDGE_FILE);
-    if judge_path.is_file() {
+    // The judge, where it ran: on this directory, and on each experiment directly below it (`d2a
+    // reproduce`), whose settings are named with the experiment's name as the curves' are.
+    for (prefix, judge_dir) in judge_dirs(dir)? {
+        let judge_path = judge_dir.join(JUDGE_FILE);
         let results = JudgeResults::read(&judge_path)?;
-        page.heading(2, "Likelihood (pairwise judge)");
+        let of = if prefix.is_empty() { String::new() } else { format!(": {}", prefix.trim_end_matches('/')) };
+        page.heading(2, &format!("Likelihood (pairwise judge){of}"));
         page.para(&format!(
             "{} comparisons per pair, positions swapped in half of them{}. Cells: the row kind's win rate against the column kind (ties make a pair's two rates sum below 100%).",
             results.k,
@@ -420,9 +522,16 @@ pub async fn report(dir: &Path, evaluator: Option<&Evaluator>) -> Result<ReportF
         for setting in settings {
             let pairs: Vec<_> = results.pairs.iter().filter(|p| &p.setting == setting).collect();
             let (names, m) = win_matrix(&pairs);
-            let name = if setting.is_empty() { String::new() } else { format!(" ({setting})") };
+            let full = format!("{prefix}{setting}");
+            let name = if full.is_empty() { String::new() } else { format!(" ({full})") };
             let svg = figures::heatmap(&format!("Win rate{name}"), &names, &m)?;
-            page.figure(&format!("heatmap{name}"), "Win rate of the row kind against the column kind.", &svg);
+            let tags = page.tags(Made::Heatmap, &full, None);
+            page.figure(
+                &format!("heatmap{name}"),
+                "Win rate of the row kind against the column kind; the diagonal is set to 0.5, as the paper does.",
+                &svg,
+                &tags,
+            );
             let header: Vec<String> = [
                 "a",
                 "b",
@@ -485,7 +594,10 @@ pub async fn report(dir: &Path, evaluator: Option<&Evaluator>) -> Result<ReportF
                 .collect();
             page.table(&header, &rows);
         }
+        consistency_section(&mut page, &judge_dir, &prefix)?;
     }
+
+    paper_index(&mut page, index_at);
 
     let html = format!(
         "<!DOCTYPE html>\n<html lang=\"en\"><head><meta charset=\"utf-8\"><title>{}</title><style>{STYLE}</style></head>\
@@ -499,6 +611,126 @@ pub async fn report(dir: &Path, evaluator: Option<&Evaluator>) -> Result<ReportF
     std::fs::write(&html_path, html).map_err(EvalError::io(&html_path))?;
     std::fs::write(&md_path, &page.md).map_err(EvalError::io(&md_path))?;
     Ok(ReportFiles { html: html_path, md: md_path, figures: page.figures })
+}
+
+/// Puts the list of the paper's items the experiments name at `at` (HTML and Markdown offsets): each with
+/// the report's figures that are it, or why there are none; nothing when no experiment names any.
+fn paper_index(page: &mut Page, at: (usize, usize)) {
+    if page.items.is_empty() {
+        return;
+    }
+    let mut index =
+        Page { html: String::new(), md: String::new(), figures: 0, items: Vec::new(), made: BTreeMap::new() };
+    index.heading(2, "The paper's figures and tables");
+    index.para(
+        "Each item of the paper the experiments below make, under the paper's number; its figures below carry the \
+         same number in their captions.",
+    );
+    let header: Vec<String> = ["paper", "caption", "in this report"].iter().map(|s| s.to_string()).collect();
+    let mut rows: Vec<Vec<String>> = page
+        .items
+        .iter()
+        .map(|item| {
+            let shown = match page.made.get(&item.id) {
+                Some(names) => names.iter().map(|n| format!("figure {n}")).collect::<Vec<_>>().join("; "),
+                None => not_made(item),
+            };
+            vec![item.number.clone(), item.caption.clone(), shown]
+        })
+        .collect();
+    for (number, where_) in paper::ELSEWHERE {
+        rows.push(vec![number.to_owned(), String::new(), format!("not a figure of runs: {where_}")]);
+    }
+    rows.sort_by_key(|r| paper::order(&r[0]));
+    index.table(&header, &rows);
+    page.html.insert_str(at.0, &index.html);
+    page.md.insert_str(at.1, &index.md);
+}
+
+/// Why a report holds no figure for `item`.
+fn not_made(item: &PaperItem) -> String {
+    match item.figure {
+        Made::Heatmap => {
+            format!("not made: no judge.json for {} (d2a judge on its experiment directory)", item.setting)
+        }
+        Made::Consistency => {
+            format!("not made: no human.json for {} (d2a judge --export-human, then --import-human)", item.setting)
+        }
+        Made::Categories => "not made: the categories were skipped (--no-categories)".to_owned(),
+        _ if item.lines.is_empty() => format!("not made: no trials of {}", item.setting),
+        _ => format!("not made: no trials of {} in {}", item.lines.join(", "), item.setting),
+    }
+}
+
+/// The directories whose judge.json the report draws, each with the prefix its settings take: `dir` itself
+/// (no prefix), then each experiment directly below it (`outdoor/`).
+fn judge_dirs(dir: &Path) -> Result<Vec<(String, PathBuf)>, EvalError> {
+    let mut out = Vec::new();
+    if dir.join(JUDGE_FILE).is_file() {
+        out.push((String::new(), dir.to_owned()));
+    }
+    let mut children: Vec<PathBuf> = std::fs::read_dir(dir)
+        .map_err(EvalError::io(dir))?
+        .filter_map(Result::ok)
+        .map(|e| e.path())
+        .filter(|p| p.join(JUDGE_FILE).is_file())
+        .collect();
+    children.sort();
+    for child in children {
+        let name = child.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+        out.push((format!("{name}/"), child));
+    }
+    Ok(out)
+}
+
+/// The paper's consistency table (people against the judge), from the human.json `d2a judge
+/// --import-human` wrote beside judge.json, when it did.
+fn consistency_section(page: &mut Page, judge_dir: &Path, prefix: &str) -> Result<(), EvalError> {
+    let path = judge_dir.join("human.json");
+    if !path.is_file() {
+        return Ok(());
+    }
+    let bytes = std::fs::read(&path).map_err(EvalError::io(&path))?;
+    let human: crate::human_judges::HumanConsistency = serde_json::from_slice(&bytes)
+        .map_err(|e| EvalError::Malformed { path: path.clone(), message: format!("not people's agreement: {e}") })?;
+    page.heading(3, "People and the judge");
+    let setting = prefix.trim_end_matches('/');
+    let tags: Vec<PaperItem> =
+        page.items.iter().filter(|i| i.figure == Made::Consistency && i.setting == setting).cloned().collect();
+    let paper = page.mark(
+        &format!("consistency{}", if setting.is_empty() { String::new() } else { format!(" ({setting})") }),
+        &tags,
+    );
+    let pct = |x: Option<f64>| x.map_or("-".to_owned(), |v| format!("{:.0}%", v * 100.0));
+    page.para(&format!(
+        "{paper}How often each person's answer was the judge's, per criterion and overall, from {}.",
+        path.display()
+    ));
+    let header: Vec<String> = ["person", "pairs", "naturalness", "coherence", "plausibility", "overall"]
+        .iter()
+        .map(|s| s.to_string())
+        .collect();
+    let rows: Vec<Vec<String>> = human
+        .annotators
+        .iter()
+        .map(|a| {
+            vec![
+                a.annotator.clone(),
+                a.items.to_string(),
+                pct(a.agreement[0]),
+                pct(a.agreement[1]),
+                pct(a.agreement[2]),
+                pct(a.agreement[3]),
+            ]
+        })
+        .collect();
+    page.table(&header, &rows);
+    let header: Vec<String> =
+        ["people's consensus", "pairs", "the judge consistent"].iter().map(|s| s.to_string()).collect();
+    let rows: Vec<Vec<String>> =
+        human.groups.iter().map(|g| vec![g.consensus.clone(), g.items.to_string(), pct(g.model_consistency)]).collect();
+    page.table(&header, &rows);
+    Ok(())
 }
 
 /// How many sequences the judge saw rewritten (a rewrite that lost lines is not used).

@@ -10,16 +10,32 @@ use std::path::{Path, PathBuf};
 use std::time::Duration;
 
 /// Writes `DIR/report.html` and `DIR/report.md`; prints the page's path.
-pub async fn report(dir: &Path, no_categories: bool, model: &EvaluatorArgs) -> anyhow::Result<()> {
+pub async fn report(
+    dir: &Path,
+    no_categories: bool,
+    options: &evaluation::report::ReportOptions,
+    model: &EvaluatorArgs,
+) -> anyhow::Result<()> {
+    let html = write_report(dir, no_categories, options, model).await?;
+    crate::out!("{}", html.display());
+    Ok(())
+}
+
+/// [`report`] without printing the page's path: returns it.
+pub async fn write_report(
+    dir: &Path,
+    no_categories: bool,
+    options: &evaluation::report::ReportOptions,
+    model: &EvaluatorArgs,
+) -> anyhow::Result<PathBuf> {
     let evaluator = if no_categories {
         None
     } else {
         Some(Evaluator::new(model, &dir.join("cache")).context("setting up the evaluator's model")?)
     };
-    let files = evaluation::report::report(dir, evaluator.as_ref()).await?;
+    let files = evaluation::report::report(dir, evaluator.as_ref(), options).await?;
     crate::say!("report: {} figures; the same numbers in {}", files.figures, files.md.display());
-    crate::out!("{}", files.html.display());
-    Ok(())
+    Ok(files.html)
 }
 
 /// What `d2a judge` is asked.
@@ -61,8 +77,15 @@ pub struct JudgeArgs {
 }
 
 /// Runs the pairwise judge and writes judge.json (which `d2a report` draws as a heatmap); or, with
-/// `--import-human`, compares people's answers with the judge.json there.
+/// `--import-human`, compares people's answers with the judge.json there. Prints the file written.
 pub async fn judge(args: JudgeArgs) -> anyhow::Result<()> {
+    let written = write_judgement(args).await?;
+    crate::out!("{}", written.display());
+    Ok(())
+}
+
+/// [`judge`] without printing the file written: returns it.
+pub async fn write_judgement(args: JudgeArgs) -> anyhow::Result<PathBuf> {
     let first = args.dirs.first().context("d2a judge needs at least one run or experiment directory")?.clone();
     let out = args.out.clone().unwrap_or_else(|| first.join(JUDGE_FILE));
     if !args.import_human.is_empty() {
@@ -147,8 +170,7 @@ pub async fn judge(args: JudgeArgs) -> anyhow::Result<()> {
     if out.parent() == Some(first.as_path()) {
         crate::say!("judge: `d2a report {}` draws the heatmap", first.display());
     }
-    crate::out!("{}", out.display());
-    Ok(())
+    Ok(out)
 }
 
 /// The win, tie and loss counts of each pair, and what was left out.
@@ -185,7 +207,7 @@ fn print_pairs(who: &str, pairs: &[evaluation::judge::PairResult]) {
 
 /// Compares people's answers with the model's in `judge_file`, writes human.json beside it and prints the
 /// paper's consistency table.
-fn import_human(judge_file: &Path, answers: &[PathBuf]) -> anyhow::Result<()> {
+fn import_human(judge_file: &Path, answers: &[PathBuf]) -> anyhow::Result<PathBuf> {
     let results = JudgeResults::read(judge_file).with_context(|| {
         format!("--import-human compares the answers with {}: run `d2a judge` first", judge_file.display())
     })?;
@@ -222,8 +244,7 @@ fn import_human(judge_file: &Path, answers: &[PathBuf]) -> anyhow::Result<()> {
             consistency.unknown_items.join(", ")
         );
     }
-    crate::out!("{}", out.display());
-    Ok(())
+    Ok(out)
 }
 
 /// Serves the live page of a run until `shutdown`: from the bus while the run goes on (after what its

@@ -35,7 +35,8 @@ impl Setting {
             Self::Fixed12 => "fixed-12",
         }
     }
-    fn steps(self) -> u32 {
+    /// Its steps per trial, as the paper's name for it says.
+    pub fn steps(self) -> u32 {
         match self {
             Self::Random8 => 8,
             Self::Fixed12 => 12,
@@ -173,6 +174,10 @@ pub struct Spec {
     /// Trial k runs with this seed plus k.
     #[serde(default)]
     pub first_seed: u64,
+    /// The paper's figures and tables these runs make (`[[paper]]`): `d2a report` puts the paper's number
+    /// on them and lists them, and `d2a reproduce` judges an experiment that names a heatmap.
+    #[serde(default)]
+    pub paper: Vec<evaluation::paper::PaperItem>,
 }
 
 fn three() -> u32 {
@@ -231,25 +236,40 @@ impl Variant {
 }
 
 /// One line of a figure: a kind as it is, or a variant of one.
-struct Arm {
-    name: String,
-    kind: scenario::AgentKind,
+pub(crate) struct Arm {
+    /// The kind's name, or the variant's.
+    pub(crate) name: String,
+    /// The kind it plays.
+    pub(crate) kind: scenario::AgentKind,
+    /// The agents' options it adds.
     args: Vec<String>,
-    steps: Option<u32>,
-    trials: u32,
+    /// Its steps per trial, if not the setting's.
+    pub(crate) steps: Option<u32>,
+    /// Its trials.
+    pub(crate) trials: u32,
 }
 
-/// Runs a spec's kinds x settings x trials under `OUT/<id>/<setting>/<kind>/trial-<k>/` (the id is `--run-id`
-/// or the spec file's name), skipping trials already finished and resuming an interrupted one from its
-/// journals, so running the same command again after an interruption carries on. Writes `experiment.json`
-/// with every trace and, per setting, one dissatisfaction curve per kind.
-pub async fn run_spec(
-    path: &Path,
-    trials: Option<u32>,
-    steps: Option<u32>,
-    id: Option<String>,
-    base: RunOptions,
-) -> anyhow::Result<PathBuf> {
+/// A spec read and checked, with the command line's overrides applied: what `run_spec` runs and what `d2a
+/// reproduce` estimates the cost of.
+pub(crate) struct LoadedSpec {
+    /// The spec as written (trials and steps overridden).
+    pub(crate) spec: Spec,
+    /// Its lines: the kinds, then the variants.
+    pub(crate) arms: Vec<Arm>,
+    /// The scenario file, relative to where the command runs.
+    pub(crate) scenario_path: PathBuf,
+    /// The scenario.
+    pub(crate) scenario: scenario::Scenario,
+}
+
+/// Where trial `k` of `arm` in `setting` lives below the experiment directory `dir`.
+pub(crate) fn trial_dir(dir: &Path, setting: Setting, arm: &str, k: u32) -> PathBuf {
+    dir.join(setting.name()).join(arm).join(format!("trial-{k}"))
+}
+
+/// Reads the spec at `path` and checks it (kinds or variants, settings, trials, variants' options, paper
+/// items, the agent a desire-driven participant of the scenario); `trials` and `steps` override the spec's.
+pub(crate) fn load_spec(path: &Path, trials: Option<u32>, steps: Option<u32>) -> anyhow::Result<LoadedSpec> {
     let text = std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
     let mut spec: Spec =
         toml::from_str(&text).with_context(|| format!("{} is not a valid experiment spec", path.display()))?;
@@ -289,6 +309,7 @@ pub async fn run_spec(
             trials: if trials.is_some() { spec.trials } else { v.trials.unwrap_or(spec.trials) },
         });
     }
+    check_paper_items(&spec, &arms).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
     let scenario_path = path.parent().unwrap_or(Path::new(".")).join(&spec.scenario);
     let scenario = scenario::load(&scenario_path)?;
     anyhow::ensure!(
@@ -298,6 +319,21 @@ pub async fn run_spec(
         spec.agent,
         scenario_path.display()
     );
+    Ok(LoadedSpec { spec, arms, scenario_path, scenario })
+}
+
+/// Runs a spec's kinds x settings x trials under `OUT/<id>/<setting>/<kind>/trial-<k>/` (the id is `--run-id`
+/// or the spec file's name), skipping trials already finished and resuming an interrupted one from its
+/// journals, so running the same command again after an interruption carries on. Writes `experiment.json`
+/// with every trace and, per setting, one dissatisfaction curve per kind.
+pub async fn run_spec(
+    path: &Path,
+    trials: Option<u32>,
+    steps: Option<u32>,
+    id: Option<String>,
+    base: RunOptions,
+) -> anyhow::Result<PathBuf> {
+    let LoadedSpec { spec, arms, scenario_path, scenario: _ } = load_spec(path, trials, steps)?;
     let id =
         id.unwrap_or_else(|| path.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or("experiment".into()));
     let id =
@@ -341,7 +377,7 @@ pub async fn run_spec(
             for k in 1..=arm.trials {
                 let run_id = format!("trial-{k}");
                 let trace = out.join(&run_id).join("trace.jsonl");
-                if finished(&out.join(&run_id)) {
+                if finished(&trial_dir(&dir, *setting, &arm.name, k)) {
                     crate::say!("{id}: {} {} trial {k}: already finished", setting.name(), arm.name);
                     traces.push(trace);
                     continue;
@@ -378,14 +414,33 @@ pub async fn run_spec(
         settings.insert(setting.name().to_owned(), json!({"dissatisfaction": curves, "traces": traces_by_kind}));
     }
     let summary = json!({"experiment": id, "spec": path, "scenario": scenario_path, "agent": spec.agent,
-                         "trials": spec.trials, "init_seed": init_seed, "first_seed": spec.first_seed, "settings": settings});
+                         "trials": spec.trials, "init_seed": init_seed, "first_seed": spec.first_seed, "settings": settings,
+                         "paper": spec.paper});
     let out = dir.join("experiment.json");
     std::fs::write(&out, serde_json::to_vec_pretty(&summary)?).with_context(|| format!("writing {}", out.display()))?;
     Ok(dir)
 }
 
+/// Why the spec's paper items cannot be drawn, if they cannot: an id named twice, a setting the spec does
+/// not run, or a line that is none of its kinds and variants.
+fn check_paper_items(spec: &Spec, arms: &[Arm]) -> Result<(), String> {
+    let mut ids = std::collections::BTreeSet::new();
+    for item in &spec.paper {
+        if !ids.insert(item.id.as_str()) {
+            return Err(format!("paper item {} is named twice", item.id));
+        }
+        if !item.setting.is_empty() && !spec.settings.iter().any(|s| s.name() == item.setting) {
+            return Err(format!("paper item {}: the spec runs no setting {:?}", item.id, item.setting));
+        }
+        if let Some(line) = item.lines.iter().find(|l| !arms.iter().any(|a| &a.name == *l)) {
+            return Err(format!("paper item {}: {line:?} is none of the spec's kinds and variants", item.id));
+        }
+    }
+    Ok(())
+}
+
 /// Whether a trial's run directory says it finished.
-fn finished(run_dir: &Path) -> bool {
+pub(crate) fn finished(run_dir: &Path) -> bool {
     std::fs::read(run_dir.join("meta.json"))
         .ok()
         .and_then(|b| serde_json::from_slice::<Value>(&b).ok())

@@ -11,6 +11,7 @@ pub mod locate;
 pub mod play;
 pub mod preflight;
 pub mod progress;
+pub mod reproduce;
 pub mod resume;
 pub mod run;
 pub mod served;

@@ -37,6 +37,34 @@ enum Command {
         #[command(flatten)]
         run: RunArgs,
     },
+    /// The paper in one command: every experiment spec of --specs, the judge over each comparison that
+    /// names a heatmap, and one report (OUT/RUN_ID/report.html) with every figure and table under the paper's
+    /// number. First says what it will cost (runs, model calls, prompt tokens, time at the latency of a few
+    /// probe calls); starts only with --yes. The same command again carries on after an interruption.
+    Reproduce {
+        /// The directory of experiment specs (every *.toml in it).
+        #[arg(long, default_value = "experiments")]
+        specs: PathBuf,
+        /// Only these specs (names without .toml, comma-separated).
+        #[arg(long, value_delimiter = ',')]
+        only: Vec<String>,
+        /// Trials per kind and setting, overriding every spec's (the paper: the specs' 3).
+        #[arg(long)]
+        trials: Option<u32>,
+        /// The judge's comparisons per pair of kinds.
+        #[arg(short = 'k', long, default_value_t = 100)]
+        k: usize,
+        /// Probe calls that measure the agents' model latency for the estimate (0: none).
+        #[arg(long, default_value_t = 3)]
+        probes: u32,
+        /// Start; without it only the plan and its cost are said.
+        #[arg(long)]
+        yes: bool,
+        #[command(flatten)]
+        run: RunArgs,
+        #[command(flatten)]
+        judge: JudgeModelOpts,
+    },
     /// Print every message of a live run as JSON lines.
     Tap {
         /// Router endpoint (default: the run directory's, else tcp/127.0.0.1:7447).
@@ -124,6 +152,10 @@ enum Command {
         /// Skip the action categories (no model is asked).
         #[arg(long)]
         no_categories: bool,
+        /// Draw each desire as its value; by default hunger, thirst and sleepiness are drawn as 10 minus the
+        /// value, as the paper's case studies do, so that higher is better in every panel.
+        #[arg(long)]
+        raw_desires: bool,
         #[command(flatten)]
         model: evaluation::EvaluatorArgs,
     },
@@ -327,6 +359,49 @@ struct RunArgs {
     tls: TlsOpts,
 }
 
+/// The judge's model for `d2a reproduce` (as `d2a judge` takes it; the cache and replay are the run's).
+#[derive(Debug, Clone, clap::Args)]
+struct JudgeModelOpts {
+    /// The judge's backend: embedded (no server), openai (any OpenAI-compatible server), ollama.
+    #[arg(long = "judge-llm", value_enum, default_value = "embedded")]
+    judge_llm: llm::BackendKind,
+    /// The judge's server URL (openai: ending in /v1; ollama: the server root).
+    #[arg(long)]
+    judge_base_url: Option<String>,
+    /// The judge's model name as its server knows it.
+    #[arg(long)]
+    judge_model: Option<String>,
+    /// The judge's sampling temperature (default: 0.5 for servers, 0 for the embedded model).
+    #[arg(long)]
+    judge_temperature: Option<f32>,
+    /// Environment variable holding the judge server's API key (if set).
+    #[arg(long, default_value = "OPENAI_API_KEY")]
+    judge_api_key_env: String,
+    /// Seconds to wait for one of the judge's answers.
+    #[arg(long, default_value_t = 300)]
+    judge_timeout_secs: u64,
+    /// The judge's calls in flight at once.
+    #[arg(long, default_value_t = 4)]
+    judge_concurrency: usize,
+}
+
+impl JudgeModelOpts {
+    fn args(self, replay: bool) -> evaluation::EvaluatorArgs {
+        evaluation::EvaluatorArgs {
+            backend: self.judge_llm,
+            base_url: self.judge_base_url,
+            model: self.judge_model,
+            temperature: self.judge_temperature,
+            api_key_env: self.judge_api_key_env,
+            timeout_secs: self.judge_timeout_secs,
+            concurrency: self.judge_concurrency,
+            cache_dir: None,
+            replay,
+            model_dir: std::env::var_os("D2A_MODEL_DIR").map(PathBuf::from),
+        }
+    }
+}
+
 /// The language-model options every process gets.
 #[derive(Debug, Clone, clap::Args)]
 struct LlmOpts {
@@ -362,6 +437,25 @@ struct LlmOpts {
 }
 
 impl LlmOpts {
+    /// The agents' model as an evaluator's options: what `d2a reproduce` probes for its estimate.
+    fn as_evaluator(&self) -> anyhow::Result<evaluation::EvaluatorArgs> {
+        let name = self.llm.as_deref().unwrap_or("embedded");
+        let backend = <llm::BackendKind as clap::ValueEnum>::from_str(name, false)
+            .map_err(|e| anyhow::anyhow!("--llm {name}: {e}"))?;
+        Ok(evaluation::EvaluatorArgs {
+            backend,
+            base_url: self.base_url.clone(),
+            model: self.model.clone(),
+            temperature: self.temperature,
+            api_key_env: "OPENAI_API_KEY".to_owned(),
+            timeout_secs: self.llm_timeout_secs.unwrap_or(300),
+            concurrency: 1,
+            cache_dir: None,
+            replay: self.replay,
+            model_dir: std::env::var_os("D2A_MODEL_DIR").map(PathBuf::from),
+        })
+    }
+
     /// The server every participant will call, to check before any starts (none for embedded or replay).
     fn server(&self) -> Option<ModelServer> {
         let (api, default) = match self.llm.as_deref().unwrap_or("embedded") {
@@ -575,6 +669,35 @@ async fn main() -> ExitCode {
                 }
             }
         }
+        Command::Reproduce { specs, only, trials, k, probes, yes, run, judge } => {
+            let replay = run.llm.replay;
+            match run.llm.as_evaluator() {
+                Err(e) => Err(e),
+                Ok(_) if run.scenario.is_some() => {
+                    Err(anyhow::anyhow!("d2a reproduce takes no scenario: the specs in --specs name theirs"))
+                }
+                Ok(agents) => {
+                    let options = launch::reproduce::ReproduceOptions {
+                        specs,
+                        only,
+                        trials,
+                        steps: run.steps,
+                        id: run.run_id.as_ref().map_or_else(|| "reproduction".to_owned(), |r| r.to_string()),
+                        k,
+                        probes,
+                        yes,
+                        judge: judge.args(replay),
+                        agents,
+                    };
+                    tokio::select! {
+                        r = launch::reproduce::reproduce(options, run.options()) => {
+                            r.map(|report| if let Some(path) = report { launch::out!("{}", path.display()) })
+                        }
+                        _ = shutdown => Err(anyhow::anyhow!("interrupted; run the same command again to carry on")),
+                    }
+                }
+            }
+        }
         Command::Tap { connect, run, run_dir, wait_secs, keyexpr, until_finished, secure } => {
             match secure_target(run_dir.as_deref(), run, connect, secure, &launch::credentials::Holder::Tap) {
                 Ok(target) => {
@@ -629,7 +752,10 @@ async fn main() -> ExitCode {
                 Err(e) => Err(e),
             }
         }
-        Command::Report { dir, no_categories, model } => launch::evaluate::report(&dir, no_categories, &model).await,
+        Command::Report { dir, no_categories, raw_desires, model } => {
+            let options = evaluation::report::ReportOptions { raw_desires };
+            launch::evaluate::report(&dir, no_categories, &options, &model).await
+        }
         Command::Judge(args) => launch::evaluate::judge(args).await,
         Command::Watch { run, run_dir, connect, port, wait_secs, secure } => {
             match secure_target(run_dir.as_deref(), run, connect, secure, &launch::credentials::Holder::Tap) {

@@ -524,3 +524,148 @@ fn http_get(url: &str) -> String {
     std::io::Read::read_to_string(&mut stream, &mut text).unwrap();
     text.split_once("\r\n\r\n").map(|(_, body)| body.to_owned()).unwrap_or_default()
 }
+
+/// The specs of `experiments/` cut down for the double: the outdoor party everywhere (the double plays
+/// it), D2A and ReAct where a spec compares the four kinds; every variant, setting and paper item kept.
+fn small_specs(into: &Path) {
+    let real = Path::new(env!("CARGO_MANIFEST_DIR")).join("../experiments");
+    let mut names = Vec::new();
+    for entry in std::fs::read_dir(&real).unwrap() {
+        let path = entry.unwrap().path();
+        if path.extension().is_some_and(|e| e == "toml") {
+            let text = std::fs::read_to_string(&path).unwrap();
+            let small: Vec<String> = text
+                .lines()
+                .map(|l| {
+                    if l.starts_with("scenario = ") {
+                        format!("scenario = {SCENARIO:?}")
+                    } else if l.starts_with("kinds = ") && l.contains("react") {
+                        "kinds = [\"d2a\", \"react\"]".to_owned()
+                    } else {
+                        l.to_owned()
+                    }
+                })
+                .collect();
+            std::fs::write(into.join(path.file_name().unwrap()), small.join("\n")).unwrap();
+            names.push(path.file_stem().unwrap().to_string_lossy().into_owned());
+        }
+    }
+    names.sort();
+    assert_eq!(names, ["ablations", "outdoor", "paper", "random-house"], "the paper's four specs");
+}
+
+/// The paper item ids the specs name (`id = "..."` lines).
+fn paper_ids(specs: &Path) -> Vec<String> {
+    let mut ids = Vec::new();
+    for entry in std::fs::read_dir(specs).unwrap() {
+        let text = std::fs::read_to_string(entry.unwrap().path()).unwrap();
+        ids.extend(text.lines().filter_map(|l| l.strip_prefix("id = \"")).map(|l| l.trim_end_matches('"').to_owned()));
+    }
+    ids.sort();
+    ids
+}
+
+#[test]
+fn reproduce_says_its_cost_then_makes_every_paper_item_in_one_report_and_carries_on_when_run_again() {
+    let llm = ScriptedLlm::start();
+    let out = tempfile::tempdir().unwrap();
+    let specs = out.path().join("specs");
+    std::fs::create_dir_all(&specs).unwrap();
+    small_specs(&specs);
+    let (specs_s, out_s, endpoint) = (specs.display().to_string(), out.path().display().to_string(), free_endpoint());
+    let args = [
+        "reproduce",
+        "--specs",
+        &specs_s,
+        "--out",
+        &out_s,
+        "--run-id",
+        "paper",
+        "--trials",
+        "1",
+        "--steps",
+        "2",
+        "-k",
+        "2",
+        "--llm",
+        "openai",
+        "--base-url",
+        llm.url(),
+        "--listen",
+        &endpoint,
+        "--judge-llm",
+        "openai",
+        "--judge-base-url",
+        llm.url(),
+    ];
+    let dir = out.path().join("paper");
+
+    // Without --yes: the plan and its cost, measured on the server with two probe calls, and nothing run.
+    let (stdout, stderr) = test_support::experiments::d2a_ok(&[&args[..], &["--probes", "2"]].concat());
+    assert_eq!(stdout, "", "nothing started, nothing to print");
+    for said in [
+        "4 experiment(s)",
+        "ablations: 6 line(s) x 1 setting(s): 6 run(s), 6 still to run",
+        "the judge: about",
+        "mean of 2 probe calls",
+        "M prompt tokens",
+        "add --yes to start",
+    ] {
+        assert!(stderr.contains(said), "{said:?} not said:\n{stderr}");
+    }
+    assert!(!dir.join("paper").exists(), "no experiment started without --yes");
+
+    // With --yes: every experiment, the judges, and one report.
+    let (stdout, _) = test_support::experiments::d2a_ok(&[&args[..], &["--yes"]].concat());
+    let html_path = PathBuf::from(stdout.trim());
+    assert_eq!(html_path, dir.join("report.html"));
+    for judged in ["paper", "outdoor", "random-house"] {
+        assert!(dir.join(judged).join("judge.json").is_file(), "{judged} judged");
+    }
+    assert!(!dir.join("ablations/judge.json").exists(), "the ablations name no heatmap: not judged");
+    let html = std::fs::read_to_string(&html_path).unwrap();
+    // Every item the specs name is drawn, under its number, except people's agreement, which needs people.
+    let ids = paper_ids(&specs);
+    assert!(ids.len() >= 17, "{ids:?}");
+    for id in ids.iter().filter(|id| *id != "tab1") {
+        let marked = html.match_indices("data-paper=\"").any(|(at, m)| {
+            let rest = &html[at + m.len()..];
+            rest[..rest.find('"').unwrap()].split(' ').any(|x| x == id)
+        });
+        assert!(marked, "paper item {id} not drawn");
+    }
+    let md = std::fs::read_to_string(dir.join("report.md")).unwrap();
+    assert!(md.contains("| Figure 4 (a) | "), "the list of the paper's items:\n{md}");
+    assert!(md.contains("not made: no human.json for paper"), "Table 1 said missing, and how to make it:\n{md}");
+    assert!(md.contains("| Figure 1 | "), "the items of no run are listed too");
+    // The settings of the four experiments stay apart, and the case studies are drawn as the paper does.
+    assert!(html.contains("data-figure=\"dissatisfaction (outdoor/random-8)\""));
+    assert!(html.contains("data-figure=\"heatmap (random-house/random-8)\""));
+    assert!(html.contains("hunger (10 - value)"), "hunger drawn so that higher is better");
+
+    // In a browser: every figure laid out.
+    let page = dom_and_screenshot(&format!("file://{}", html_path.display()), "reproduce-report.png", "1000,9000");
+    let figures = html.matches("<figure class=\"figure\"").count();
+    assert_eq!(attr(&page, "id=\"figure-sizes\"", "data-count"), Some(figures.to_string()));
+    let sizes = &page[page.find("id=\"figure-sizes\"").unwrap()..];
+    let sizes = &sizes[sizes.find('>').unwrap() + 1..sizes.find("</pre>").unwrap()];
+    for line in sizes.lines() {
+        let (name, size) = line.rsplit_once('=').unwrap();
+        let (w, h) = size.split_once('x').unwrap();
+        assert!(w.parse::<u32>().unwrap() > 100 && h.parse::<u32>().unwrap() > 100, "figure {name} is {size}");
+    }
+    let kept = artefacts().join("reproduce");
+    let _ = std::fs::remove_dir_all(&kept);
+    copy_results(&dir, &kept);
+
+    // Run again: nothing is run twice, the judges and the categories answer from the cache, and the
+    // report draws the same figures.
+    let calls_before = llm.served();
+    let (_, stderr) = test_support::experiments::d2a_ok(&[&args[..], &["--yes", "--probes", "0"]].concat());
+    assert_eq!(stderr.matches(": already finished").count(), 16, "every trial kept:\n{stderr}");
+    assert!(stderr.contains("6 run(s), 0 still to run"), "{stderr}");
+    assert_eq!(llm.served(), calls_before, "no model call the second time");
+    let again = std::fs::read_to_string(&html_path).unwrap();
+    assert_eq!(again.matches("data-paper=\"").count(), html.matches("data-paper=\"").count());
+    assert_eq!(again.matches("<figure class=\"figure\"").count(), figures);
+}
