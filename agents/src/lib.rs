@@ -105,7 +105,7 @@ impl Mind {
         use scenario::AgentKind;
         let mut mind = match me.kind {
             AgentKind::D2a => Mind::D2a(Box::new(d2a::D2aMind::new(scenario, me, llm, seed, draws))),
-            AgentKind::Npc => Mind::Npc(Box::new(npc::NpcMind::new(scenario, me.clone(), llm))),
+            AgentKind::Npc => Mind::Npc(Box::new(npc::NpcMind::new(scenario, me.clone(), llm, seed))),
             AgentKind::React | AgentKind::ReactMemory | AgentKind::Babyagi | AgentKind::Llmob => {
                 Mind::Baseline(Box::new(minds::baseline::Baseline::new(me.kind, scenario, me, llm, seed, draws)))
             }

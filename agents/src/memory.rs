@@ -48,6 +48,13 @@ impl Memory {
         self.recent.iter()
     }
 
+    /// What `name` chose to do last, as its "chose to" line remembers it (None before its first choice, or
+    /// once that line is folded into the summary).
+    pub fn last_choice(&self, name: &str) -> Option<&str> {
+        let marker = format!("] {name} chose to: ");
+        self.recent.iter().rev().find_map(|l| l.split_once(&marker).map(|(_, text)| text))
+    }
+
     /// The summary of everything older than the verbatim lines (empty while everything fits verbatim).
     pub fn summary(&self) -> &str {
         &self.summary

@@ -65,26 +65,44 @@ pub fn slots(width: usize, others: &[&str], alone_at: usize) -> Vec<Slot> {
 /// Verbs a company slot's activity starts with. Company slots are the aid for small models (the embedded
 /// default), and measured on the 135M model an activity left free came back as a statement ("The party is
 /// going to be a fun one, I'm excited about it!") or a copy of the agent's profile: under the grammar it
-/// starts with one of these and cannot hold a template's slot.
+/// starts with one of these and cannot hold a template's slot. (The embedded default now chooses from the
+/// scenario's menu instead, see [`deal`]; this grammar serves a small model on a scenario without one.)
+/// "Attend", "Cool" and "Do" are not here: the 135M model answered "Attend the party" and "Cool the Cups".
 pub const ACTIVITY_VERBS: &[&str] = &[
-    "Ask", "Attend", "Browse", "Chat", "Cool", "Dance", "Do", "Drink", "Eat", "Enjoy", "Explore", "Find", "Get", "Go",
-    "Grab", "Have", "Help", "Join", "Learn", "Lie", "Listen", "Look", "Make", "Meditate", "Meet", "Nap", "Order",
-    "Paint", "Play", "Practice", "Relax", "Rest", "Share", "Sing", "Sip", "Sit", "Snack", "Stretch", "Take", "Talk",
-    "Try", "Visit", "Walk", "Watch",
+    "Ask", "Browse", "Chat", "Dance", "Drink", "Eat", "Explore", "Find", "Get", "Go", "Grab", "Have", "Help", "Join",
+    "Learn", "Lie", "Listen", "Look", "Make", "Meditate", "Meet", "Nap", "Order", "Paint", "Play", "Practice", "Read",
+    "Relax", "Rest", "Share", "Sing", "Sip", "Sit", "Snack", "Stretch", "Take", "Talk", "Try", "Visit", "Walk",
+    "Watch",
 ];
 
-/// The answer's shape: `{"activities": {"<slot key>": "<activity>", ...}}`, every slot required. Company
-/// slots (`--proposal slots`) also hold each activity to a verb of [`ACTIVITY_VERBS`] first and no slot
-/// characters; the free proposal leaves the text to the model.
-pub fn schema(slots: &[Slot]) -> Schema {
+/// The scenario's menu ([`scenario::Scenario::menu`]) dealt into `width` lists, one per slot, after a shuffle
+/// drawn per step: each slot then chooses among different activities (so the candidates differ), and the
+/// lists change from step to step (so that a small model's liking for one line does not fix the day).
+pub fn deal(menu: &[String], width: usize, rng: &mut impl rand::Rng) -> Vec<Vec<String>> {
+    use rand::seq::SliceRandom;
+    let mut shuffled = menu.to_vec();
+    shuffled.shuffle(rng);
+    let mut lists = vec![Vec::new(); width.max(1)];
+    for (i, activity) in shuffled.into_iter().enumerate() {
+        lists[i % width.max(1)].push(activity);
+    }
+    lists
+}
+
+/// The answer's shape: `{"activities": {"<slot key>": "<activity>", ...}}`, every slot required. With
+/// `choices` (the small models' menu, one list per slot) each slot's activity is one of its list; company
+/// slots without a menu hold each activity to a verb of [`ACTIVITY_VERBS`] first and no slot characters;
+/// the free proposal leaves the text to the model.
+pub fn schema(slots: &[Slot], choices: &[Vec<String>]) -> Schema {
     let slotted = slots.iter().any(|s| s.company != Company::Chosen);
-    let text = if slotted {
-        json!({"type": "string", "pattern": slotless_pattern(&format!("({}) ", ACTIVITY_VERBS.join("|")), 4, 150)})
-    } else {
-        json!({"type": "string", "minLength": 5, "maxLength": 200})
+    let text = |i: usize| match choices.get(i).filter(|c| !c.is_empty()) {
+        Some(list) => json!({"type": "string", "enum": list}),
+        None if slotted => json!({"type": "string",
+                                  "pattern": slotless_pattern(&format!("({}) ", ACTIVITY_VERBS.join("|")), 4, 150)}),
+        None => json!({"type": "string", "minLength": 5, "maxLength": 200}),
     };
     let properties: serde_json::Map<String, serde_json::Value> =
-        slots.iter().map(|s| (s.key.clone(), text.clone())).collect();
+        slots.iter().enumerate().map(|(i, s)| (s.key.clone(), text(i))).collect();
     let keys: Vec<&str> = slots.iter().map(|s| s.key.as_str()).collect();
     Schema::new(
         "proposal",
@@ -163,6 +181,19 @@ pub struct Candidates {
 }
 
 impl Candidates {
+    /// Leaves out the candidates that repeat `last` (what the agent did the step before), with the reason.
+    /// The aid for small models: measured on the 135M model, greedy decoding proposed the same activity from
+    /// the same kind of prompt step after step, so an agent did one thing all party long.
+    pub fn without_repeat(mut self, last: Option<&str>) -> Self {
+        let Some(last) = last.map(|l| l.trim().trim_end_matches('.').to_lowercase()) else { return self };
+        let (repeats, fresh): (Vec<String>, Vec<String>) =
+            self.usable.into_iter().partition(|c| c.trim().trim_end_matches('.').to_lowercase() == last);
+        self.problems
+            .extend(repeats.iter().map(|r| format!("the activity {r:?} repeats the last step's; propose another")));
+        self.usable = fresh;
+        self
+    }
+
     /// A proposal is worth keeping when at least one activity is usable (the rest are left out, logged).
     pub fn check(&self) -> Result<(), String> {
         if self.usable.is_empty() {
@@ -289,9 +320,24 @@ mod tests {
     }
 
     #[test]
+    fn a_repeat_of_the_last_step_is_left_out_and_alone_it_is_no_proposal() {
+        let s = slots(2, &["Bob"], 1);
+        let p = answered(&s, &["Dance at the dance floor", "Rest at the quiet tents"]);
+        let got = p.candidates(&s).without_repeat(Some("Dance at the dance floor, with Bob."));
+        assert_eq!(got.usable, ["Rest at the quiet tents"]);
+        assert!(got.problems[0].contains("repeats the last step's"), "{:?}", got.problems);
+        let same = answered(&s, &["Dance at the dance floor", "Dance at the dance floor"]);
+        let reason = same.candidates(&s).without_repeat(Some("dance at the dance floor")).check();
+        assert!(reason.is_ok(), "the with-Bob one differs: {reason:?}");
+        let alone = answered(&slots(2, &[], 0), &["Rest at the quiet tents", "rest at the quiet tents."]);
+        assert!(alone.candidates(&slots(2, &[], 0)).without_repeat(Some("Rest at the quiet tents")).check().is_err());
+        assert_eq!(p.candidates(&s).without_repeat(None).usable.len(), 2, "nothing done yet, nothing left out");
+    }
+
+    #[test]
     fn the_schema_requires_exactly_the_slots_and_the_example_shows_them() {
         let s = slots(3, &["Bob", "Charlie"], 0);
-        let schema = schema(&s).schema;
+        let schema = schema(&s, &[]).schema;
         assert_eq!(
             schema["properties"]["activities"]["required"],
             json!(["1. alone", "2. with Bob", "3. with Charlie"])
@@ -300,10 +346,18 @@ mod tests {
         assert_eq!(example["activities"].as_object().unwrap().len(), 3);
         let pattern = schema["properties"]["activities"]["properties"]["2. with Bob"]["pattern"].as_str().unwrap();
         assert!(
-            pattern.starts_with("^(Ask|Attend|") && pattern.ends_with("{4,150}$"),
-            "company slots start with a verb"
+            pattern.starts_with("^(Ask|Browse|") && pattern.ends_with("{4,150}$"),
+            "company slots start with a verb: {pattern}"
         );
-        let free = super::schema(&free(3)).schema;
+        let free = super::schema(&free(3), &[]).schema;
         assert!(free["properties"]["activities"]["properties"]["1. activity"].get("pattern").is_none());
+        let menu: Vec<String> = (1..=7).map(|i| format!("Activity {i}")).collect();
+        let lists = deal(&menu, 3, &mut crate::random::rng_for(1, "Alice", 1, "menu"));
+        assert_eq!(lists.iter().map(Vec::len).collect::<Vec<_>>(), [3, 2, 2]);
+        let mut all: Vec<&String> = lists.iter().flatten().collect();
+        all.sort();
+        assert_eq!(all, menu.iter().collect::<Vec<_>>(), "every activity dealt once");
+        let chosen = super::schema(&s, &lists).schema;
+        assert_eq!(chosen["properties"]["activities"]["properties"]["2. with Bob"]["enum"], json!(lists[1]));
     }
 }

@@ -6,7 +6,7 @@ use crate::prompts::render;
 use crate::world::{WorldNote, WorldView};
 use bus_schema::{Outcome, ParticipantName};
 use llm::{
-    content_problem, copied_from, is_placeholder, placeholder_fragment, regex_literal, slotless_pattern, ChatMessage,
+    content_problem, copied_from, is_placeholder, placeholder_fragment, regex_literal, tells_of, ChatMessage,
     LlmClient, LlmError, Purpose, Schema,
 };
 use minijinja::context;
@@ -103,7 +103,7 @@ pub async fn resolve(
     // Its own accounting: resolutions of one step run at once, and each trace record shows its own.
     let llm = llm.scoped();
     let answer = if llm.small_model() {
-        let small = SmallAsk::new(scenario, &roster, window, everyone, situation, &settled, agent)?;
+        let small = SmallAsk::new(scenario, &roster, window, everyone, situation, agent, action)?;
         llm.json_checked(Purpose::Resolve, small.messages.clone(), &small.schema, 120, |j: &SmallJudgement| {
             small.check(j)
         })
@@ -178,13 +178,26 @@ impl SmallJudgement {
     }
 }
 
+/// Where a small model's resolution may put the actor: the scenario's short places ("the dance floor"),
+/// else its facilities.
+fn small_places(scenario: &Scenario) -> Vec<String> {
+    let places = scenario.places();
+    if places.is_empty() {
+        scenario.facilities.clone()
+    } else {
+        places.iter().map(|p| format!("the {p}")).collect()
+    }
+}
+
 /// The prompt, schema and checks of a small model's resolution.
 struct SmallAsk {
     messages: Vec<ChatMessage>,
     schema: Schema,
     /// Lines of the prompt an outcome must not be a copy of (the instructions, the world
-    /// record, the outcomes already settled; not the actions, which an outcome may well repeat).
+    /// record; not the actions, which an outcome may well repeat).
     sources: Vec<String>,
+    /// The actor's action: an outcome that retells it is no copy of a line that reads alike.
+    action: String,
 }
 
 impl SmallAsk {
@@ -194,8 +207,8 @@ impl SmallAsk {
         window: &Window,
         everyone: &[StepAction],
         situation: &Situation,
-        settled: &[String],
         agent: &ParticipantName,
+        action: &str,
     ) -> Result<Self, GmError> {
         let system = render(
             "resolve_small_system",
@@ -204,7 +217,7 @@ impl SmallAsk {
         let prompt = render(
             "resolve_small",
             context! { start => window.start, minutes => window.minutes, actions => everyone, agent => agent.as_str(),
-            world => situation.world, settled => settled },
+            action => action, world => situation.world },
         )?;
         let actions: Vec<String> = everyone.iter().map(|a| a.text.clone()).collect();
         let sources = system
@@ -213,10 +226,23 @@ impl SmallAsk {
             .map(|l| l.trim_start_matches("- ").to_owned())
             .filter(|l| !actions.iter().any(|a| l.ends_with(a.as_str())))
             .collect();
+        // Where the action says it happens, the actor is there; an action of the scenario's menu is retold in
+        // its own words (measured on the 135M model: left to choose both, it put an actor who got a lemonade
+        // at the beverage stands "at the restroom facilities", taking photos).
+        let places = small_places(scenario);
+        let lower = action.to_lowercase();
+        let named: Vec<String> = places.iter().filter(|p| lower.contains(p.as_str())).cloned().collect();
+        let retold = scenario
+            .menu()
+            .into_iter()
+            .map(|m| (m.imperative.to_lowercase(), format!("{agent} {}", m.third_person)))
+            .find(|(imperative, third)| lower.starts_with(imperative) || lower.starts_with(&third.to_lowercase()))
+            .map(|(_, third)| third);
         Ok(Self {
             messages: vec![ChatMessage::system(system), ChatMessage::user(prompt)],
-            schema: small_schema(agent, &scenario.facilities),
+            schema: small_schema(agent, if named.is_empty() { &places } else { &named }, retold.as_deref()),
             sources,
+            action: action.to_owned(),
         })
     }
 
@@ -225,7 +251,9 @@ impl SmallAsk {
         if let Some(problem) = content_problem("the outcome", &j.outcome) {
             return Err(problem);
         }
-        if let Some(line) = copied_from(&j.outcome, self.sources.iter().map(String::as_str)) {
+        if let Some(line) = copied_from(&j.outcome, self.sources.iter().map(String::as_str))
+            .filter(|_| !tells_of(&j.outcome, &self.action))
+        {
             return Err(format!("the outcome copies the prompt's line {line:?} instead of saying what happens"));
         }
         if j.place.trim().is_empty() {
@@ -235,15 +263,27 @@ impl SmallAsk {
     }
 }
 
-/// The small model's answer: `{"outcome": "<Name> ...", "place": <one of the facilities>}`. The outcome must
-/// start with the actor's name and may hold no `<`, `>`, `{` or `}` (a template's slot cannot be copied).
-pub fn small_schema(agent: &ParticipantName, facilities: &[String]) -> Schema {
-    let outcome = slotless_pattern(&format!("{} ", regex_literal(agent.as_str())), 10, 200);
+/// The small model's answer: `{"place": <one of the places>, "outcome": "<Name> <verb> ..."}`. The place
+/// comes first, so that the narration follows from it; the outcome starts with the actor's name and a
+/// doing verb ([`llm::small::DOING_VERBS`]: measured on the 135M model, an outcome left to start as it
+/// liked came back as "Charlie is at the party ...", a copy of an outcome already told with the name
+/// changed), or with `retold` (the action in the third person, when it is one of the scenario's menu) and
+/// then how it goes; it may hold no template slot, colon or semicolon. The places are the scenario's
+/// short ones ([`Scenario::places`]), or its facilities when it has none.
+pub fn small_schema(agent: &ParticipantName, places: &[String], retold: Option<&str>) -> Schema {
+    let outcome = match retold {
+        Some(retold) => llm::small::narration_pattern(&regex_literal(retold), 0, 120),
+        None => llm::small::narration_pattern(
+            &format!("{} ({}) ", regex_literal(agent.as_str()), llm::small::DOING_VERBS.join("|")),
+            8,
+            160,
+        ),
+    };
     Schema::new(
         "resolve_small",
-        json!({"type": "object", "additionalProperties": false, "required": ["outcome", "place"],
-               "properties": {"outcome": {"type": "string", "pattern": outcome},
-                              "place": {"type": "string", "enum": facilities}}}),
+        json!({"type": "object", "additionalProperties": false, "required": ["place", "outcome"],
+               "properties": {"place": {"type": "string", "enum": places},
+                              "outcome": {"type": "string", "pattern": outcome}}}),
     )
 }
 
@@ -312,6 +352,30 @@ mod tests {
 
     fn judgement(outcome: &str) -> Judgement {
         Judgement { outcome: outcome.into(), ..as_attempted(&ParticipantName::new("Bob").unwrap(), "") }
+    }
+
+    #[test]
+    fn a_small_models_outcome_retells_a_menu_action_at_the_place_it_names() {
+        let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../scenarios/outdoor-party.toml");
+        let scenario = scenario::load(&path).unwrap();
+        let roster = ["Alice", "Bob"];
+        let window = Window { step: 1, start: "09:00 AM".into(), end: "09:20 AM".into(), minutes: 20 };
+        let alice = ParticipantName::new("Alice").unwrap();
+        let ask = |action: &str| {
+            let everyone = [StepAction { agent: "Alice".into(), text: action.into() }];
+            SmallAsk::new(&scenario, &roster, &window, &everyone, &Situation::default(), &alice, action).unwrap()
+        };
+        let menu = ask("Have a drink at the beverage stands, with Bob").schema.schema;
+        assert_eq!(menu["properties"]["place"]["enum"], json!(["the beverage stands"]));
+        let pattern = menu["properties"]["outcome"]["pattern"].as_str().unwrap();
+        assert!(pattern.starts_with("^Alice has a drink at the beverage stands["), "{pattern}");
+        let npc = ask("Alice rests for a while at the quiet tents").schema.schema;
+        let pattern = npc["properties"]["outcome"]["pattern"].as_str().unwrap();
+        assert!(pattern.starts_with("^Alice rests for a while at the quiet tents["), "an NPC's menu action: {pattern}");
+        let free = ask("Sing a song").schema.schema;
+        assert!(free["properties"]["place"]["enum"].as_array().unwrap().len() >= 25, "no place named: any place");
+        let pattern = free["properties"]["outcome"]["pattern"].as_str().unwrap();
+        assert!(pattern.starts_with("^Alice (asks|"), "{pattern}");
     }
 
     #[test]

@@ -14,6 +14,7 @@ mod ollama;
 mod openai;
 mod parse;
 mod request;
+pub mod small;
 mod usage;
 
 pub use backend::{Backend, BackendError, RawCompletion};
@@ -25,6 +26,7 @@ pub use ollama::OllamaBackend;
 pub use openai::{OpenAiBackend, StructuredFormat, MAX_BODY_BYTES};
 pub use parse::{
     content_problem, copied_from, extract_json, is_placeholder, placeholder_fragment, regex_literal, slotless_pattern,
+    tells_of,
 };
 pub use request::{ChatMessage, ChatRequest, Purpose, Role, Schema};
 pub use usage::{usage_delta, Accounting, Served};

@@ -82,6 +82,23 @@ pub fn copied_from<'a>(text: &str, sources: impl IntoIterator<Item = &'a str>) -
     })
 }
 
+/// Shortest run of words in a row an answer must share with an action to tell of it.
+const FOLLOWING_WORDS: usize = 4;
+
+/// Whether `text` tells of `action`: they share a run of at least four words in a row, counting a word and
+/// its form with a final "s" as one ("Alice chats and makes new friends" tells of "Chat and make new
+/// friends"). A small model's outcome that retells the actor's own action is no copy of another's line,
+/// even where the two lines read alike (both chose the same activity of a menu).
+pub fn tells_of(text: &str, action: &str) -> bool {
+    let stems = |t: &str| -> Vec<String> {
+        words(t)
+            .into_iter()
+            .map(|w| w.strip_suffix('s').filter(|s| s.len() > 2).map_or(w.clone(), str::to_owned))
+            .collect()
+    };
+    longest_shared_run(&stems(text), &stems(action)) >= FOLLOWING_WORDS
+}
+
 /// The words of a text, lower-cased, without punctuation.
 fn words(text: &str) -> Vec<String> {
     text.split(|c: char| !c.is_alphanumeric() && c != '\'').filter(|w| !w.is_empty()).map(str::to_lowercase).collect()
@@ -185,6 +202,16 @@ fn find_object(text: &str) -> Option<serde_json::Value> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn an_outcome_tells_of_the_action_it_retells() {
+        assert!(tells_of(
+            "Alice chats and makes new friends at the networking lounge",
+            "Chat and make new friends at the networking lounges, with Bob"
+        ));
+        assert!(!tells_of("Alice takes fun photos at the networking lounges", "Dance at the dance floor, with Bob"));
+        assert!(!tells_of("Alice dances", "Dance at the dance floor"), "fewer than four words in a row");
+    }
 
     #[test]
     fn placeholders_woven_into_a_text_are_found() {

@@ -7,12 +7,16 @@ pub mod clock;
 mod document;
 pub mod draw;
 mod error;
+mod menu;
 mod model;
+mod places;
 mod validate;
 
 pub use clock::ClockTime;
 pub use error::{Problem, ScenarioError};
+pub use menu::MenuActivity;
 pub use model::*;
+pub use places::place_of;
 
 use std::path::Path;
 
@@ -86,6 +90,25 @@ mod tests {
             let e = parse(&text.replace(line, &format!("plain_goal = {bad}"))).unwrap_err().to_string();
             assert!(e.contains("key `plain_goal`"), "{bad}: {e}");
         }
+    }
+
+    #[test]
+    fn the_party_and_the_house_have_menus_of_things_to_do_at_their_places() {
+        let party = load(Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/../scenarios/outdoor-party.toml"))).unwrap();
+        let menu: Vec<String> = party.menu().into_iter().map(|a| a.imperative).collect();
+        for expected in
+            ["Eat something at the food trucks", "Dance at the dance floor", "Meditate at the meditation zones"]
+        {
+            assert!(menu.iter().any(|m| m == expected), "{expected} in {menu:?}");
+        }
+        assert!(menu.len() >= 20, "{menu:?}");
+        assert!(!menu.iter().any(|m| m.contains("security") || m.contains("waste")), "{menu:?}");
+        let places = party.places();
+        assert!(places.contains(&"food trucks".to_owned()) && places.len() >= 25, "{places:?}");
+        let house = random_house().furnished(1);
+        let third: Vec<String> = house.menu().into_iter().map(|a| a.third_person).collect();
+        assert!(third.contains(&"takes a nap in the bedroom".to_owned()), "{third:?}");
+        assert!(third.contains(&"cooks a meal in the kitchen".to_owned()), "{third:?}");
     }
 
     #[test]

@@ -60,9 +60,15 @@ async fn every_structured_prompt_kind_gets_a_schema_valid_answer() {
     let free_labels: Vec<&str> = free.iter().map(|s| s.key.as_str()).collect();
     let free_base = context! { ..base.clone(), ..context! { others => others, labels => free_labels, slotted => false,
     example => proposal::example(&free) } };
-    let v =
-        ask(&backend, Purpose::Proposal, &system, render("propose", &free_base).unwrap(), proposal::schema(&free), 240)
-            .await;
+    let v = ask(
+        &backend,
+        Purpose::Proposal,
+        &system,
+        render("propose", &free_base).unwrap(),
+        proposal::schema(&free, &[]),
+        240,
+    )
+    .await;
     let parsed: proposal::Proposal = serde_json::from_value(v.clone()).expect("the free proposal's shape");
     let found = parsed.candidates(&free);
     assert!(found.problems.is_empty() && found.usable.len() == 3, "{:?}: {v}", found.problems);
@@ -70,8 +76,15 @@ async fn every_structured_prompt_kind_gets_a_schema_valid_answer() {
     let slots = proposal::slots(3, &others, 1);
     let labels: Vec<&str> = slots.iter().map(|s| s.key.as_str()).collect();
     let base = context! { ..base, ..context! { others => others, labels => labels, slotted => true, example => proposal::example(&slots) } };
-    let v = ask(&backend, Purpose::Proposal, &system, render("propose", &base).unwrap(), proposal::schema(&slots), 240)
-        .await;
+    let v = ask(
+        &backend,
+        Purpose::Proposal,
+        &system,
+        render("propose", &base).unwrap(),
+        proposal::schema(&slots, &[]),
+        240,
+    )
+    .await;
     let parsed: proposal::Proposal = serde_json::from_value(v.clone()).expect("the proposal's shape");
     let found = parsed.candidates(&slots);
     assert!(found.problems.is_empty(), "{:?}: {v}", found.problems);
@@ -181,7 +194,10 @@ async fn a_resolution_and_a_proposal_on_the_small_model_prompts_are_usable() {
         resolve(&client, &step, &Situation::default(), &roster[0], &everyone[0].text).await.expect("a resolution");
     let served = note.usage.iter().find(|u| u.purpose == "resolve").expect("the resolution's usage");
     assert_eq!(served.fell_back, 0, "usable on the first or second ask: {outcome:?}");
-    assert!(scenario.facilities.contains(&note.place), "a place of the scenario for Alice: {note:?}");
+    assert!(
+        scenario.places().iter().any(|p| note.place == format!("the {p}")),
+        "a place of the scenario for Alice: {note:?}"
+    );
     assert!(outcome.text.starts_with("Alice "), "{outcome:?}");
 
     let system = render(
@@ -198,20 +214,25 @@ async fn a_resolution_and_a_proposal_on_the_small_model_prompts_are_usable() {
         .iter()
         .map(|d| serde_json::json!({"dimension": d, "text": "a bit low"}))
         .collect();
+    // The menu dealt as the agent deals it: one list per slot.
+    let menu: Vec<String> = scenario.menu().into_iter().map(|a| a.imperative).collect();
+    let choices = proposal::deal(&menu, 3, &mut scenario::draw::rng_for(5, "Alice", 1, "companions"));
+    let choice_lists: Vec<(&str, &Vec<String>)> = labels.iter().copied().zip(&choices).collect();
     let prompt = render(
         "propose",
         context! { name => "Alice", start => "09:00 AM", end => "09:20 AM", minutes => 20,
         memory => vec!["[09:00 AM] Alice is at the party and has just arrived."], desires => desires, width => 3,
-        others => others, labels => labels, slotted => true, example => proposal::example(&slots) },
+        others => others, labels => labels, slotted => true, example => proposal::example(&slots),
+        choices => choice_lists },
     )
     .unwrap();
     let answer: proposal::Proposal = client
         .json_checked(
             Purpose::Proposal,
             vec![ChatMessage::system(&system), ChatMessage::user(prompt)],
-            &proposal::schema(&slots),
+            &proposal::schema(&slots, &choices),
             250,
-            |p: &proposal::Proposal| p.candidates(&slots).check(),
+            |p: &proposal::Proposal| p.candidates(&slots).without_repeat(None).check(),
         )
         .await
         .expect("a usable proposal on the first or second ask");

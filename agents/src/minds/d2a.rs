@@ -178,10 +178,18 @@ impl D2aMind {
         };
         let labels: Vec<&str> = slots.iter().map(|s| s.key.as_str()).collect();
         let slotted = mode == ProposalMode::Slots && width > 1;
+        // The aids for small models (company slots): activities chosen from the scenario's menu, dealt
+        // afresh each step, and none that repeats the last step's.
+        let menu: Vec<String> =
+            if slotted { self.scenario.menu().into_iter().map(|a| a.imperative).collect() } else { Vec::new() };
+        let choices = if menu.len() >= width { proposal::deal(&menu, width, &mut rng) } else { Vec::new() };
+        let choice_lists: Vec<(&str, &Vec<String>)> = labels.iter().copied().zip(&choices).collect();
+        let repeat_of = if slotted { self.memory.last_choice(&self.name) } else { None };
         let recent: Vec<&String> = self.memory.recent().collect();
         let base = context! { name => self.name, start => turn.start, end => turn.end, minutes => turn.step_minutes,
         memory => recent, summary => self.memory.summary(), desires => feelings, width => width, plan => self.plan,
-        others => others, labels => labels, slotted => slotted, example => proposal::example(&slots) };
+        others => others, labels => labels, slotted => slotted, example => proposal::example(&slots),
+        choices => choice_lists };
 
         let phase = self.tracker.phase();
         phase.set("proposing");
@@ -190,9 +198,9 @@ impl D2aMind {
             .json_checked(
                 Purpose::Proposal,
                 self.tracker.ask(render("propose", &base)?)?,
-                &proposal::schema(&slots),
+                &proposal::schema(&slots, &choices),
                 70 * width as u32 + 40,
-                |p: &Proposal| p.candidates(&slots).check(),
+                |p: &Proposal| p.candidates(&slots).without_repeat(repeat_of).check(),
             )
             .await
         {
@@ -207,7 +215,8 @@ impl D2aMind {
             }
             Err(e) => return Err(e.into()),
         };
-        let proposal::Candidates { usable: candidates, problems } = proposal.candidates(&slots);
+        let proposal::Candidates { usable: candidates, problems } =
+            proposal.candidates(&slots).without_repeat(repeat_of);
         if !problems.is_empty() {
             tracing::warn!(?problems, kept = candidates.len(), "some proposed activities were unusable and left out");
         }

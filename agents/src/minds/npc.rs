@@ -6,9 +6,7 @@ use crate::memory::{observe, Memory};
 use crate::prompts::render;
 use crate::Decision;
 use bus_schema::Turn;
-use llm::{
-    content_problem, copied_from, regex_literal, slotless_pattern, ChatMessage, LlmClient, LlmError, Purpose, Schema,
-};
+use llm::{content_problem, copied_from, ChatMessage, LlmClient, LlmError, Purpose, Schema};
 use minijinja::context;
 use scenario::{Participant, Scenario};
 use serde::Deserialize;
@@ -21,6 +19,8 @@ pub struct NpcMind {
     scenario: Arc<Scenario>,
     llm: LlmClient,
     memory: Memory,
+    /// The run seed: a small model's menu is drawn from it per step.
+    seed: u64,
 }
 
 #[derive(Deserialize)]
@@ -29,10 +29,10 @@ struct NpcAction {
 }
 
 impl NpcMind {
-    /// An NPC playing `me`.
-    pub fn new(scenario: Arc<Scenario>, me: Participant, llm: LlmClient) -> Self {
+    /// An NPC playing `me`, in the run of `seed`.
+    pub fn new(scenario: Arc<Scenario>, me: Participant, llm: LlmClient, seed: u64) -> Self {
         let memory = Memory::new(scenario.d2a.memory_chars);
-        Self { me, scenario, llm, memory }
+        Self { me, scenario, llm, memory, seed }
     }
 
     /// The NPC's memory.
@@ -59,6 +59,28 @@ impl NpcMind {
         self.memory.forget_overflow();
     }
 
+    /// What a small model chooses its action from this step: a draw of [`MENU_OPTIONS`] activities of the
+    /// scenario's menu, after the name ("Bob chats and makes new friends at the networking lounges"),
+    /// without what the NPC did last step. Empty when the scenario has too small a menu.
+    fn options(&self, step: u32) -> Vec<String> {
+        use rand::seq::SliceRandom;
+        let name = self.me.name.as_str();
+        let last = self.memory.last_choice(name);
+        let mut options: Vec<String> = self
+            .scenario
+            .menu()
+            .into_iter()
+            .map(|a| format!("{name} {}", a.third_person))
+            .filter(|o| Some(o.as_str()) != last)
+            .collect();
+        if options.len() < MENU_OPTIONS {
+            return Vec::new();
+        }
+        options.shuffle(&mut crate::random::rng_for(self.seed, name, step, "menu"));
+        options.truncate(MENU_OPTIONS);
+        options
+    }
+
     /// Answers one turn in character.
     pub async fn answer(&mut self, turn: &Turn) -> Result<Decision, AgentError> {
         observe(&mut self.memory, &self.scenario, turn);
@@ -77,10 +99,11 @@ impl NpcMind {
             roster => roster },
         )?;
         let small = self.llm.small_model();
+        let options = if small { self.options(turn.step) } else { Vec::new() };
         let prompt = render(
             "npc_act",
             context! { name => name, start => turn.start, end => turn.end, minutes => turn.step_minutes,
-            memory => self.memory.recent().collect::<Vec<_>>(), small => small },
+            memory => self.memory.recent().collect::<Vec<_>>(), small => small, options => options },
         )?;
         // A small model answers its own profile or a line it saw back as its action: such a copy is refused
         // like a placeholder. What it did itself before may come back (staying at the stage is an activity).
@@ -88,9 +111,17 @@ impl NpcMind {
             .lines()
             .chain(prompt.lines())
             .map(|l| l.trim_start_matches("- ").to_owned())
-            .filter(|l| !l.contains(&format!("{name} chose to:")))
+            .filter(|l| !l.contains(&format!("{name} chose to:")) && !options.contains(l))
             .collect();
-        let schema = if small { small_schema(name) } else { crate::schemas::npc_act() };
+        let schema = match small {
+            true if !options.is_empty() => Schema::new(
+                "npc_act_menu",
+                serde_json::json!({"type": "object", "additionalProperties": false, "required": ["action"],
+                                   "properties": {"action": {"type": "string", "enum": options}}}),
+            ),
+            true => small_schema(name, &self.scenario.places()),
+            false => crate::schemas::npc_act(),
+        };
         let answer = self
             .llm
             .json_checked(
@@ -100,7 +131,9 @@ impl NpcMind {
                 90,
                 |a: &NpcAction| {
                     usable_action(&a.action)?;
-                    match copied_from(&a.action, sources.iter().map(String::as_str)).filter(|_| small) {
+                    // A menu's activity is one by construction, whatever line it reads like.
+                    let free = small && options.is_empty();
+                    match copied_from(&a.action, sources.iter().map(String::as_str)).filter(|_| free) {
                         Some(line) => {
                             Err(format!("the action copies the line {line:?} instead of saying what {name} does"))
                         }
@@ -124,75 +157,19 @@ impl NpcMind {
     }
 }
 
-/// Verbs a small model's NPC action may start with (after the name): measured on the 135M model, an
-/// action left free came back as the NPC's profile ("Bob is a staff member at the party; ...").
-const SMALL_VERBS: &[&str] = &[
-    "asks",
-    "brings",
-    "calls",
-    "carries",
-    "chats",
-    "checks",
-    "cleans",
-    "dances",
-    "drinks",
-    "eats",
-    "finds",
-    "fixes",
-    "gets",
-    "gives",
-    "goes",
-    "greets",
-    "grabs",
-    "guides",
-    "helps",
-    "hands",
-    "invites",
-    "joins",
-    "leads",
-    "listens",
-    "looks",
-    "makes",
-    "meets",
-    "moves",
-    "offers",
-    "orders",
-    "paints",
-    "plays",
-    "pours",
-    "prepares",
-    "rests",
-    "runs",
-    "serves",
-    "sets",
-    "shows",
-    "sings",
-    "sits",
-    "sips",
-    "smiles",
-    "stands",
-    "starts",
-    "stretches",
-    "takes",
-    "talks",
-    "tells",
-    "tidies",
-    "tries",
-    "visits",
-    "walks",
-    "watches",
-    "waves",
-    "welcomes",
-];
+/// How many of the menu's activities a small model's NPC chooses from in a step: enough to choose, few
+/// enough that the prompt stays short (measured: about 12 tokens each).
+const MENU_OPTIONS: usize = 8;
 
-/// A small model's action: `{"action": "<Name> <verb> ..."}`, one of [`SMALL_VERBS`] after the name, with
-/// no `<`, `>`, `{` or `}` (a template's slot cannot be copied).
-fn small_schema(name: &str) -> Schema {
-    let head = format!("{} ({}) ", regex_literal(name), SMALL_VERBS.join("|"));
+/// A small model's action on a scenario without a menu: `{"action": "<Name> <verb> ... at the <place>"}`, a doing verb after the name
+/// and one of the scenario's places at the end (see [`llm::small`]): measured on the 135M model, an action
+/// left free came back as the NPC's profile ("Bob is a staff member at the party; ...") or as another's
+/// outcome with the name changed.
+fn small_schema(name: &str, places: &[String]) -> Schema {
     Schema::new(
         "npc_act_small",
         serde_json::json!({"type": "object", "additionalProperties": false, "required": ["action"],
-               "properties": {"action": {"type": "string", "pattern": slotless_pattern(&head, 8, 180)}}}),
+               "properties": {"action": {"type": "string", "pattern": llm::small::doing_pattern(name, 3, 70, places)}}}),
     )
 }
 
@@ -206,10 +183,12 @@ mod tests {
     use super::usable_action;
 
     #[test]
-    fn the_small_schema_starts_with_the_name_and_a_verb() {
-        let pattern = super::small_schema("Bob").schema["properties"]["action"]["pattern"].as_str().unwrap().to_owned();
+    fn the_small_schema_starts_with_the_name_and_a_verb_and_ends_at_a_place() {
+        let places = ["stage".to_owned()];
+        let schema = super::small_schema("Bob", &places).schema;
+        let pattern = schema["properties"]["action"]["pattern"].as_str().unwrap().to_owned();
         assert!(pattern.starts_with("^Bob (asks|"), "{pattern}");
-        assert!(pattern.ends_with("{8,180}$"), "{pattern}");
+        assert!(pattern.ends_with(" the (stage)$"), "{pattern}");
     }
 
     #[test]
