@@ -178,14 +178,18 @@ impl SmallJudgement {
     }
 }
 
-/// Where a small model's resolution may put the actor: the scenario's short places ("the dance floor"),
-/// else its facilities.
+/// Where a small model's resolution may put the actor: the scenario's short places ("the dance floor") that
+/// afford something on its menu (not "the security personnel"), else all its short places, else its
+/// facilities.
 fn small_places(scenario: &Scenario) -> Vec<String> {
+    let menu = scenario.menu();
     let places = scenario.places();
-    if places.is_empty() {
-        scenario.facilities.clone()
-    } else {
-        places.iter().map(|p| format!("the {p}")).collect()
+    let afforded: Vec<&String> =
+        places.iter().filter(|p| menu.iter().any(|m| m.imperative.ends_with(&format!(" the {p}")))).collect();
+    match (afforded.is_empty(), places.is_empty()) {
+        (false, _) => afforded.iter().map(|p| format!("the {p}")).collect(),
+        (true, false) => places.iter().map(|p| format!("the {p}")).collect(),
+        (true, true) => scenario.facilities.clone(),
     }
 }
 
@@ -373,7 +377,9 @@ mod tests {
         let pattern = npc["properties"]["outcome"]["pattern"].as_str().unwrap();
         assert!(pattern.starts_with("^Alice rests for a while at the quiet tents["), "an NPC's menu action: {pattern}");
         let free = ask("Sing a song").schema.schema;
-        assert!(free["properties"]["place"]["enum"].as_array().unwrap().len() >= 25, "no place named: any place");
+        let anywhere = free["properties"]["place"]["enum"].as_array().unwrap();
+        assert!(anywhere.len() >= 25, "no place named: any place");
+        assert!(!anywhere.contains(&json!("the security personnel")), "a place that affords nothing is none");
         let pattern = free["properties"]["outcome"]["pattern"].as_str().unwrap();
         assert!(pattern.starts_with("^Alice (asks|"), "{pattern}");
     }

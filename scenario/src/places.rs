@@ -4,7 +4,7 @@
 
 use crate::model::Scenario;
 
-/// Words that end a facility's leading noun phrase: what follows says what the place offers.
+/// Words that end a facility's leading noun phrase: what follows says what the place offers or where it is.
 const LINKING_WORDS: &[&str] = &[
     "are",
     "is",
@@ -39,6 +39,11 @@ const LINKING_WORDS: &[&str] = &[
     "where",
     "that",
     "which",
+    "on",
+    "at",
+    "in",
+    "near",
+    "throughout",
 ];
 
 /// Longest place name kept, in words: a facility whose noun phrase runs on longer has no short name.
