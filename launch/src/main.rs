@@ -340,8 +340,8 @@ struct RunArgs {
     /// Characters of memory a prompt carries: recent lines plus a model-written summary (default 3000).
     #[arg(long)]
     memory_chars: Option<usize>,
-    /// Play a participant as another kind for this run: `Alice=react` (kinds: d2a, npc, react, babyagi, llmob,
-    /// human). Repeatable.
+    /// Play a participant as another kind for this run: `Alice=react` (kinds: d2a, npc, react, react-memory,
+    /// babyagi, llmob, human). Repeatable.
     #[arg(long = "agent")]
     kinds: Vec<scenario::KindOverride>,
     /// Ablation: add the hourly multi-step plan component.
@@ -623,6 +623,19 @@ fn add_credential(
 /// Exit code of a run stopped by Ctrl-C or SIGTERM (128 + SIGINT, as shells report it): not a failure.
 const EXIT_INTERRUPTED: i32 = 130;
 
+/// An experiment or a reproduction stopped by Ctrl-C or SIGTERM: its finished trials are kept and an
+/// interrupted one resumes from its journals, so it exits as an interrupted run does, not as a failure.
+#[derive(Debug)]
+struct CommandInterrupted;
+
+impl std::fmt::Display for CommandInterrupted {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str("interrupted; run the same command again to carry on")
+    }
+}
+
+impl std::error::Error for CommandInterrupted {}
+
 #[tokio::main(flavor = "multi_thread")]
 async fn main() -> ExitCode {
     launch::console::init_tracing();
@@ -641,7 +654,7 @@ async fn main() -> ExitCode {
                 let options = run.options();
                 tokio::select! {
                     r = launch::experiment::run_spec(&spec, trials, steps, id, options) => r.map(printed),
-                    _ = shutdown => Err(anyhow::anyhow!("interrupted; run the same command again to carry on")),
+                    _ = shutdown => Err(anyhow::Error::new(CommandInterrupted)),
                 }
             } else {
                 match <launch::experiment::Setting as clap::ValueEnum>::from_str(&what, false) {
@@ -663,7 +676,7 @@ async fn main() -> ExitCode {
                         let options = run.options();
                         tokio::select! {
                             r = launch::experiment::run_experiment(experiment, options) => r.map(printed),
-                            _ = shutdown => Err(anyhow::anyhow!("interrupted")),
+                            _ = shutdown => Err(anyhow::Error::new(CommandInterrupted)),
                         }
                     }
                 }
@@ -693,7 +706,7 @@ async fn main() -> ExitCode {
                         r = launch::reproduce::reproduce(options, run.options()) => {
                             r.map(|report| if let Some(path) = report { launch::out!("{}", path.display()) })
                         }
-                        _ = shutdown => Err(anyhow::anyhow!("interrupted; run the same command again to carry on")),
+                        _ = shutdown => Err(anyhow::Error::new(CommandInterrupted)),
                     }
                 }
             }
@@ -792,7 +805,10 @@ async fn main() -> ExitCode {
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
-        Err(e) if e.downcast_ref::<launch::run::Interrupted>().is_some() => {
+        Err(e)
+            if e.downcast_ref::<launch::run::Interrupted>().is_some()
+                || e.downcast_ref::<CommandInterrupted>().is_some() =>
+        {
             launch::say!("d2a: {}", launch::console::render_error(&e));
             std::process::exit(EXIT_INTERRUPTED);
         }

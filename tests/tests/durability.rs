@@ -201,7 +201,7 @@ async fn an_experiment_interrupted_mid_trial_keeps_its_finished_trials_and_resum
     assert_eq!(unsafe { libc::kill(launcher.0.id() as i32, libc::SIGINT) }, 0);
     let status = exit_within(launcher, STALL, &log).await;
     let text = std::fs::read_to_string(&log).unwrap();
-    assert!(!status.success(), "an interrupted experiment says so: {text}");
+    assert_eq!(status.code(), Some(130), "an interrupted experiment exits as an interrupted run does: {text}");
     assert!(text.contains("interrupted; run the same command again to carry on"), "{text}");
     children_gone(&trial(out.path(), 2)).await;
     llm.release();
