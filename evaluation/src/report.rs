@@ -697,9 +697,15 @@ fn consistency_section(page: &mut Page, judge_dir: &Path, prefix: &str) -> Resul
     let setting = prefix.trim_end_matches('/');
     let tags: Vec<PaperItem> =
         page.items.iter().filter(|i| i.figure == Made::Consistency && i.setting == setting).cloned().collect();
-    let paper = page.mark(
-        &format!("consistency{}", if setting.is_empty() { String::new() } else { format!(" ({setting})") }),
-        &tags,
+    let name = format!("consistency{}", if setting.is_empty() { String::new() } else { format!(" ({setting})") });
+    let paper = page.mark(&name, &tags);
+    // Marked in the page as a figure is, so that the paper's Table 1 can be found by its id.
+    let ids: Vec<&str> = tags.iter().map(|t| t.id.as_str()).collect();
+    let _ = writeln!(
+        page.html,
+        "<div class=\"table\" data-table=\"{}\" data-paper=\"{}\">",
+        escape(&name),
+        escape(&ids.join(" "))
     );
     let pct = |x: Option<f64>| x.map_or("-".to_owned(), |v| format!("{:.0}%", v * 100.0));
     page.para(&format!(
@@ -730,6 +736,7 @@ fn consistency_section(page: &mut Page, judge_dir: &Path, prefix: &str) -> Resul
     let rows: Vec<Vec<String>> =
         human.groups.iter().map(|g| vec![g.consensus.clone(), g.items.to_string(), pct(g.model_consistency)]).collect();
     page.table(&header, &rows);
+    page.html.push_str("</div>\n");
     Ok(())
 }
 

@@ -5,5 +5,6 @@ pub mod experiments;
 pub mod llama_server;
 pub mod party;
 pub mod procs;
+pub mod questionnaire;
 pub mod scripted_llm;
 pub mod trace;

@@ -163,27 +163,7 @@ fn a_questionnaire_answered_as_the_model_did_agrees_fully() {
     assert_eq!(template.lines().count(), 4, "a header and three pairs:\n{template}");
 
     // Fill the template in with the model's own choices, read from judge.json.
-    let results = read(&dir.join("judge.json"));
-    let pick = |one: &Value, two: &Value, c: &str| match one[c].as_u64().cmp(&two[c].as_u64()) {
-        std::cmp::Ordering::Greater => "one",
-        std::cmp::Ordering::Less => "two",
-        std::cmp::Ordering::Equal => "tie",
-    };
-    let mut filled = String::from(template.lines().next().unwrap());
-    filled.push('\n');
-    for row in template.lines().skip(1) {
-        let item = row.split(',').nth(1).unwrap();
-        let k: u64 = item.rsplit('|').next().unwrap().parse().unwrap();
-        let c = results["comparisons"].as_array().unwrap().iter().find(|c| c["k"].as_u64() == Some(k)).unwrap();
-        let (one, two) = (&c["verdict"]["sequence_one"], &c["verdict"]["sequence_two"]);
-        filled.push_str(&format!(
-            "ann,{item},{},{},{},{}\n",
-            pick(one, two, "naturalness"),
-            pick(one, two, "coherence"),
-            pick(one, two, "plausibility"),
-            c["verdict"]["more_human_like"].as_str().unwrap()
-        ));
-    }
+    let filled = test_support::questionnaire::answered_as_the_model(&template, &read(&dir.join("judge.json")), "ann");
     let answers = out.path().join("ann.csv");
     std::fs::write(&answers, filled).unwrap();
     let (stdout, stderr) = d2a_ok(&["judge", &dir_s, "--import-human", answers.to_str().unwrap()]);

@@ -565,6 +565,14 @@ fn paper_ids(specs: &Path) -> Vec<String> {
     ids
 }
 
+/// Whether a report's page marks something as the paper's item `id` (a `data-paper` attribute may list several).
+fn paper_marked(html: &str, id: &str) -> bool {
+    html.match_indices("data-paper=\"").any(|(at, m)| {
+        let rest = &html[at + m.len()..];
+        rest[..rest.find('"').unwrap()].split(' ').any(|x| x == id)
+    })
+}
+
 #[test]
 fn reproduce_says_its_cost_then_makes_every_paper_item_in_one_report_and_carries_on_when_run_again() {
     let llm = ScriptedLlm::start();
@@ -628,11 +636,7 @@ fn reproduce_says_its_cost_then_makes_every_paper_item_in_one_report_and_carries
     let ids = paper_ids(&specs);
     assert!(ids.len() >= 17, "{ids:?}");
     for id in ids.iter().filter(|id| *id != "tab1") {
-        let marked = html.match_indices("data-paper=\"").any(|(at, m)| {
-            let rest = &html[at + m.len()..];
-            rest[..rest.find('"').unwrap()].split(' ').any(|x| x == id)
-        });
-        assert!(marked, "paper item {id} not drawn");
+        assert!(paper_marked(&html, id), "paper item {id} not drawn");
     }
     let md = std::fs::read_to_string(dir.join("report.md")).unwrap();
     assert!(md.contains("| Figure 4 (a) | "), "the list of the paper's items:\n{md}");
@@ -658,14 +662,36 @@ fn reproduce_says_its_cost_then_makes_every_paper_item_in_one_report_and_carries
     let _ = std::fs::remove_dir_all(&kept);
     copy_results(&dir, &kept);
 
+    // People as judges (Table 1): a questionnaire of the paper's comparisons, answered as the judge answered
+    // them, read back beside the judge's verdicts.
+    let judged = dir.join("paper");
+    let (judged_s, questions) = (judged.display().to_string(), out.path().join("questions"));
+    let questions_s = questions.display().to_string();
+    let judge = ["--judge-llm", "openai", "--judge-base-url", llm.url()];
+    let export = ["judge", &judged_s, "-k", "2", "--export-human", &questions_s, "--human-pairs", "2"];
+    test_support::experiments::d2a_ok(&[&export[..], &judge].concat());
+    let template = std::fs::read_to_string(questions.join("answers-template.csv")).unwrap();
+    let results: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(judged.join("judge.json")).unwrap()).unwrap();
+    let answers = out.path().join("ann.csv");
+    std::fs::write(&answers, test_support::questionnaire::answered_as_the_model(&template, &results, "ann")).unwrap();
+    test_support::experiments::d2a_ok(&["judge", &judged_s, "--import-human", answers.to_str().unwrap()]);
+    assert!(judged.join("human.json").is_file(), "people's agreement kept beside the judge's verdicts");
+
     // Run again: nothing is run twice, the judges and the categories answer from the cache, and the
-    // report draws the same figures.
+    // report draws the same figures, and Table 1 now.
     let calls_before = llm.served();
     let (_, stderr) = test_support::experiments::d2a_ok(&[&args[..], &["--yes", "--probes", "0"]].concat());
     assert_eq!(stderr.matches(": already finished").count(), 16, "every trial kept:\n{stderr}");
     assert!(stderr.contains("6 run(s), 0 still to run"), "{stderr}");
     assert_eq!(llm.served(), calls_before, "no model call the second time");
     let again = std::fs::read_to_string(&html_path).unwrap();
-    assert_eq!(again.matches("data-paper=\"").count(), html.matches("data-paper=\"").count());
+    let md = std::fs::read_to_string(dir.join("report.md")).unwrap();
+    assert!(!paper_marked(&html, "tab1") && paper_marked(&again, "tab1"), "Table 1 drawn from human.json:\n{md}");
     assert_eq!(again.matches("<figure class=\"figure\"").count(), figures);
+    assert!(!md.contains("not made: no human.json"), "Table 1 made:\n{md}");
+    assert!(
+        md.contains("| ann | 2 | 100% | 100% | 100% | 100% |"),
+        "the person agrees with the judge throughout:\n{md}"
+    );
 }
