@@ -86,20 +86,34 @@ pub fn order(number: &str) -> (String, u32, String) {
     (kind, digits.parse().unwrap_or(u32::MAX), rest[digits.len()..].to_owned())
 }
 
-/// The items of the experiment in `dir` and of each experiment directly below it (the layout of `d2a
-/// reproduce`), with the settings as the report names them there (`outdoor/random-8`).
-pub fn items(dir: &Path) -> Result<Vec<PaperItem>, EvalError> {
-    let mut out = of_experiment(dir, "")?;
+/// `dir` itself when it holds `file`, then each directory directly below it that holds one, in name order,
+/// each with the prefix its settings take in a report (`""` for `dir`, `"outdoor/"` below it): the layout
+/// of `d2a reproduce`, one experiment per child.
+pub fn holding(dir: &Path, file: &str) -> Result<Vec<(String, std::path::PathBuf)>, EvalError> {
+    let mut out = Vec::new();
+    if dir.join(file).is_file() {
+        out.push((String::new(), dir.to_owned()));
+    }
     let mut children: Vec<_> = std::fs::read_dir(dir)
         .map_err(EvalError::io(dir))?
         .filter_map(Result::ok)
         .map(|e| e.path())
-        .filter(|p| p.join(EXPERIMENT_FILE).is_file())
+        .filter(|p| p.join(file).is_file())
         .collect();
     children.sort();
     for child in children {
         let name = child.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
-        out.extend(of_experiment(&child, &format!("{name}/"))?);
+        out.push((format!("{name}/"), child));
+    }
+    Ok(out)
+}
+
+/// The items of the experiment in `dir` and of each experiment directly below it (the layout of `d2a
+/// reproduce`), with the settings as the report names them there (`outdoor/random-8`).
+pub fn items(dir: &Path) -> Result<Vec<PaperItem>, EvalError> {
+    let mut out = Vec::new();
+    for (prefix, experiment) in holding(dir, EXPERIMENT_FILE)? {
+        out.extend(of_experiment(&experiment, &prefix)?);
     }
     Ok(out)
 }

@@ -364,28 +364,55 @@ pub async fn report(
         }
     }
 
-    // Word clouds (the paper's appendix): each kind's words, to see the range of what it does.
+    // Word clouds (the paper's appendix, Figures 11 and 14): each kind's words, to see the range of what it
+    // does, the kinds of one setting side by side as the paper draws them.
     page.heading(2, "Word clouds");
-    page.para("The words of each kind's actions over all its trials (stop words and the agent's own name left out), each drawn larger the more often it is used.");
+    page.para("The words of each kind's actions over all its trials (stop words and the agent's own name left out), each drawn larger the more often it is used; the kinds of a setting side by side.");
+    let mut by_setting: std::collections::BTreeMap<&str, Vec<KindWords>> = std::collections::BTreeMap::new();
     for (k, ts) in &groups {
         let actions: Vec<&str> =
             ts.iter().flat_map(|t| records_of(t, &k.agent)).filter(|r| !r.absent).map(|r| r.action.as_str()).collect();
         let words = crate::wordcloud::top_words(&crate::wordcloud::word_counts(&actions, &[&k.agent]), 60);
-        if words.is_empty() {
-            continue;
+        if !words.is_empty() {
+            by_setting.entry(k.setting.as_str()).or_default().push((k, words));
         }
-        let setting = if k.setting.is_empty() { String::new() } else { format!(" ({})", k.setting) };
-        let label = k.label(many);
-        let svg = crate::wordcloud::svg(&format!("{label}{setting}"), &words, 520, 340);
-        let tags = page.tags(Made::Wordclouds, &k.setting, Some(&k.kind));
+    }
+    for (setting, clouds) in &by_setting {
+        let named = if setting.is_empty() { String::new() } else { format!(" ({setting})") };
+        let panels: Vec<(String, String)> = clouds
+            .iter()
+            .map(|(k, words)| {
+                let label = k.label(many);
+                (label.clone(), crate::wordcloud::svg(&label, words, 520, 340))
+            })
+            .collect();
+        let svg = crate::wordcloud::grid(&format!("word clouds{named}"), &panels, 2, 520, 340);
+        let mut tags: Vec<PaperItem> = Vec::new();
+        for (k, _) in clouds {
+            for t in page.tags(Made::Wordclouds, setting, Some(&k.kind)) {
+                if !tags.iter().any(|x| x.id == t.id) {
+                    tags.push(t);
+                }
+            }
+        }
+        let labels: Vec<String> = panels.iter().map(|(l, _)| l.clone()).collect();
         page.figure(
-            &format!("wordcloud {label}{setting}"),
-            &format!("The words of {label}'s actions{setting}."),
+            &format!("wordclouds{named}"),
+            &format!("The words of each kind's actions{named}: {}.", labels.join(", ")),
             &svg,
             &tags,
         );
-        let header: Vec<String> = ["word", "uses"].iter().map(|s| s.to_string()).collect();
-        let rows: Vec<Vec<String>> = words.iter().take(10).map(|(w, n)| vec![w.clone(), n.to_string()]).collect();
+        // The ten most used words of each kind, side by side too.
+        let mut header = vec!["rank".to_owned()];
+        header.extend(labels.iter().cloned());
+        let rows: Vec<Vec<String>> = (0..10)
+            .map(|i| {
+                let mut row = vec![(i + 1).to_string()];
+                row.extend(clouds.iter().map(|(_, w)| w.get(i).map_or(String::new(), |(w, n)| format!("{w} ({n})"))));
+                row
+            })
+            .filter(|row| row.iter().skip(1).any(|c| !c.is_empty()))
+            .collect();
         page.table(&header, &rows);
     }
 
@@ -647,6 +674,9 @@ fn paper_index(page: &mut Page, at: (usize, usize)) {
     page.md.insert_str(at.1, &index.md);
 }
 
+/// A kind's group and its most used words, for the setting's word clouds.
+type KindWords<'a> = (&'a GroupKey, Vec<(String, usize)>);
+
 /// Why a report holds no figure for `item`.
 fn not_made(item: &PaperItem) -> String {
     match item.figure {
@@ -665,22 +695,7 @@ fn not_made(item: &PaperItem) -> String {
 /// The directories whose judge.json the report draws, each with the prefix its settings take: `dir` itself
 /// (no prefix), then each experiment directly below it (`outdoor/`).
 fn judge_dirs(dir: &Path) -> Result<Vec<(String, PathBuf)>, EvalError> {
-    let mut out = Vec::new();
-    if dir.join(JUDGE_FILE).is_file() {
-        out.push((String::new(), dir.to_owned()));
-    }
-    let mut children: Vec<PathBuf> = std::fs::read_dir(dir)
-        .map_err(EvalError::io(dir))?
-        .filter_map(Result::ok)
-        .map(|e| e.path())
-        .filter(|p| p.join(JUDGE_FILE).is_file())
-        .collect();
-    children.sort();
-    for child in children {
-        let name = child.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
-        out.push((format!("{name}/"), child));
-    }
-    Ok(out)
+    paper::holding(dir, JUDGE_FILE)
 }
 
 /// The paper's consistency table (people against the judge), from the human.json `d2a judge

@@ -123,9 +123,50 @@ fn escape(text: &str) -> String {
     text.replace('&', "&amp;").replace('<', "&lt;").replace('>', "&gt;").replace('"', "&quot;")
 }
 
+/// Clouds side by side, `columns` to a row, under one title, as the paper's appendix shows its four agents'
+/// (Figures 11 and 14): each panel is an SVG made by [`svg`] at `width` x `height`, named by its kind
+/// (`data-panel`) so a reader or a test can find it.
+pub fn grid(title: &str, panels: &[(String, String)], columns: usize, width: u32, height: u32) -> String {
+    const HEADER: u32 = 28;
+    let columns = columns.clamp(1, panels.len().max(1));
+    let rows = panels.len().div_ceil(columns) as u32;
+    let (w, h) = (width * columns as u32, HEADER + height * rows);
+    let mut out = format!(
+        "<svg xmlns=\"http://www.w3.org/2000/svg\" width=\"{w}\" height=\"{h}\" viewBox=\"0 0 {w} {h}\" role=\"img\">\
+         <title>{}</title><rect width=\"100%\" height=\"100%\" fill=\"white\"/><text x=\"{}\" y=\"20\" \
+         text-anchor=\"middle\" font-family=\"sans-serif\" font-size=\"16\" font-weight=\"bold\">{}</text>",
+        escape(title),
+        w / 2,
+        escape(title)
+    );
+    for (i, (name, panel)) in panels.iter().enumerate() {
+        let (x, y) = ((i % columns) as u32 * width, HEADER + (i / columns) as u32 * height);
+        out.push_str(&panel.replacen(
+            "<svg ",
+            &format!("<svg x=\"{x}\" y=\"{y}\" data-panel=\"{}\" ", escape(name)),
+            1,
+        ));
+    }
+    out.push_str("</svg>");
+    out
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn clouds_side_by_side_sit_two_to_a_row_each_at_its_place() {
+        let words = vec![("stage".to_owned(), 3)];
+        let panels: Vec<(String, String)> =
+            ["d2a", "react", "babyagi"].iter().map(|k| (k.to_string(), svg(k, &words, 200, 100))).collect();
+        let grid = grid("indoor <random-8>", &panels, 2, 200, 100);
+        assert!(grid.starts_with("<svg xmlns") && grid.contains("width=\"400\" height=\"228\""), "{grid}");
+        assert!(grid.contains("indoor &lt;random-8&gt;"), "the title is escaped");
+        assert!(grid.contains("<svg x=\"200\" y=\"28\" data-panel=\"react\""), "{grid}");
+        assert!(grid.contains("<svg x=\"0\" y=\"128\" data-panel=\"babyagi\""), "{grid}");
+        assert_eq!(grid.matches("<svg ").count(), 4);
+    }
 
     #[test]
     fn counts_leave_out_stop_words_names_and_short_words() {

@@ -106,10 +106,10 @@ fn the_judge_sees_the_agents_models_rewrite_of_the_plain_actions_under_the_whole
     let md = std::fs::read_to_string(dir.join("report.md")).unwrap();
     assert!(md.contains("How far the judges agree") && md.contains("| openai | second | 4 | 100% | 1.00 |"), "{md}");
     let html = std::fs::read_to_string(dir.join("report.html")).unwrap();
-    assert!(
-        html.contains("data-figure=\"wordcloud d2a (fixed-12)\"")
-            && html.contains("data-figure=\"wordcloud llmob (fixed-12)\"")
-    );
+    // The kinds' word clouds side by side in one figure of the setting, as the paper's appendix draws them.
+    let clouds = &html[html.find("data-figure=\"wordclouds (fixed-12)\"").expect("the setting's word clouds")..];
+    let clouds = &clouds[..clouds.find("</figure>").unwrap()];
+    assert!(clouds.contains("data-panel=\"d2a\"") && clouds.contains("data-panel=\"llmob\""), "{clouds}");
 }
 
 #[test]
