@@ -14,7 +14,7 @@ use std::sync::Arc;
 use std::time::{Duration, Instant};
 use tokio::sync::Semaphore;
 
-/// The lowest temperature of a re-ask (see [`LlmClient::json_checked`]).
+/// The temperature a greedy ask is re-asked at (see [`LlmClient::json_checked`]).
 pub const REASK_TEMPERATURE: f32 = 0.7;
 
 /// How a client behaves; built from the command line by [`crate::LlmArgs`].
@@ -141,8 +141,8 @@ impl LlmClient {
     /// A structured answer that must also pass `check` (rules a schema cannot say, e.g. "not empty").
     ///
     /// Parsing is strict first (the whole answer is the JSON), then lenient (the first JSON object in the
-    /// text, for servers that ignore the schema). A failing answer is re-asked once with the reason, at a
-    /// temperature of at least [`REASK_TEMPERATURE`].
+    /// text, for servers that ignore the schema). A failing answer is re-asked once with the reason; a greedy
+    /// ask (temperature 0) is re-asked at [`REASK_TEMPERATURE`].
     pub async fn json_checked<T: DeserializeOwned>(
         &self,
         purpose: Purpose,
@@ -173,10 +173,13 @@ impl LlmClient {
                     answered.push((fresh, answer.clone()));
                     if attempt == 0 {
                         self.accounting.served(purpose.as_str(), Served::Reasked);
-                        // Greedy decoding answers the same prompt the same way: the re-ask samples, so that a
-                        // small model's second answer can differ from its first (measured on the 135M model:
-                        // greedy re-asks gave the refused answer again, word for word, every time).
-                        request.temperature = request.temperature.max(REASK_TEMPERATURE);
+                        // Greedy decoding answers the same prompt the same way: a greedy ask is re-asked sampling,
+                        // so that the second answer can differ from the first (measured on the 135M model: greedy
+                        // re-asks gave the refused answer again, word for word, every time). A sampled ask (the
+                        // servers' default) keeps its temperature.
+                        if request.temperature <= 0.0 {
+                            request.temperature = REASK_TEMPERATURE;
+                        }
                         request.messages.push(ChatMessage::assistant(answer.text.clone()));
                         request.messages.push(ChatMessage::user(format!(
                             "That answer could not be used: {reason}. Reply again with only a JSON object that \

@@ -97,6 +97,19 @@ async fn a_schema_violating_answer_is_re_asked_with_the_reason() {
 }
 
 #[tokio::test(flavor = "multi_thread")]
+async fn a_greedy_ask_is_re_asked_sampling_and_a_sampled_one_at_its_own_temperature() {
+    for (first, again) in [(0.0, llm::client::REASK_TEMPERATURE), (0.5, 0.5)] {
+        let llm = ScriptedLlm::start();
+        llm.inject([Fault::BadContent]);
+        let c = client(&llm, ClientOptions { temperature: first, ..fast() });
+        assert_eq!(ask(&c).await.unwrap().choice, 1);
+        let sent: Vec<f64> = llm.seen().iter().map(|s| s.body["temperature"].as_f64().unwrap()).collect();
+        assert_eq!(sent.len(), 2);
+        assert!((sent[0] - f64::from(first)).abs() < 1e-6 && (sent[1] - f64::from(again)).abs() < 1e-6, "{sent:?}");
+    }
+}
+
+#[tokio::test(flavor = "multi_thread")]
 async fn two_bad_answers_are_a_clear_error() {
     let llm = ScriptedLlm::start();
     llm.inject([Fault::BadContent, Fault::BadContent]);
