@@ -76,7 +76,8 @@ pub struct Situation {
 }
 
 /// Asks the model what happens when `agent` attempts `action`, given everyone's simultaneous actions, the
-/// world record and the outcomes already settled this step; returns the outcome and what it changes.
+/// world record and the outcomes already settled this step (a small model's prompt leaves the settled
+/// outcomes out: it copied them); returns the outcome and what it changes.
 ///
 /// The model must say whether the action is feasible with the scenario's facilities; an infeasible action
 /// becomes a failed outcome that names what was missing, whatever the narration says.
@@ -155,7 +156,8 @@ pub async fn resolve(
 }
 
 /// A small model's resolution (the embedded default): what happens, in a sentence that starts with the
-/// actor's name, and the facility where the actor ends up, chosen from the scenario's list by the grammar.
+/// actor's name, and the place where the actor ends up, chosen by the grammar from the places the action
+/// names (else all of [`small_places`]).
 /// Feasibility and the other world facts are left out: measured on the 135M model, the full answer came back
 /// as the prompt's own placeholders at every resolution of a run.
 #[derive(Debug, Deserialize)]

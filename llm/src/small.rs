@@ -71,12 +71,13 @@ pub const DOING_VERBS: &[&str] = &[
 ];
 
 /// Characters the free middle of a grounded answer may not hold: a template's slot, a quote, a line break,
-/// and the marks that end a clause (one clause, so a small model cannot run on into a second sentence).
-const MIDDLE: &str = r#"[^<>{}\[\]"\\\n.;]"#;
+/// and the marks that end a clause or open a quoted line (one clause, so a small model cannot run on into a
+/// second sentence or "X tells Alice: <another's line>").
+const MIDDLE: &str = r#"[^<>{}\[\]"\\\n.;:!?]"#;
 
 /// A JSON Schema `pattern`: `head` (a regular expression, e.g. a name and a verb), `min..=max` characters of
 /// one clause, then " at the <place>" (or by, in, on, near) with the place one of `places`. Without places it
-/// is [`slotless_pattern`]: the answer's end is then the model's.
+/// is [`slotless_pattern`] with 30 more characters: the answer's end is then the model's.
 pub fn grounded_pattern(head: &str, min: usize, max: usize, places: &[String]) -> String {
     if places.is_empty() {
         return slotless_pattern(head, min, max.max(min) + 30);
@@ -115,6 +116,7 @@ mod tests {
         assert!(!matches(&p, "Bob welcomes the guests at the food trucks. He is a staff member at the dance floor"));
         assert!(!matches(&p, "Bob is a staff member at the dance floor"), "no verb says where someone merely is");
         assert!(!matches(&p, "Bob dances at the moon"), "only the scenario's places");
+        assert!(!matches(&p, "Bob tells Alice: Charlie sits at the dance floor"), "no quoted line");
         let told = narration_pattern("Alice (dances) ", 3, 60);
         assert!(matches(&told, "Alice dances with Bob at the dance floor. They laugh."));
         assert!(!matches(&told, "Alice dances to: Bob sits"), "no colon");

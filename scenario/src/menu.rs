@@ -18,14 +18,14 @@ const AFFORDANCES: &[(&[&str], &str, &str)] = &[
         "eats something",
     ),
     (&["stove", "pots and pans", "microwave"], "Cook a meal", "cooks a meal"),
-    (&["drink", "beverage", "juice", "water", "soda", "smoothie", "blender"], "Have a drink", "has a drink"),
+    (&["drink", "beverage", "juice", "soda", "smoothie", "blender"], "Have a drink", "has a drink"),
     (&["coffee"], "Have a coffee", "has a coffee"),
     (&["tea"], "Have a cup of tea", "has a cup of tea"),
     (&["bean bag", "seating", "chair", "sofa", "armchair", "bench", "cushion"], "Sit and relax", "sits and relaxes"),
     (&["resting", "quiet", "shaded", "shade"], "Rest for a while", "rests for a while"),
     (&["bed", "pillow", "mattress"], "Take a nap", "takes a nap"),
     (&["restroom", "toilet", "sanitizer", "soap", "towel"], "Freshen up", "freshens up"),
-    (&["shower", "bath "], "Take a shower", "takes a shower"),
+    (&["shower", "bath"], "Take a shower", "takes a shower"),
     (&["first aid", "medical"], "Get a quick check-up", "gets a quick check-up"),
     (&["yoga", "stretching", "fitness"], "Stretch and do some yoga", "stretches and does some yoga"),
     (&["networking", "social connection"], "Chat and make new friends", "chats and makes new friends"),
@@ -57,10 +57,21 @@ pub struct MenuActivity {
     pub third_person: String,
 }
 
-/// Whether `text` (lower-cased) mentions `word` as a word or the start of one ("games" mentions "game";
-/// "theatre" does not mention "tea").
+/// Whether `text` (lower-cased) mentions `word` as a whole word or phrase, or its plural ("games" mentions
+/// "game"; "watering" does not mention "water", nor "bedside" "bed"). A word before "table" names a table
+/// ("a coffee table" holds no coffee).
 fn mentions(text: &str, word: &str) -> bool {
-    text.match_indices(word).any(|(at, _)| at == 0 || !text.as_bytes()[at - 1].is_ascii_alphanumeric())
+    text.match_indices(word).any(|(at, _)| {
+        let starts = at == 0 || !text.as_bytes()[at - 1].is_ascii_alphanumeric();
+        let rest = &text[at + word.len()..];
+        let rest = rest
+            .strip_prefix("es")
+            .or_else(|| rest.strip_prefix('s'))
+            .filter(|r| !r.starts_with(char::is_alphanumeric))
+            .unwrap_or(rest);
+        let ends = !rest.starts_with(|c: char| c.is_alphanumeric());
+        starts && ends && !rest.starts_with(" table")
+    })
 }
 
 impl Scenario {
@@ -98,10 +109,15 @@ mod tests {
     use super::mentions;
 
     #[test]
-    fn a_word_is_mentioned_at_a_word_start_only() {
+    fn a_word_is_mentioned_whole_or_as_its_plural() {
         assert!(mentions("interactive games are available", "game"));
         assert!(mentions("food trucks offer", "food"));
+        assert!(mentions("dirty dishes", "dish"));
         assert!(!mentions("the theatre", "tea"));
-        assert!(!mentions("a bedside", "bath "));
+        assert!(!mentions("a bedside table", "bed"));
+        assert!(!mentions("a watering can", "water"));
+        assert!(!mentions("a coffee table in front of the sofa", "coffee"), "a coffee table is a table");
+        assert!(mentions("a coffee table in front of the sofa", "sofa"));
+        assert!(mentions("coffee pods", "coffee"));
     }
 }

@@ -180,8 +180,12 @@ impl D2aMind {
         let slotted = mode == ProposalMode::Slots && width > 1;
         // The aids for small models (company slots): activities chosen from the scenario's menu, dealt
         // afresh each step, and none that repeats the last step's.
-        let menu: Vec<String> =
-            if slotted { self.scenario.menu().into_iter().map(|a| a.imperative).collect() } else { Vec::new() };
+        // (The menu only on a small model: `--proposal slots` on a server keeps its verb-first grammar.)
+        let menu: Vec<String> = if slotted && self.llm.small_model() {
+            self.scenario.menu().into_iter().map(|a| a.imperative).collect()
+        } else {
+            Vec::new()
+        };
         let choices = if menu.len() >= width { proposal::deal(&menu, width, &mut rng) } else { Vec::new() };
         let choice_lists: Vec<(&str, &Vec<String>)> = labels.iter().copied().zip(&choices).collect();
         let repeat_of = if slotted { self.memory.last_choice(&self.name) } else { None };
